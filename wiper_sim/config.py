@@ -1,0 +1,416 @@
+"""The scenario schema: every parameter of a trial, typed, with its unit, its allowed range and the paper's default.
+
+A scenario is a YAML file of nested sections (`plate: {material: glass}`); any value can be overridden with a
+dotted key (`--set plate.azimuth_deg=20`). A file may `extends:` another (a path relative to itself). Unknown keys,
+wrong types and out-of-range values raise `ScenarioError`, which names the file, the key, the value and what is
+allowed. Every constant of the paper lives here, once, as a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+BACKGROUND_PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "camera", "brick", "grass", "gravel", "china", "flower")
+BACKGROUNDS = ("none", *BACKGROUND_PHOTOS)
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be run: says where (file, key), what (value) and what is allowed."""
+
+    def __init__(self, source: str, key: str, value: Any, allowed: str):
+        self.source, self.key, self.value, self.allowed = source, key, value, allowed
+        shown = repr(value) if not isinstance(value, str) or len(value) < 200 else repr(value[:200] + "...")
+        super().__init__(f"{source}: {key} = {shown}: {allowed}")
+
+
+def param(default, *, unit: str = "", lo: float | None = None, hi: float | None = None,
+          choices: tuple | None = None, doc: str = "", lo_open: bool = False):
+    """A schema field: its default, unit, inclusive range (or open lower bound) or choices, and a one-line doc."""
+    meta = {"unit": unit, "lo": lo, "hi": hi, "choices": choices, "doc": doc, "lo_open": lo_open}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: default, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------------------------- sections
+
+
+@dataclass
+class PlateConfig:
+    material: str = param("mirror", choices=("mirror", "glass"), doc="the plate on the stage")
+    azimuth_deg: float = param(0.0, unit="deg", lo=-60.0, hi=60.0, doc="stage azimuth θ (rotation about vertical)")
+    elevation_deg: float = param(0.0, unit="deg", lo=-30.0, hi=30.0, doc="stage elevation φ (tilt, + faces up)")
+    size_mm: float = param(300.0, unit="mm", lo=100.0, hi=600.0, doc="edge of the square plate")
+    thickness_mm: float = param(3.0, unit="mm", lo=1.0, hi=10.0, doc="the paper used 3 mm mirror and glass")
+    distance_mm: float = param(750.0, unit="mm", lo=550.0, hi=900.0,
+                               doc="horizontal distance from the robot base to the plate centre")
+    height_mm: float = param(550.0, unit="mm", lo=300.0, hi=900.0, doc="height of the plate centre above the floor")
+    mirror_reflectance: float = param(0.9, lo=0.0, hi=1.0, doc="MuJoCo reflectance of the mirror face")
+    glass_alpha: float = param(0.12, lo=0.0, hi=0.6, doc="opacity of the glass plate as rendered")
+
+
+@dataclass
+class RoomConfig:
+    temperature_c: float = param(23.0, unit="°C", lo=0.0, hi=45.0, doc="air and plate temperature")
+    humidity_pct: float = param(50.0, unit="%", lo=0.0, hi=100.0, doc="relative humidity of the room air")
+
+
+@dataclass
+class CameraConfig:
+    width: int = param(1280, unit="px", lo=64, hi=1920, doc="the paper's camera: HD 1280x720")
+    height: int = param(720, unit="px", lo=48, hi=1080)
+    fps: float = param(30.0, unit="1/s", lo=1.0, hi=120.0)
+    fovy_deg: float = param(43.3, unit="deg", lo=20.0, hi=100.0, doc="vertical field of view (HD webcam: ~43°)")
+    noise_std: float = param(2.0, unit="DN", lo=0.0, hi=50.0, doc="Gaussian read noise per 8-bit channel")
+    exposure_ms: float = param(12.0, unit="ms", lo=0.0, hi=100.0, doc="exposure; motion blur spans it")
+    motion_blur: bool = param(True, doc="blur along the image-space motion during the exposure")
+
+
+@dataclass
+class RenderConfig:
+    profile: str = param("fast", choices=("fast", "quality"),
+                         doc="fast: no multisampling or shadows; quality: 4x MSAA and shadows, for videos")
+
+
+@dataclass
+class PhysicsConfig:
+    timestep_s: float = param(0.002, unit="s", lo=0.0002, hi=0.005, doc="MuJoCo step")
+    control_rate_hz: float = param(100.0, unit="Hz", lo=10.0, hi=1000.0, doc="Cartesian set-point rate")
+    joint_stiffness_nm_per_rad: float = param(1500.0, unit="N·m/rad", lo=10.0, hi=20000.0,
+                                             doc="joint impedance stiffness (iiwa joint impedance mode)")
+    joint_damping_ratio: float = param(0.9, lo=0.05, hi=2.0, doc="joint impedance damping ratio")
+
+
+@dataclass
+class ForceConfig:
+    torque_noise_nm: float = param(0.15, unit="N·m", lo=0.0, hi=5.0, doc="joint torque sensor noise (std)")
+    lowpass_hz: float = param(10.0, unit="Hz", lo=0.5, hi=500.0, doc="low-pass on the external torques")
+    deadband_n: float = param(0.0, unit="N", lo=0.0, hi=5.0,
+                              doc="force components below this read 0 (lbr_fri_ros2: 2 N; iiwa_stack: none)")
+    pinv_damping: float = param(0.2, lo=0.0, hi=2.0, doc="damping of the pseudo-inverse of J^T")
+
+
+@dataclass
+class HumidifierConfig:
+    range_mm: float = param(100.0, unit="mm", lo=0.0, hi=500.0, lo_open=True,
+                            doc="no mist deposits beyond this nozzle-to-surface distance (paper: ~100 mm)")
+
+
+@dataclass
+class MistConfig:
+    grid_mm: float = param(1.0, unit="mm", lo=0.1, hi=10.0, doc="film-thickness grid cell")
+
+
+@dataclass
+class SprayConfig:
+    distance_mm: float = param(100.0, unit="mm", lo=20.0, hi=300.0, doc="nozzle-to-plate distance r")
+    arm_length_mm: float = param(50.0, unit="mm", lo=10.0, hi=120.0, doc="cross arm length 2l")
+    one_way_time_s: float = param(2.5, unit="s", lo=0.2, hi=20.0, doc="one pass along an arm (paper: < 2 s fails)")
+    reciprocations: int = param(3, lo=1, hi=10, doc="reciprocations per arm (paper: three)")
+
+
+@dataclass
+class ScanConfig:
+    speed_mm_s: float = param(50.0, unit="mm/s", lo=1.0, hi=500.0, doc="v_wrist, circumferential speed")
+    arc_deg: float = param(50.0, unit="deg", lo=2.0, hi=120.0, doc="β, total arc swept (centred on the start)")
+    t_completion_s: float = param(6.0, unit="s", lo=0.5, hi=60.0, doc="T_completion: the scan must end before")
+    elevation: bool = param(False, doc="also scan in elevation (the paper scanned azimuth only)")
+    segmentation: str = param("diff", choices=("grabcut", "diff", "diff_grabcut"),
+                              doc="misted-area extraction: the paper's GrabCut or the difference-based method")
+
+
+@dataclass
+class InkConfig:
+    length_mm: float = param(150.0, unit="mm", lo=5.0, hi=400.0, doc="stain length along the wiping line")
+    width_mm: float = param(20.0, unit="mm", lo=2.0, hi=200.0)
+    area_initial_mm2: float = param(5000.0, unit="mm²", lo=1.0, hi=1e6, doc="A_initial as the paper writes it")
+    centre_x_mm: float = param(0.0, unit="mm", lo=-300.0, hi=300.0, doc="stain centre on the plate, right")
+    centre_y_mm: float = param(-60.0, unit="mm", lo=-300.0, hi=300.0, doc="stain centre on the plate, up")
+
+
+@dataclass
+class WipeConfig:
+    mode: str = param("regulated", choices=("unregulated", "regulated", "closed_loop"))
+    band_min_n: float = param(3.0, unit="N", lo=0.0, hi=100.0, doc="F_n lower threshold (paper: 3.0 N)")
+    band_max_n: float = param(8.0, unit="N", lo=0.0, hi=100.0, doc="F_n upper threshold (paper: 8.0 N)")
+    force_limit_n: float = param(15.0, unit="N", lo=0.0, hi=200.0, lo_open=True, doc="stop and retract above")
+    normal_error_deg: float | None = param(None, unit="deg", lo=0.0, hi=45.0,
+                                           doc="unset: wipe along the estimated normal; else the true one turned by it")
+    round_trips: int = param(3, lo=1, hi=50, doc="round trips along the line (paper: three)")
+    speed_mm_s: float = param(50.0, unit="mm/s", lo=1.0, hi=300.0, doc="stroke speed")
+    target_alpha_pct: float = param(95.0, unit="%", lo=0.0, hi=100.0, doc="closed loop: stop when α reaches it")
+    stroke_budget: int = param(12, lo=1, hi=200, doc="closed loop: at most this many extra strokes")
+
+
+@dataclass
+class Scenario:
+    name: str = param("default", doc="a short name for tables and file names")
+    description: str = param("", doc="one line saying what the scenario shows")
+    seed: int = param(0, lo=0, hi=2**31 - 1, doc="one seed per trial drives every random draw")
+    background: str = param("none", choices=BACKGROUNDS, doc="wall behind the glass: none (plain) or a shipped photo")
+    plate: PlateConfig = field(default_factory=PlateConfig)
+    room: RoomConfig = field(default_factory=RoomConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    force: ForceConfig = field(default_factory=ForceConfig)
+    humidifier: HumidifierConfig = field(default_factory=HumidifierConfig)
+    mist: MistConfig = field(default_factory=MistConfig)
+    spray: SprayConfig = field(default_factory=SprayConfig)
+    scan: ScanConfig = field(default_factory=ScanConfig)
+    ink: InkConfig = field(default_factory=InkConfig)
+    wipe: WipeConfig = field(default_factory=WipeConfig)
+    source: str = field(default="<defaults>", metadata={"internal": True})
+    sweep: dict | None = field(default=None, metadata={"internal": True})
+
+    def to_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out.pop("source")
+        out.pop("sweep")
+        return out
+
+
+# Cross-field rules: (predicate on the scenario, key to blame, message).
+def _cross_field_errors(s: Scenario) -> list[tuple[str, Any, str]]:
+    errors = []
+    if s.wipe.band_min_n >= s.wipe.band_max_n:
+        errors.append(("wipe.band_min_n", s.wipe.band_min_n,
+                       f"must be below wipe.band_max_n = {s.wipe.band_max_n} N"))
+    if s.wipe.force_limit_n <= s.wipe.band_max_n:
+        errors.append(("wipe.force_limit_n", s.wipe.force_limit_n,
+                       f"must be above the band's upper threshold wipe.band_max_n = {s.wipe.band_max_n} N"))
+    half_plate = s.plate.size_mm / 2.0
+    for axis, centre, extent in (("x", s.ink.centre_x_mm, s.ink.length_mm), ("y", s.ink.centre_y_mm, s.ink.width_mm)):
+        if abs(centre) + extent / 2.0 > half_plate:
+            errors.append((f"ink.centre_{axis}_mm", centre,
+                           f"the stain ({extent} mm across) must lie on the {s.plate.size_mm} mm plate: "
+                           f"|centre| <= {half_plate - extent / 2.0:g} mm"))
+    if s.camera.width * s.camera.height > 1920 * 1080:
+        errors.append(("camera.width", s.camera.width, "camera resolution must fit the 1920x1080 framebuffer"))
+    cells = (s.plate.size_mm / s.mist.grid_mm) ** 2
+    if cells > 16e6:
+        errors.append(("mist.grid_mm", s.mist.grid_mm,
+                       f"a {s.plate.size_mm} mm plate at this cell gives {cells:.3g} cells; "
+                       f"at most 1.6e7 fit in memory: grid_mm >= {s.plate.size_mm / 4000:g}"))
+    return errors
+
+
+# --------------------------------------------------------------------------------------------- loading
+
+
+def _allowed_text(f: dataclasses.Field) -> str:
+    meta = f.metadata
+    unit = f" {meta['unit']}" if meta.get("unit") else ""
+    if meta.get("choices"):
+        return "allowed: " + ", ".join(map(str, meta["choices"]))
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and hi is not None:
+        left = "(" if meta.get("lo_open") else "["
+        return f"allowed: {left}{lo:g}, {hi:g}]{unit}"
+    return f"allowed: any {f.type}"
+
+
+def _base_type(annotation) -> tuple[type, bool]:
+    """The scalar type of a field's annotation and whether None is allowed."""
+    hint = eval(annotation, vars(typing)) if isinstance(annotation, str) else annotation
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        non_none = [a for a in args if a is not type(None)]
+        return non_none[0], True
+    return hint, False
+
+
+def _coerce(source: str, key: str, f: dataclasses.Field, value: Any):
+    kind, optional = _base_type(f.type)
+    if value is None:
+        if optional:
+            return None
+        raise ScenarioError(source, key, value, f"a value is required; {_allowed_text(f)}")
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(source, key, value, "must be true or false")
+    elif kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(source, key, value, f"must be an integer; {_allowed_text(f)}")
+    elif kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(source, key, value, f"must be a number; {_allowed_text(f)}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ScenarioError(source, key, value, f"must be finite; {_allowed_text(f)}")
+    elif kind is str:
+        if not isinstance(value, str):
+            raise ScenarioError(source, key, value, f"must be a string; {_allowed_text(f)}")
+    meta = f.metadata
+    if meta.get("choices") and value not in meta["choices"]:
+        raise ScenarioError(source, key, value, _allowed_text(f))
+    if kind in (int, float):
+        lo, hi = meta.get("lo"), meta.get("hi")
+        below = lo is not None and (value <= lo if meta.get("lo_open") else value < lo)
+        if below or (hi is not None and value > hi):
+            raise ScenarioError(source, key, value, _allowed_text(f))
+    return value
+
+
+def _fields(cls) -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(cls) if not f.metadata.get("internal")}
+
+
+def _is_section(f: dataclasses.Field) -> bool:
+    return isinstance(f.default_factory, type) and dataclasses.is_dataclass(f.default_factory)
+
+
+def _apply(target, data: dict, source: str, prefix: str = "") -> None:
+    """Write `data` (nested dicts) into the dataclass `target`, validating every leaf."""
+    if not isinstance(data, dict):
+        raise ScenarioError(source, prefix.rstrip(".") or "<top level>", data, "must be a mapping of keys to values")
+    known = _fields(type(target))
+    for name, value in data.items():
+        key = f"{prefix}{name}"
+        if name not in known:
+            raise ScenarioError(source, key, value, "unknown key; allowed: " + ", ".join(sorted(known)))
+        f = known[name]
+        if _is_section(f):
+            _apply(getattr(target, name), value, source, key + ".")
+        else:
+            setattr(target, name, _coerce(source, key, f, value))
+
+
+def schema_keys() -> dict[str, dataclasses.Field]:
+    """Every settable dotted key with its field (for --set, sweeps and documentation)."""
+    out: dict[str, dataclasses.Field] = {}
+
+    def walk(cls, prefix):
+        for name, f in _fields(cls).items():
+            if _is_section(f):
+                walk(f.default_factory, f"{prefix}{name}.")
+            else:
+                out[prefix + name] = f
+
+    walk(Scenario, "")
+    return out
+
+
+def parse_override(text: str, source: str = "--set") -> tuple[str, Any]:
+    """`key=value` with the value read as YAML (so 20 is a number, true a bool, null unset)."""
+    if "=" not in text:
+        raise ScenarioError(source, text, text, "expected KEY=VALUE, e.g. plate.azimuth_deg=20")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if key not in schema_keys():
+        raise ScenarioError(source, key, raw, "unknown key; see `wiper-sim keys` for the list")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError as exc:
+        raise ScenarioError(source, key, raw, f"not a YAML value ({exc.__class__.__name__})") from None
+    return key, value
+
+
+def nest(dotted: dict[str, Any]) -> dict:
+    """{'plate.azimuth_deg': 20} -> {'plate': {'azimuth_deg': 20}}."""
+    out: dict = {}
+    for key, value in dotted.items():
+        node = out
+        *parents, leaf = key.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return out
+
+
+def _read_yaml(path: Path, source_for_errors: str) -> dict:
+    if not path.is_file():
+        raise ScenarioError(source_for_errors, "file", str(path), "no such scenario file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown position"
+        raise ScenarioError(str(path), "<yaml>", where, f"not valid YAML: {getattr(exc, 'problem', exc)}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ScenarioError(str(path), "<top level>", type(data).__name__, "a scenario must be a YAML mapping")
+    return data
+
+
+def _load_layers(path: Path, seen: tuple[Path, ...] = ()) -> list[tuple[str, dict]]:
+    """The file and the files it extends, base first, as (source, data) pairs."""
+    path = path.resolve()
+    if path in seen:
+        chain = " -> ".join(str(p) for p in (*seen, path))
+        raise ScenarioError(str(path), "extends", chain, "scenarios must not extend each other in a loop")
+    data = _read_yaml(path, str(seen[-1]) if seen else "scenario")
+    layers: list[tuple[str, dict]] = []
+    parent = data.pop("extends", None)
+    if parent is not None:
+        if not isinstance(parent, str):
+            raise ScenarioError(str(path), "extends", parent, "must be the path of another scenario file")
+        layers = _load_layers((path.parent / parent), (*seen, path))
+    layers.append((str(path), data))
+    return layers
+
+
+def load_scenario(path: str | Path | None = None, overrides: list[str] | dict | None = None) -> Scenario:
+    """The scenario in `path` (defaults if None), its `extends` chain applied first, then `overrides`."""
+    scenario = Scenario()
+    sweep: dict | None = None
+    if path is not None:
+        for source, data in _load_layers(Path(path)):
+            data = dict(data)
+            if "sweep" in data:
+                sweep = data.pop("sweep")
+                _check_sweep(source, sweep)
+            _apply(scenario, data, source)
+            scenario.source = source
+    if overrides:
+        items = overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides)
+        for key, value in items:
+            if key not in schema_keys():
+                raise ScenarioError("--set", key, value, "unknown key; see `wiper-sim keys` for the list")
+            _apply(scenario, nest({key: value}), "--set")
+    scenario.sweep = sweep
+    validate(scenario)
+    return scenario
+
+
+def validate(scenario: Scenario) -> Scenario:
+    """Raise ScenarioError for the first cross-field rule the scenario breaks."""
+    for key, value, allowed in _cross_field_errors(scenario):
+        raise ScenarioError(scenario.source, key, value, allowed)
+    return scenario
+
+
+def _check_sweep(source: str, sweep: Any) -> None:
+    """A sweep is `grid: {key: [values]}` and/or `list: [{key: value}, ...]`; each key must exist."""
+    if not isinstance(sweep, dict) or not sweep:
+        raise ScenarioError(source, "sweep", sweep, "must be a mapping with `grid` and/or `list`")
+    keys = schema_keys()
+    for part, body in sweep.items():
+        if part == "grid":
+            if not isinstance(body, dict) or not body:
+                raise ScenarioError(source, "sweep.grid", body, "must map keys to non-empty lists of values")
+            for key, values in body.items():
+                if key not in keys:
+                    raise ScenarioError(source, f"sweep.grid.{key}", values, "unknown key")
+                if not isinstance(values, list) or not values:
+                    raise ScenarioError(source, f"sweep.grid.{key}", values, "must be a non-empty list")
+        elif part == "list":
+            if not isinstance(body, list) or not body:
+                raise ScenarioError(source, "sweep.list", body, "must be a non-empty list of {key: value} mappings")
+            for i, item in enumerate(body):
+                if not isinstance(item, dict):
+                    raise ScenarioError(source, f"sweep.list[{i}]", item, "must be a mapping of keys to values")
+                for key in item:
+                    if key not in keys:
+                        raise ScenarioError(source, f"sweep.list[{i}].{key}", item[key], "unknown key")
+        else:
+            raise ScenarioError(source, f"sweep.{part}", body, "unknown sweep part; allowed: grid, list")

@@ -1,0 +1,121 @@
+"""What a trial may ask of any backend: the twin, the physical cell, or a recorded log.
+
+A trial is sequential code over these four interfaces, and time passes only through them. On the twin a
+motion call steps the physics until the motion is done; on the robot it sends commands and waits; over a
+log it reads what was recorded. Poses are 4x4 `world_T_<frame>` matrices in metres; wrenches are
+(fx, fy, fz, tx, ty, tz) in N and N·m, expressed in the named tool frame.
+
+Tool centre points (TCPs) a backend must know, all rigidly attached to the flange:
+- "flange": the iiwa's media flange;
+- "nozzle": the humidifier's outlet, z along the spray direction;
+- "camera": the gripper camera's optical centre, CV convention (z forward, x right, y down);
+- "wiper": the contact face of the wiping tool held in the fingers, z pointing out of the face.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from wiper_sim.geometry import CameraIntrinsics
+
+TCP_NAMES = ("flange", "nozzle", "camera", "wiper")
+
+
+class ControlMode(str, Enum):
+    """The iiwa's control modes that a trial uses (iiwa_stack's ConfigureControlMode numbers in `.ros_id`)."""
+
+    POSITION = "position"
+    JOINT_IMPEDANCE = "joint_impedance"
+    CARTESIAN_IMPEDANCE = "cartesian_impedance"
+
+    @property
+    def ros_id(self) -> int:
+        return {"position": 0, "joint_impedance": 1, "cartesian_impedance": 2}[self.value]
+
+
+@dataclass(frozen=True)
+class CartesianStiffness:
+    """Cartesian impedance of the tool: translational N/m (iiwa: at most 5000) and rotational N·m/rad (≤ 300)."""
+
+    translational_n_per_m: tuple[float, float, float] = (2000.0, 2000.0, 2000.0)
+    rotational_nm_per_rad: tuple[float, float, float] = (200.0, 200.0, 200.0)
+    damping_ratio: float = 0.7
+
+
+@dataclass
+class Frame:
+    """One camera image with what a calibrated robot knows about it.
+
+    `image` is HxWx3 uint8 RGB. `world_T_cam` is the camera pose at the middle of the exposure (CV convention),
+    from the arm's kinematics and the hand-eye calibration, never from the simulator's ground truth.
+    """
+
+    image: np.ndarray
+    stamp_s: float
+    world_T_cam: np.ndarray
+    intrinsics: CameraIntrinsics
+    exposure_s: float = 0.0
+    meta: dict = field(default_factory=dict)
+
+
+class Clock(Protocol):
+    def now(self) -> float:
+        """Seconds since the start of the run (simulated seconds on the twin)."""
+
+    def wait(self, duration_s: float) -> None:
+        """Let `duration_s` seconds pass with every device holding its last command."""
+
+
+@runtime_checkable
+class Arm(Protocol):
+    def tool_pose(self, tcp: str = "flange") -> np.ndarray:
+        """Measured `world_T_tcp`."""
+
+    def servo(self, world_T_tcp: np.ndarray, duration_s: float, tcp: str = "flange") -> None:
+        """Command one Cartesian set-point and hold it for `duration_s` (the building block of every motion)."""
+
+    def wrench(self, tcp: str = "wiper") -> np.ndarray:
+        """Estimated external wrench on the tool, from the joint torque sensors, in the tcp frame (N, N·m)."""
+
+    def joint_positions(self) -> np.ndarray:
+        """Measured joint angles a1..a7 in rad."""
+
+    def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> None:
+        """Switch between position control and impedance; raises on a refused switch."""
+
+    def stop(self) -> None:
+        """Hold the current pose; on hardware also cancel any queued motion."""
+
+
+@runtime_checkable
+class Humidifier(Protocol):
+    def on(self, intensity: float = 1.0) -> None:
+        """Start misting; `intensity` in (0, 1] where the device supports it, else only 1.0."""
+
+    def off(self) -> None:
+        """Stop misting (always safe to call)."""
+
+    @property
+    def is_on(self) -> bool: ...
+
+
+@runtime_checkable
+class Camera(Protocol):
+    @property
+    def intrinsics(self) -> CameraIntrinsics: ...
+
+    @property
+    def fps(self) -> float: ...
+
+    def frame(self) -> Frame:
+        """Capture one frame now."""
+
+    def start_stream(self) -> None:
+        """Start capturing at the camera's own rate while the trial moves the arm."""
+
+    def stop_stream(self) -> list[Frame]:
+        """Stop the stream and return its frames in time order."""
