@@ -1,0 +1,269 @@
+"""The simulated iiwa behind the Arm interface.
+
+Control as on the robot: joint impedance with gravity compensation (MuJoCo's affine actuators with
+`actuatorgravcomp`, so the joint torque sensors read the gravity torques as an iiwa's do), Cartesian set-points
+mapped to joints by differential IK at the control rate, and a Cartesian impedance mode for contact work in
+which a torque law runs every physics step. Force sensing as on the robot: noisy joint torque sensors, a
+momentum observer for the external torques, their 10 Hz low-pass, and the wrench through the damped
+pseudo-inverse of Jᵀ.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from wiper_sim.geometry import invert, pose_error
+from wiper_sim.robot.force import MomentumObserver, WrenchFilter, wrench_from_joint_torques
+from wiper_sim.robot.interfaces import TCP_NAMES, CartesianStiffness, ControlMode
+from wiper_sim.sim.ik import DifferentialIK
+from wiper_sim.sim.world import SimWorld
+
+ARM_JOINTS = [f"iiwa_joint_{i}" for i in range(1, 8)]
+ARM_ACTUATORS = [f"iiwa_act_{i}" for i in range(1, 8)]
+ARM_TORQUE_SENSORS = [f"iiwa_torque_{i}" for i in range(1, 8)]
+TCP_SITES = {"flange": "flange", "nozzle": "nozzle", "camera": "camera_site", "wiper": "wiper"}
+# A reaching posture with the tool level, pointing along world +x at the stage (refined by IK at start).
+READY_QPOS = np.array([0.0, 0.55, 0.0, -1.45, 0.0, -0.9, 0.0])
+VELOCITY_LIMITS_DEG_S = np.array([85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0])
+
+
+class SimArmError(RuntimeError):
+    pass
+
+
+class SimArm:
+    """Implements robot.interfaces.Arm on a SimWorld."""
+
+    def __init__(self, world: SimWorld, qpos: np.ndarray | None = None):
+        self.world = world
+        model, data = world.model, world.data
+        self.joint_ids = np.array([model.joint(n).id for n in ARM_JOINTS])
+        self.qpos_adr = model.jnt_qposadr[self.joint_ids]
+        self.dof_adr = model.jnt_dofadr[self.joint_ids]
+        self.act_ids = np.array([model.actuator(n).id for n in ARM_ACTUATORS])
+        self.torque_adr = np.array([model.sensor_adr[model.sensor(n).id] for n in ARM_TORQUE_SENSORS])
+        self.site_ids = {tcp: model.site(site).id for tcp, site in TCP_SITES.items()}
+        self.velocity_limits = np.deg2rad(VELOCITY_LIMITS_DEG_S)
+        self.joint_damping = model.dof_damping[self.dof_adr].copy()
+        physics = world.scenario.physics
+        self.joint_kp = np.full(7, physics.joint_stiffness_nm_per_rad)
+        self.ik = DifferentialIK(model, self.joint_ids, self.velocity_limits, rest_qpos=READY_QPOS)
+        self.mode = ControlMode.JOINT_IMPEDANCE
+        self.stiffness = CartesianStiffness()
+        self._cart_target: tuple[np.ndarray, int] | None = None
+        force = world.scenario.force
+        self.observer = MomentumObserver(7, gain_per_s=2.0 * np.pi * force.lowpass_hz)
+        self.torque_noise = force.torque_noise_nm
+        self.pinv_damping = force.pinv_damping
+        self.filter = WrenchFilter(cutoff_hz=force.lowpass_hz * 4.0)  # the observer is the main low-pass
+        self.deadband_n = force.deadband_n
+        self.tau_ext = np.zeros(7)
+        self._mass = np.zeros((model.nv, model.nv))
+        self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
+        self._set_joint_impedance_gains()
+        start = READY_QPOS if qpos is None else np.asarray(qpos, dtype=float)
+        self.reset_to(start)
+        world.add_hook("arm_sensing", self._sense)
+
+    # ------------------------------------------------------------------ set-up
+    def _set_joint_impedance_gains(self) -> None:
+        model = self.world.model
+        inertia_guess = np.array([2.0, 2.0, 0.6, 0.6, 0.15, 0.1, 0.05])  # joint-space inertia at reach (kg m²)
+        kv = 2.0 * self.world.scenario.physics.joint_damping_ratio * np.sqrt(self.joint_kp * inertia_guess)
+        for i, act in enumerate(self.act_ids):
+            model.actuator_gaintype[act] = mujoco.mjtGain.mjGAIN_FIXED
+            model.actuator_biastype[act] = mujoco.mjtBias.mjBIAS_AFFINE
+            model.actuator_gainprm[act, 0] = self.joint_kp[i]
+            model.actuator_biasprm[act, :3] = [0.0, -self.joint_kp[i], -kv[i]]
+            model.actuator_ctrllimited[act] = 0
+
+    def _set_torque_mode(self) -> None:
+        model = self.world.model
+        for act in self.act_ids:
+            model.actuator_gainprm[act, 0] = 1.0
+            model.actuator_biasprm[act, :3] = 0.0
+
+    def reset_to(self, qpos: np.ndarray) -> None:
+        data = self.world.data
+        data.qpos[self.qpos_adr] = qpos
+        data.qvel[self.dof_adr] = 0.0
+        data.ctrl[self.act_ids] = qpos
+        self.q_set = np.array(qpos, dtype=float)
+        mujoco.mj_forward(self.world.model, data)
+        self.observer.reset()
+        self.filter.reset()
+
+    def solve_ik(self, world_T_tcp: np.ndarray, tcp: str = "flange", q_init: np.ndarray | None = None) -> np.ndarray:
+        q, err = self.ik.solve(self.q_set if q_init is None else q_init, world_T_tcp, self._site(tcp))
+        if err > 1e-3:
+            raise SimArmError(f"no IK solution for tcp {tcp!r} at {np.round(world_T_tcp[:3, 3], 4)} m "
+                              f"(residual {err * 1000:.1f} mm): outside the iiwa's reach or limits")
+        return q
+
+    # ------------------------------------------------------------------ Arm interface
+    def _site(self, tcp: str) -> int:
+        if tcp not in self.site_ids:
+            raise ValueError(f"tcp = {tcp!r}: allowed: {', '.join(TCP_NAMES)}")
+        return self.site_ids[tcp]
+
+    def tool_pose(self, tcp: str = "flange") -> np.ndarray:
+        site = self._site(tcp)
+        data = self.world.data
+        pose = np.eye(4)
+        pose[:3, :3] = data.site_xmat[site].reshape(3, 3)
+        pose[:3, 3] = data.site_xpos[site]
+        return pose
+
+    def joint_positions(self) -> np.ndarray:
+        return self.world.data.qpos[self.qpos_adr].copy()
+
+    def servo(self, world_T_tcp: np.ndarray, duration_s: float, tcp: str = "flange") -> None:
+        site = self._site(tcp)
+        ticks = max(1, int(round(duration_s / self.world.control_dt)))
+        if self.mode == ControlMode.CARTESIAN_IMPEDANCE:
+            self._cart_target = (np.array(world_T_tcp, dtype=float), site)
+            for _ in range(ticks):
+                self.world.tick()
+            return
+        for _ in range(ticks):
+            self.q_set = self.ik.step(self.q_set, world_T_tcp, site, self.world.control_dt)
+            self.world.data.ctrl[self.act_ids] = self.q_set
+            self.world.tick()
+
+    def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> None:
+        mode = ControlMode(mode)
+        if mode == ControlMode.CARTESIAN_IMPEDANCE:
+            self.stiffness = stiffness or CartesianStiffness()
+            kt = np.asarray(self.stiffness.translational_n_per_m)
+            kr = np.asarray(self.stiffness.rotational_nm_per_rad)
+            if np.any(kt > 5000.0) or np.any(kr > 300.0) or not 0.1 <= self.stiffness.damping_ratio <= 1.0:
+                raise SimArmError(f"Cartesian stiffness {self.stiffness}: the iiwa allows translational <= 5000 N/m, "
+                                  "rotational <= 300 N·m/rad and damping 0.1-1")
+            self._cart_target = (self.tool_pose("flange"), self.site_ids["flange"])
+            self._set_torque_mode()
+            self.world.step_torque_law = self._cartesian_impedance_torque
+        else:
+            if self.mode == ControlMode.CARTESIAN_IMPEDANCE:
+                self.q_set = self.joint_positions()
+                self.world.data.ctrl[self.act_ids] = self.q_set
+            self.world.step_torque_law = None
+            self._set_joint_impedance_gains()
+        self.mode = mode
+
+    def stop(self) -> None:
+        if self.mode == ControlMode.CARTESIAN_IMPEDANCE:
+            self._cart_target = (self.tool_pose("flange"), self.site_ids["flange"])
+        else:
+            self.q_set = self.joint_positions()
+            self.world.data.ctrl[self.act_ids] = self.q_set
+
+    def wrench(self, tcp: str = "wiper") -> np.ndarray:
+        """External wrench on the tool from the joint torques, in the tcp frame: (f N, torque N·m about tcp)."""
+        site = self._site(tcp)
+        jac = self._site_jacobian(site)
+        world_wrench = wrench_from_joint_torques(jac, self.tau_ext, self.pinv_damping)
+        rotation = self.world.data.site_xmat[site].reshape(3, 3)
+        local = np.concatenate([rotation.T @ world_wrench[:3], rotation.T @ world_wrench[3:]])
+        local[:3][np.abs(local[:3]) < self.deadband_n] = 0.0
+        return local
+
+    # ------------------------------------------------------------------ internals
+    def _site_jacobian(self, site: int) -> np.ndarray:
+        mujoco.mj_jacSite(self.world.model, self.world.data, self._jacp, self._jacr, site)
+        return np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
+
+    def measured_torques(self) -> np.ndarray:
+        """Joint torque sensor readings (N·m) with the sensors' noise."""
+        tau = self.world.data.sensordata[self.torque_adr].copy()
+        if self.torque_noise > 0.0:
+            tau += self.world.rng.normal(0.0, self.torque_noise, 7)
+        return tau
+
+    def _sense(self, world: SimWorld, dt: float) -> None:
+        model, data = world.model, world.data
+        mujoco.mj_fullM(model, self._mass, data.qM)
+        mass = self._mass[np.ix_(self.dof_adr, self.dof_adr)]
+        qvel = data.qvel[self.dof_adr]
+        residual = self.observer.update(mass, qvel, self.measured_torques(), data.qfrc_bias[self.dof_adr],
+                                        -self.joint_damping * qvel, dt)
+        self.tau_ext = self.filter.update(residual, dt)
+
+    def _cartesian_impedance_torque(self) -> None:
+        """τ = Jᵀ (K e − D ẋ) + null-space posture; gravity compensation comes through the actuators."""
+        target, site = self._cart_target
+        data = self.world.data
+        current = self.tool_pose_site(site)
+        error = pose_error(current, target)
+        jac = self._site_jacobian(site)
+        qvel = data.qvel[self.dof_adr]
+        twist = jac @ qvel
+        k = np.concatenate([self.stiffness.translational_n_per_m, self.stiffness.rotational_nm_per_rad])
+        # Damping from the stiffness and an effective Cartesian mass of a few kg (rotational inertia ~0.05).
+        mass = np.array([3.0, 3.0, 3.0, 0.05, 0.05, 0.05])
+        d = 2.0 * self.stiffness.damping_ratio * np.sqrt(k * mass)
+        force = k * error - d * twist
+        tau = jac.T @ force
+        q = data.qpos[self.qpos_adr]
+        null = np.eye(7) - np.linalg.pinv(jac) @ jac
+        tau += null @ (20.0 * (READY_QPOS - q) - 2.0 * qvel)
+        limits = self.world.model.actuator_forcerange[self.act_ids, 1]
+        data.ctrl[self.act_ids] = np.clip(tau, -limits, limits)
+
+    def tool_pose_site(self, site: int) -> np.ndarray:
+        data = self.world.data
+        pose = np.eye(4)
+        pose[:3, :3] = data.site_xmat[site].reshape(3, 3)
+        pose[:3, 3] = data.site_xpos[site]
+        return pose
+
+    # ------------------------------------------------------------------ ground truth (scoring and tests only)
+    def true_contact_wrench(self, tcp: str = "wiper") -> np.ndarray:
+        """Sum of contact forces on the gripper's geoms, in the tcp frame (N, N·m about the tcp)."""
+        model, data = self.world.model, self.world.data
+        root = model.body("ezgripper").id
+        site = self._site(tcp)
+        origin = data.site_xpos[site]
+        rotation = data.site_xmat[site].reshape(3, 3)
+        total = np.zeros(6)
+        buf = np.zeros(6)
+        for i in range(data.ncon):
+            contact = data.contact[i]
+            bodies = (model.geom_bodyid[contact.geom1], model.geom_bodyid[contact.geom2])
+            on_tool = [self._in_subtree(b, root) for b in bodies]
+            if on_tool[0] == on_tool[1]:
+                continue
+            mujoco.mj_contactForce(model, data, i, buf)
+            frame = contact.frame.reshape(3, 3)
+            # mj_contactForce gives the force geom1 exerts on geom2, in the contact frame.
+            force_world = frame.T @ buf[:3]
+            if on_tool[0]:
+                force_world = -force_world
+            arm = contact.pos - origin
+            total[:3] += force_world
+            total[3:] += np.cross(arm, force_world)
+        return np.concatenate([rotation.T @ total[:3], rotation.T @ total[3:]])
+
+    def _in_subtree(self, body: int, root: int) -> bool:
+        model = self.world.model
+        while body > 0:
+            if body == root:
+                return True
+            body = model.body_parentid[body]
+        return False
+
+    def wrist_sensor_wrench(self, tcp: str = "wiper") -> np.ndarray:
+        """The wrist F/T sensor (ground truth), tared for the gripper's weight, as the force on the tool in the
+        tcp frame."""
+        model, data = self.world.model, self.world.data
+        force_adr = model.sensor_adr[model.sensor("wrist_force").id]
+        site_ft = model.site("ft_site").id
+        r_ft = data.site_xmat[site_ft].reshape(3, 3)
+        reading_world = r_ft @ data.sensordata[force_adr:force_adr + 3]
+        root = model.body("ezgripper").id
+        weight_world = model.body_subtreemass[root] * model.opt.gravity
+        # The sensor reads what the flange side exerts on the gripper: −(external + weight) at rest.
+        external_world = -reading_world - weight_world
+        rotation = data.site_xmat[self._site(tcp)].reshape(3, 3)
+        return rotation.T @ external_world

@@ -1,0 +1,82 @@
+"""Differential inverse kinematics of the arm: damped least squares on a site, with joint and speed limits.
+
+Each control tick moves the joint set-point a bounded step toward the Cartesian set-point (the way an iiwa's
+Cartesian servo maps poses to joints), with a weak pull toward a rest posture in the Jacobian's null space so
+the redundant seventh joint does not wander. Works on its own MjData so it never disturbs the physics.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from wiper_sim.geometry import pose_error
+
+
+class DifferentialIK:
+    def __init__(self, model: mujoco.MjModel, joint_ids: np.ndarray, velocity_limits_rad_s: np.ndarray,
+                 damping: float = 0.02, posture_gain: float = 0.2, rest_qpos: np.ndarray | None = None):
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.qpos_adr = model.jnt_qposadr[joint_ids]
+        self.dof_adr = model.jnt_dofadr[joint_ids]
+        self.lower = model.jnt_range[joint_ids, 0]
+        self.upper = model.jnt_range[joint_ids, 1]
+        self.velocity_limits = np.asarray(velocity_limits_rad_s, dtype=float)
+        self.damping = damping
+        self.posture_gain = posture_gain
+        self.rest = np.zeros(len(joint_ids)) if rest_qpos is None else np.asarray(rest_qpos, dtype=float)
+        self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
+        # Keep a safety margin from the hard limits, as the iiwa's software limits do.
+        self.margin = np.deg2rad(2.0)
+
+    def site_pose(self, qpos_arm: np.ndarray, site_id: int) -> np.ndarray:
+        self.data.qpos[self.qpos_adr] = qpos_arm
+        mujoco.mj_kinematics(self.model, self.data)
+        pose = np.eye(4)
+        pose[:3, :3] = self.data.site_xmat[site_id].reshape(3, 3)
+        pose[:3, 3] = self.data.site_xpos[site_id]
+        return pose
+
+    def site_jacobian(self, site_id: int) -> np.ndarray:
+        """6×7 world-frame Jacobian of the site at the configuration of the last `site_pose` call."""
+        mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, site_id)
+        return np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
+
+    def step(self, qpos_arm: np.ndarray, world_T_target: np.ndarray, site_id: int, dt: float,
+             iterations: int = 2) -> np.ndarray:
+        """The joint set-point after one control tick of length dt toward the target site pose."""
+        q = np.array(qpos_arm, dtype=float)
+        max_step = self.velocity_limits * dt
+        start = q.copy()
+        for _ in range(iterations):
+            error = pose_error(self.site_pose(q, site_id), world_T_target)
+            jac = self.site_jacobian(site_id)
+            jjt = jac @ jac.T + self.damping**2 * np.eye(6)
+            dq = jac.T @ np.linalg.solve(jjt, error)
+            # Null-space pull toward the rest posture.
+            null = np.eye(len(q)) - jac.T @ np.linalg.solve(jjt, jac)
+            dq += null @ (self.posture_gain * (self.rest - q))
+            q = q + dq
+        step = np.clip(q - start, -max_step, max_step)
+        return np.clip(start + step, self.lower + self.margin, self.upper - self.margin)
+
+    def solve(self, qpos_init: np.ndarray, world_T_target: np.ndarray, site_id: int,
+              tolerance_m: float = 1e-5, max_iterations: int = 300) -> tuple[np.ndarray, float]:
+        """A full IK solve (no speed limit) for planning start poses; returns (q, final position error m)."""
+        q = np.array(qpos_init, dtype=float)
+        err_norm = np.inf
+        for _ in range(max_iterations):
+            error = pose_error(self.site_pose(q, site_id), world_T_target)
+            err_norm = float(np.linalg.norm(error[:3]) + 0.1 * np.linalg.norm(error[3:]))
+            if err_norm < tolerance_m:
+                break
+            jac = self.site_jacobian(site_id)
+            jjt = jac @ jac.T + self.damping**2 * np.eye(6)
+            dq = jac.T @ np.linalg.solve(jjt, error)
+            null = np.eye(len(q)) - jac.T @ np.linalg.solve(jjt, jac)
+            dq += null @ (self.posture_gain * (self.rest - q))
+            q = np.clip(q + np.clip(dq, -0.2, 0.2), self.lower + self.margin, self.upper - self.margin)
+        return q, err_norm

@@ -1,0 +1,44 @@
+"""What makes a rendered image look like a webcam's: motion blur along the image-space motion during the
+exposure, and sensor noise. Cheap on purpose (one line kernel and one noise draw per frame)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from wiper_sim.geometry import CameraIntrinsics, invert
+
+
+def image_motion_px(world_T_cam_start: np.ndarray, world_T_cam_end: np.ndarray, intrinsics: CameraIntrinsics,
+                    depth_m: float) -> np.ndarray:
+    """Pixel displacement (du, dv) of the scene point on the optical axis at `depth_m`, between two poses."""
+    point_world = world_T_cam_start @ np.array([0.0, 0.0, depth_m, 1.0])
+    point_end = invert(world_T_cam_end) @ point_world
+    if point_end[2] <= 1e-6:
+        return np.zeros(2)
+    uv_end = intrinsics.project(point_end[None, :3])[0]
+    return uv_end - np.array([intrinsics.cx, intrinsics.cy])
+
+
+def motion_blur(image: np.ndarray, displacement_px: np.ndarray, min_length_px: float = 1.0) -> np.ndarray:
+    """Average the image along a straight streak of the given displacement (a box kernel on a line)."""
+    length = float(np.hypot(*displacement_px))
+    if length < min_length_px:
+        return image
+    size = int(np.ceil(length)) | 1
+    kernel = np.zeros((size, size), dtype=np.float32)
+    centre = size // 2
+    direction = np.asarray(displacement_px, dtype=float) / length
+    for s in np.linspace(-length / 2.0, length / 2.0, max(2, int(np.ceil(length)) * 2)):
+        x, y = centre + s * direction
+        kernel[int(round(y)), int(round(x))] = 1.0
+    kernel /= kernel.sum()
+    return cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+
+
+def add_sensor_noise(image: np.ndarray, std_dn: float, rng: np.random.Generator) -> np.ndarray:
+    """Gaussian read noise in 8-bit digital numbers, clipped to the sensor's range."""
+    if std_dn <= 0.0:
+        return image
+    noise = rng.normal(0.0, std_dn, image.shape).astype(np.float32)
+    return np.clip(image.astype(np.float32) + noise, 0, 255).astype(np.uint8)
