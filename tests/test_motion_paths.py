@@ -1,0 +1,60 @@
+"""Path geometry and timing, without physics."""
+
+import numpy as np
+import pytest
+
+from wiper_sim.geometry import look_at_rotation, make_pose
+from wiper_sim.robot.motion import Arc, Chain, Line, MotionError, cross_spray_path, trapezoid_duration
+
+
+def tool_pose(x=0.5, y=0.0, z=0.5):
+    return make_pose(look_at_rotation([1.0, 0.0, 0.0]), (x, y, z))
+
+
+def test_line_reaches_goal_at_speed():
+    start = tool_pose()
+    goal = tool_pose(y=0.1)
+    line = Line(start, goal, speed_m_s=0.05, accel_m_s2=0.5)
+    assert line.duration_s == pytest.approx(0.1 / 0.05 + 0.05 / 0.5, rel=1e-6)
+    np.testing.assert_allclose(line.pose_at(line.duration_s), goal, atol=1e-12)
+    mid_speed = np.linalg.norm(line.pose_at(1.01)[:3, 3] - line.pose_at(0.99)[:3, 3]) / 0.02
+    assert mid_speed == pytest.approx(0.05, rel=1e-3)
+
+
+def test_arc_keeps_distance_and_pointing():
+    centre = np.array([0.6, 0.0, 0.5])
+    start = tool_pose(x=0.5)
+    arc = Arc(start, centre, axis=[0, 0, 1], angle_rad=np.deg2rad(50), speed_m_s=0.05)
+    assert arc.radius_m == pytest.approx(0.1)
+    for t in np.linspace(0, arc.duration_s, 11):
+        pose = arc.pose_at(t)
+        to_centre = centre - pose[:3, 3]
+        assert np.linalg.norm(to_centre) == pytest.approx(0.1)
+        assert np.dot(pose[:3, 2], to_centre / 0.1) == pytest.approx(1.0)
+    assert np.rad2deg(arc.angle_at(arc.duration_s)) == pytest.approx(50.0)
+
+
+def test_cross_spray_is_three_and_three_reciprocations_of_length_2l():
+    start = tool_pose()
+    path = cross_spray_path(start, arm_length_m=0.05, one_way_time_s=2.5, reciprocations=3)
+    assert isinstance(path, Chain) and len(path.segments) == 18
+    positions = np.array([path.pose_at(t)[:3, 3] for t in np.linspace(0, path.duration_s, 3000)])
+    span = positions.max(axis=0) - positions.min(axis=0)
+    # Horizontal arm along the tool's x (world -y here... any horizontal), vertical arm along world z.
+    assert span[2] == pytest.approx(0.05, abs=1e-6)
+    assert max(span[0], span[1]) == pytest.approx(0.05, abs=1e-6)
+    one_way = trapezoid_duration(0.05, 0.02, path.segments[1].accel_m_s2)
+    assert path.segments[1].duration_s == pytest.approx(one_way)
+    assert 2.4 < one_way < 2.7
+    # The last reciprocation is the horizontal arm (the azimuth scan follows it).
+    last = np.array([s.goal[:3, 3] - s.start[:3, 3] for s in path.segments[-3:]])
+    assert np.all(np.abs(last[:, 2]) < 1e-12)
+
+
+def test_bad_paths_are_refused():
+    with pytest.raises(MotionError, match="speed"):
+        Line(tool_pose(), tool_pose(y=0.1), speed_m_s=0.0)
+    with pytest.raises(MotionError, match="rotation axis"):
+        Arc(tool_pose(), tool_pose()[:3, 3], [0, 0, 1], 0.5, 0.05)
+    with pytest.raises(MotionError, match="reciprocations"):
+        cross_spray_path(tool_pose(), 0.05, 2.0, reciprocations=0)

@@ -1,0 +1,97 @@
+"""wiper-sim: the command line.
+
+    wiper-sim run SCENARIO [--set KEY=VALUE ...] [--seed N] [--out DIR] [--video PATH] [--record LOG]
+    wiper-sim sweep SCENARIO [--set ...] [--workers N] [--ray [ADDRESS]] --out DIR
+    wiper-sim render SCENARIO [--set ...] --out DIR
+    wiper-sim replay LOG [--out DIR] [--twin]
+    wiper-sim keys
+
+Bad input (a missing or malformed scenario, an unknown key, a value out of range) prints one line naming the
+file, the key, the value and what is allowed, and exits with status 2 without writing anything.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from wiper_sim.config import ScenarioError, load_scenario, schema_keys
+
+EXIT_BAD_INPUT = 2
+
+
+def _scenario_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", help="a scenario YAML file (see scenarios/)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a scenario key, e.g. --set plate.azimuth_deg=20 (repeatable)")
+    parser.add_argument("--seed", type=int, default=None, help="the trial's seed (overrides the scenario's)")
+
+
+def _load(args) -> object:
+    overrides = list(args.overrides)
+    if getattr(args, "seed", None) is not None:
+        overrides.append(f"seed={args.seed}")
+    return load_scenario(args.scenario, overrides)
+
+
+def cmd_keys(args) -> int:
+    for key, f in schema_keys().items():
+        meta = f.metadata
+        allowed = ", ".join(map(str, meta["choices"])) if meta.get("choices") else (
+            f"[{meta['lo']:g}, {meta['hi']:g}]" if meta.get("lo") is not None and meta.get("hi") is not None else "")
+        default = f.default if f.default is not None else "unset"
+        print(f"{key:32s} {str(default):>10s} {meta.get('unit', ''):8s} {allowed:28s} {meta.get('doc', '')}")
+    return 0
+
+
+def cmd_render(args) -> int:
+    scenario = _load(args)
+    from wiper_sim.report import render_views
+
+    out = Path(args.out)
+    paths = render_views(scenario, out)
+    for p in paths:
+        print(p)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="wiper-sim", description="MuJoCo digital twin of the Active Vapor wiper")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("render", help="write the gripper camera's and the overview camera's PNGs")
+    _scenario_args(p)
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("keys", help="list every scenario key with its default, unit and range")
+    p.set_defaults(func=cmd_keys)
+
+    try:
+        from wiper_sim import cli_trials
+    except ImportError:
+        cli_trials = None
+    if cli_trials is not None:
+        cli_trials.add_commands(sub, _scenario_args, _load)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ScenarioError as exc:
+        print(f"wiper-sim: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("wiper-sim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
