@@ -1,0 +1,62 @@
+"""Logs of any run, and replay through the pipeline.
+
+- Recording: wrap a backend's devices with RecordingArm / RecordingCamera / RecordingHumidifier / RecordingClock
+  over one RunLog (an MCAP file of JSON messages with JSON schemas); the trial sees the same interfaces.
+- Reading: RunLogReader(path) (messages by topic in log-time order, and every sample decoded into RunData).
+- Replay: open_replay(path) gives an arm, camera, humidifier and clock that serve back the recording in call
+  order and raise ReplayDivergence where the trial asks something else.
+- Bags: read_ros_bag(path) imports a ROS 1 or ROS 2 bag of an iiwa_stack session into RunData.
+
+Every failure to read or write a log raises LogError naming the file and the byte offset or topic.
+Needs the `mcap` and `rosbags` packages (the `hardware` extra).
+"""
+
+from wiper_sim.record.bag_import import iiwa_typestore, read_ros_bag
+from wiper_sim.record.mcap_log import (
+    TOPIC_SCHEMAS,
+    TOPICS,
+    CameraInfoSample,
+    ClockSample,
+    CommandSample,
+    ControlModeSample,
+    EventSample,
+    FrameSample,
+    HumidifierSample,
+    JointSample,
+    LogError,
+    LogExistsError,
+    LogMessage,
+    PoseSample,
+    RecordingArm,
+    RecordingCamera,
+    RecordingClock,
+    RecordingHumidifier,
+    RunData,
+    RunLog,
+    RunLogReader,
+    StreamSample,
+    WrenchSample,
+    decode_image,
+    encode_image,
+    read_run_log,
+)
+from wiper_sim.record.replay_devices import (
+    ReplayArm,
+    ReplayCamera,
+    ReplayClock,
+    ReplayDivergence,
+    ReplayedDeviceError,
+    ReplayHumidifier,
+    ReplayScript,
+    ReplaySession,
+    open_replay,
+)
+
+__all__ = [
+    "TOPIC_SCHEMAS", "TOPICS", "CameraInfoSample", "ClockSample", "CommandSample", "ControlModeSample",
+    "EventSample", "FrameSample", "HumidifierSample", "JointSample", "LogError", "LogExistsError", "LogMessage",
+    "PoseSample", "RecordingArm", "RecordingCamera", "RecordingClock", "RecordingHumidifier", "ReplayArm",
+    "ReplayCamera", "ReplayClock", "ReplayDivergence", "ReplayHumidifier", "ReplayScript", "ReplaySession",
+    "ReplayedDeviceError", "RunData", "RunLog", "RunLogReader", "StreamSample", "WrenchSample", "decode_image",
+    "encode_image", "iiwa_typestore", "open_replay", "read_ros_bag", "read_run_log",
+]
