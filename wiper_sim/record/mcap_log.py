@@ -245,7 +245,7 @@ class RunData:
 
 
 def encode_image(image: np.ndarray, image_format: str = "png", jpeg_quality: int = 95,
-                 png_level: int = 3) -> bytes:
+                 png_level: int = 1) -> bytes:
     """PNG (lossless, uint8 or uint16) or JPEG (lossy, uint8) bytes of an RGB, RGBA or grey image."""
     image = np.ascontiguousarray(image)
     if image.ndim == 3 and image.shape[2] == 3:
@@ -374,12 +374,13 @@ class RunLog:
     RecordingClock). Refuses to replace an existing file unless `overwrite=True` (LogExistsError).
 
     Images are PNG by default, so that a replay gives bit-exact images; `image_format="jpeg"` with
-    `jpeg_quality` (1..100) trades exactness for size. Events flush the chunk in progress, so a crash loses
+    `jpeg_quality` (1..100) trades exactness for size. `png_level` 1 (the default) is the fast zlib level:
+    about 60 ms per noisy 1280x720 frame here, against 140 ms at level 3 for 3 % less data. Events flush the chunk in progress, so a crash loses
     at most what came after the last event. Use as a context manager, or call close().
     """
 
     def __init__(self, path: str | Path, clock, *, overwrite: bool = False, image_format: str = "png",
-                 jpeg_quality: int = 95, png_level: int = 3, chunk_size: int = 1 << 20):
+                 jpeg_quality: int = 95, png_level: int = 1, chunk_size: int = 1 << 20):
         from mcap.writer import CompressionType, Writer
 
         if image_format not in ("png", "jpeg"):
