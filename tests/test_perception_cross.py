@@ -1,0 +1,94 @@
+"""Cross arm lengths from masks: against the projected truth, in mm, and the bad-mask cases."""
+
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.perception import INTRINSICS, WORLD_T_STAGE, SyntheticScene, camera_pose  # noqa: E402
+from wiper_sim.geometry import invert  # noqa: E402
+from wiper_sim.perception.cross import measure_cross  # noqa: E402
+from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, segment  # noqa: E402
+
+
+def _truth_lengths(scene, t_cam):
+    tips = scene.tips_stage()
+    uv, p_cam = scene.project_stage(np.array([tips[k] for k in ("left", "right", "up", "down")]), t_cam)
+    return np.linalg.norm(uv[1] - uv[0]), np.linalg.norm(uv[3] - uv[2]), p_cam
+
+
+@pytest.mark.parametrize("az,el,psi", [(0, 0, 0), (20, 0, 0), (20, 0, 20), (-20, 10, -8)])
+def test_lengths_within_2_percent_of_projected_truth(az, el, psi):
+    scene = SyntheticScene(azimuth_deg=az, elevation_deg=el)
+    t_cam = camera_pose(np.deg2rad(psi))
+    m = measure_cross(scene.truth_mask(t_cam), INTRINSICS, depth_m=0.1)
+    lh, lv, _ = _truth_lengths(scene, t_cam)
+    assert m.valid, m.reason
+    assert m.L_h_px == pytest.approx(lh, rel=0.02)
+    assert m.L_v_px == pytest.approx(lv, rel=0.02)
+    assert np.linalg.norm(m.centre_px - [INTRINSICS.cx, INTRINSICS.cy]) < 3.0
+
+
+def test_mm_on_the_true_plate_plane():
+    scene = SyntheticScene(azimuth_deg=20.0)
+    t_cam = camera_pose(0.0)
+    cam_T_stage = invert(t_cam) @ WORLD_T_STAGE
+    n_cam = cam_T_stage[:3, :3] @ scene.normal_stage
+    m = measure_cross(scene.truth_mask(t_cam), INTRINSICS, plane_point_cam=cam_T_stage[:3, 3], plane_normal_cam=n_cam)
+    true_h = (50.0 + 15.0) / np.cos(np.deg2rad(20.0))  # tip to tip on the plate: (2l + width) / cos(theta)
+    assert m.L_h_mm == pytest.approx(true_h, rel=0.02)
+    assert m.L_v_mm == pytest.approx(65.0, rel=0.02)
+    # Fronto-parallel at r: the start view sees the sprayed (2l + width) for both arms.
+    m2 = measure_cross(scene.truth_mask(t_cam), INTRINSICS, depth_m=0.1)
+    assert m2.L_h_mm == pytest.approx(65.0, rel=0.02)
+
+
+def test_lengths_from_a_segmented_image():
+    scene = SyntheticScene(azimuth_deg=20.0, background="chelsea", seed=2)
+    t_ref, t_cam = camera_pose(0.0), camera_pose(np.deg2rad(8.0))
+    ref, _ = scene.render(t_ref, mist=False)
+    img, _ = scene.render(t_cam)
+    ctx = SegmentContext(reference=ref, rect=expected_cross_rect(INTRINSICS, t_cam, WORLD_T_STAGE, 50.0),
+                         intrinsics=INTRINSICS, world_T_cam=t_cam, world_T_ref=t_ref)
+    m = measure_cross(segment("diff", img, ctx))
+    lh, lv, _ = _truth_lengths(scene, t_cam)
+    assert m.valid, m.reason
+    assert m.L_h_px == pytest.approx(lh, rel=0.03)
+    assert m.L_v_px == pytest.approx(lv, rel=0.03)
+
+
+def test_faded_far_half_is_short_but_valid():
+    scene = SyntheticScene(azimuth_deg=30.0, range_mm=103.0)
+    m = measure_cross(scene.truth_mask(camera_pose(0.0)))
+    assert m.valid, m.reason
+    assert m.half_lengths_px["right"] < 0.4 * m.half_lengths_px["left"]
+
+
+def test_empty_mask_invalid():
+    m = measure_cross(np.zeros((720, 1280), bool))
+    assert not m.valid and "no mist" in m.reason and np.isnan(m.L_h_px)
+
+
+def test_cut_at_border():
+    scene = SyntheticScene()
+    mask = scene.truth_mask(camera_pose(0.0))
+    shifted = np.zeros_like(mask)
+    shifted[:, :-450] = mask[:, 450:]  # the left half-arm now runs off the left edge
+    m = measure_cross(shifted)
+    assert not m.valid and not m.h_valid and m.v_valid
+    assert m.cut["left"] and "left half-arm cut off" in m.reason
+
+
+def test_disc_and_bar_are_not_crosses():
+    disc = np.zeros((720, 1280), np.uint8)
+    cv2.circle(disc, (640, 360), 200, 1, -1)
+    m = measure_cross(disc.astype(bool))
+    assert not m.valid and "not a cross" in m.reason
+    bar = np.zeros((720, 1280), bool)
+    bar[330:390, 300:1000] = True
+    m = measure_cross(bar)
+    assert not m.valid and "not a cross" in m.reason
