@@ -12,6 +12,7 @@ The ground-truth pose of the plate is in the model; only the simulator and scori
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import mujoco
@@ -164,17 +165,13 @@ def check_camera(scenario: Scenario) -> None:
 def build_spec(scenario: Scenario) -> mujoco.MjSpec:
     """The assembled and configured cell, not yet compiled."""
     check_camera(scenario)
-    spec = load_cell_spec()
+    world_T_stage = world_T_stage_for(scenario)
+    spec = load_cell_spec(stage_pos=tuple(world_T_stage[:3, 3]))
     spec.option.timestep = scenario.physics.timestep_s
     spec.visual.global_.offwidth = MAX_FRAMEBUFFER[0]
     spec.visual.global_.offheight = MAX_FRAMEBUFFER[1]
     for key, value in RENDER_PROFILES[scenario.render.profile].items():
         setattr(spec.visual.quality, key, value)
-
-    world_T_stage = world_T_stage_for(scenario)
-    stage = spec.body("stage_base")
-    stage.pos = world_T_stage[:3, 3]
-    stage.quat = [0.0, 0.0, 0.0, 1.0]  # rot_z(pi)
 
     spec.camera("gripper_camera").fovy = scenario.camera.fovy_deg
     _configure_plate(spec, scenario)
@@ -192,7 +189,10 @@ def build_spec(scenario: Scenario) -> mujoco.MjSpec:
 def build_cell(scenario: Scenario) -> Cell:
     """Compile the cell for a scenario and set the stage to its azimuth and elevation."""
     spec = build_spec(scenario)
-    model = spec.compile()
+    with warnings.catch_warnings():
+        # Attaching with an empty prefix keeps the contract's names; we never save the assembled XML.
+        warnings.filterwarnings("ignore", message="Attaching a spec with an empty prefix")
+        model = spec.compile()
     cell = Cell(model=model, scenario=scenario, world_T_stage=world_T_stage_for(scenario))
     names = {
         "body": ["plate", "ezgripper", "stage_base"],

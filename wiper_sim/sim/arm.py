@@ -24,7 +24,7 @@ ARM_ACTUATORS = [f"iiwa_act_{i}" for i in range(1, 8)]
 ARM_TORQUE_SENSORS = [f"iiwa_torque_{i}" for i in range(1, 8)]
 TCP_SITES = {"flange": "flange", "nozzle": "nozzle", "camera": "camera_site", "wiper": "wiper"}
 # A reaching posture with the tool level, pointing along world +x at the stage (refined by IK at start).
-READY_QPOS = np.array([0.0, 0.55, 0.0, -1.45, 0.0, -0.9, 0.0])
+READY_QPOS = np.array([0.0, 0.32, 0.0, -1.10, 0.0, 0.41, -1.56])
 VELOCITY_LIMITS_DEG_S = np.array([85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0])
 
 
@@ -72,6 +72,7 @@ class SimArm:
         model = self.world.model
         inertia_guess = np.array([2.0, 2.0, 0.6, 0.6, 0.15, 0.1, 0.05])  # joint-space inertia at reach (kg m²)
         kv = 2.0 * self.world.scenario.physics.joint_damping_ratio * np.sqrt(self.joint_kp * inertia_guess)
+        self.joint_kv = kv
         for i, act in enumerate(self.act_ids):
             model.actuator_gaintype[act] = mujoco.mjtGain.mjGAIN_FIXED
             model.actuator_biastype[act] = mujoco.mjtBias.mjBIAS_AFFINE
@@ -91,7 +92,10 @@ class SimArm:
         data.qvel[self.dof_adr] = 0.0
         data.ctrl[self.act_ids] = qpos
         self.q_set = np.array(qpos, dtype=float)
+        self._qd_set = np.zeros(7)
         mujoco.mj_forward(self.world.model, data)
+        mujoco.mj_fullM(self.world.model, data, self._mass)
+        self._arm_mass = self._mass[np.ix_(self.dof_adr, self.dof_adr)].copy()
         self.observer.reset()
         self.filter.reset()
 
@@ -127,9 +131,16 @@ class SimArm:
             for _ in range(ticks):
                 self.world.tick()
             return
+        dt = self.world.control_dt
         for _ in range(ticks):
-            self.q_set = self.ik.step(self.q_set, world_T_tcp, site, self.world.control_dt)
-            self.world.data.ctrl[self.act_ids] = self.q_set
+            q_prev = self.q_set
+            self.q_set = self.ik.step(self.q_set, world_T_tcp, site, dt)
+            qd_set = (self.q_set - q_prev) / dt
+            qdd_set = (qd_set - self._qd_set) / dt
+            self._qd_set = qd_set
+            # Feed-forward through the position input, so that τ = kp(q_d - q) + kv(q̇_d - q̇) + M q̈_d.
+            feed_forward = self.joint_kv * qd_set + self._arm_mass @ qdd_set
+            self.world.data.ctrl[self.act_ids] = self.q_set + feed_forward / self.joint_kp
             self.world.tick()
 
     def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> None:
@@ -183,8 +194,9 @@ class SimArm:
 
     def _sense(self, world: SimWorld, dt: float) -> None:
         model, data = world.model, world.data
-        mujoco.mj_fullM(model, self._mass, data.qM)
+        mujoco.mj_fullM(model, data, self._mass)
         mass = self._mass[np.ix_(self.dof_adr, self.dof_adr)]
+        self._arm_mass = mass
         qvel = data.qvel[self.dof_adr]
         residual = self.observer.update(mass, qvel, self.measured_torques(), data.qfrc_bias[self.dof_adr],
                                         -self.joint_damping * qvel, dt)

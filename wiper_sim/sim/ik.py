@@ -15,7 +15,7 @@ from wiper_sim.geometry import pose_error
 
 class DifferentialIK:
     def __init__(self, model: mujoco.MjModel, joint_ids: np.ndarray, velocity_limits_rad_s: np.ndarray,
-                 damping: float = 0.02, posture_gain: float = 0.2, rest_qpos: np.ndarray | None = None):
+                 damping: float = 0.02, posture_gain: float = 20.0, rest_qpos: np.ndarray | None = None):
         self.model = model
         self.data = mujoco.MjData(model)
         self.qpos_adr = model.jnt_qposadr[joint_ids]
@@ -49,18 +49,22 @@ class DifferentialIK:
              iterations: int = 2) -> np.ndarray:
         """The joint set-point after one control tick of length dt toward the target site pose."""
         q = np.array(qpos_arm, dtype=float)
-        max_step = self.velocity_limits * dt
         start = q.copy()
-        for _ in range(iterations):
+        for i in range(iterations):
             error = pose_error(self.site_pose(q, site_id), world_T_target)
             jac = self.site_jacobian(site_id)
             jjt = jac @ jac.T + self.damping**2 * np.eye(6)
             dq = jac.T @ np.linalg.solve(jjt, error)
-            # Null-space pull toward the rest posture.
-            null = np.eye(len(q)) - jac.T @ np.linalg.solve(jjt, jac)
-            dq += null @ (self.posture_gain * (self.rest - q))
+            if i == 0:
+                # A slow pull toward the rest posture in the null space (rate posture_gain per second).
+                null = np.eye(len(q)) - jac.T @ np.linalg.solve(jjt, jac)
+                dq += null @ (self.posture_gain * dt * (self.rest - q))
             q = q + dq
-        step = np.clip(q - start, -max_step, max_step)
+        # Scale the whole step (keeping its direction) so that no joint exceeds its speed limit.
+        step = q - start
+        ratio = np.max(np.abs(step) / (self.velocity_limits * dt))
+        if ratio > 1.0:
+            step /= ratio
         return np.clip(start + step, self.lower + self.margin, self.upper - self.margin)
 
     def solve(self, qpos_init: np.ndarray, world_T_target: np.ndarray, site_id: int,
@@ -77,6 +81,7 @@ class DifferentialIK:
             jjt = jac @ jac.T + self.damping**2 * np.eye(6)
             dq = jac.T @ np.linalg.solve(jjt, error)
             null = np.eye(len(q)) - jac.T @ np.linalg.solve(jjt, jac)
-            dq += null @ (self.posture_gain * (self.rest - q))
+            # The posture pull fades near the solution so that the damped projection cannot hold it off.
+            dq += null @ (0.2 * min(1.0, err_norm / 0.01) * (self.rest - q))
             q = np.clip(q + np.clip(dq, -0.2, 0.2), self.lower + self.margin, self.upper - self.margin)
         return q, err_norm
