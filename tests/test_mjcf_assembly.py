@@ -10,6 +10,7 @@ import pytest
 
 from wiper_sim.geometry import make_pose, normal_from_angles
 from wiper_sim.sim.assets import DEFAULT_STAGE_POS, asset_path, load_cell_spec, world_T_stage
+from wiper_sim.sim.assets import _without_empty_prefix_warning
 
 HELD_Q = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 0.9, 0.0])
 # Tool level, pointing at the plate centre, nozzle 100 mm from the plate (default stage), camera image upright.
@@ -46,9 +47,10 @@ def test_assembly_with_mjspec_attach():
     arm = mujoco.MjSpec.from_file(str(asset_path("iiwa14.xml")))
     gripper = mujoco.MjSpec.from_file(str(asset_path("ezgripper.xml")))
     stage = mujoco.MjSpec.from_file(str(asset_path("stage.xml")))
-    spec.attach(arm, frame=spec.worldbody.add_frame(), prefix="")
-    spec.attach(gripper, site=spec.site("flange"), prefix="")
-    spec.attach(stage, frame=spec.worldbody.add_frame(pos=[0.75, 0, 0.55], quat=[0, 0, 0, 1]), prefix="")
+    with _without_empty_prefix_warning():  # else MuJoCo appends a warning to ./MUJOCO_LOG.TXT
+        spec.attach(arm, frame=spec.worldbody.add_frame(), prefix="")
+        spec.attach(gripper, site=spec.site("flange"), prefix="")
+        spec.attach(stage, frame=spec.worldbody.add_frame(pos=[0.75, 0, 0.55], quat=[0, 0, 0, 1]), prefix="")
     model = compile_quietly(spec)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)

@@ -10,15 +10,38 @@ The spec comes back assembled but not compiled, for the scene builder to edit (m
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import warnings
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-# The four files' names are unique, so attaching with an empty prefix is safe; MuJoCo warns (at compile time) that
-# such a spec may not round-trip through to_xml().
-warnings.filterwarnings("ignore", message="Attaching a spec with an empty prefix", category=UserWarning)
+# The four files' names are unique, so attaching with an empty prefix is safe; MuJoCo warns that such a spec may not
+# round-trip through to_xml(): once in C at attach time (printed, and appended to ./MUJOCO_LOG.TXT) and again as a
+# Python UserWarning at compile time. Both are silenced for this one message.
+_EMPTY_PREFIX_WARNING = "Attaching a spec with an empty prefix"
+warnings.filterwarnings("ignore", message=_EMPTY_PREFIX_WARNING, category=UserWarning)
+
+
+@contextlib.contextmanager
+def _without_empty_prefix_warning():
+    previous = mujoco.get_mju_user_warning()
+
+    def handler(message: str) -> None:
+        if _EMPTY_PREFIX_WARNING in message:
+            return
+        if previous is not None:
+            previous(message)
+        else:
+            print(f"WARNING: {message}", file=sys.stderr)
+
+    mujoco.set_mju_user_warning(handler)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 ASSET_DIR = Path(__file__).resolve().parents[2] / "assets" / "mjcf"
 
@@ -53,9 +76,10 @@ def load_cell_spec(stage_pos=DEFAULT_STAGE_POS) -> mujoco.MjSpec:
     arm_frame = spec.worldbody.add_frame(name="iiwa_base_frame", pos=[0.0, 0.0, 0.0], quat=[1.0, 0.0, 0.0, 0.0])
     stage_frame = spec.worldbody.add_frame(name="stage_frame", pos=[float(v) for v in stage_pos],
                                            quat=list(STAGE_QUAT))
-    spec.attach(arm, frame=arm_frame, prefix="")
-    spec.attach(gripper, site=spec.site("flange"), prefix="")
-    spec.attach(stage, frame=stage_frame, prefix="")
+    with _without_empty_prefix_warning():
+        spec.attach(arm, frame=arm_frame, prefix="")
+        spec.attach(gripper, site=spec.site("flange"), prefix="")
+        spec.attach(stage, frame=stage_frame, prefix="")
     _fit_stand_to_floor(spec, float(stage_pos[2]))
     return spec
 
