@@ -18,7 +18,10 @@ from typing import Any
 
 import yaml
 
-BACKGROUND_PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "camera", "brick", "grass", "gravel", "china", "flower")
+# Photos that ship inside scikit-image's wheel (CC0 / public domain), so nothing downloads at run time.
+BACKGROUND_PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "camera", "brick", "grass", "gravel")
+INDOOR_PHOTOS = ("coffee", "astronaut", "camera")
+OUTDOOR_PHOTOS = ("rocket", "chelsea", "grass")
 BACKGROUNDS = ("none", *BACKGROUND_PHOTOS)
 
 
@@ -50,9 +53,9 @@ class PlateConfig:
     elevation_deg: float = param(0.0, unit="deg", lo=-30.0, hi=30.0, doc="stage elevation φ (tilt, + faces up)")
     size_mm: float = param(300.0, unit="mm", lo=100.0, hi=600.0, doc="edge of the square plate")
     thickness_mm: float = param(3.0, unit="mm", lo=1.0, hi=10.0, doc="the paper used 3 mm mirror and glass")
-    distance_mm: float = param(750.0, unit="mm", lo=550.0, hi=900.0,
+    distance_mm: float = param(900.0, unit="mm", lo=700.0, hi=1000.0,
                                doc="horizontal distance from the robot base to the plate centre")
-    height_mm: float = param(550.0, unit="mm", lo=300.0, hi=900.0, doc="height of the plate centre above the floor")
+    height_mm: float = param(650.0, unit="mm", lo=400.0, hi=900.0, doc="height of the plate centre above the floor")
     mirror_reflectance: float = param(0.9, lo=0.0, hi=1.0, doc="MuJoCo reflectance of the mirror face")
     glass_alpha: float = param(0.12, lo=0.0, hi=0.6, doc="opacity of the glass plate as rendered")
 
@@ -91,22 +94,58 @@ class PhysicsConfig:
 
 @dataclass
 class ForceConfig:
-    torque_noise_nm: float = param(0.15, unit="N·m", lo=0.0, hi=5.0, doc="joint torque sensor noise (std)")
+    torque_noise_nm: float = param(0.1, unit="N·m", lo=0.0, hi=5.0, doc="joint torque sensor noise (std)")
     lowpass_hz: float = param(10.0, unit="Hz", lo=0.5, hi=500.0, doc="low-pass on the external torques")
     deadband_n: float = param(0.0, unit="N", lo=0.0, hi=5.0,
                               doc="force components below this read 0 (lbr_fri_ros2: 2 N; iiwa_stack: none)")
-    pinv_damping: float = param(0.2, lo=0.0, hi=2.0, doc="damping of the pseudo-inverse of J^T")
+    pinv_damping: float = param(0.01, lo=0.0, hi=2.0,
+                                doc="damping λ of pinv(J^T); lbr_fri_ros2 uses 0.2, which here loses ~40 % of f_z")
 
 
 @dataclass
 class HumidifierConfig:
-    range_mm: float = param(100.0, unit="mm", lo=0.0, hi=500.0, lo_open=True,
-                            doc="no mist deposits beyond this nozzle-to-surface distance (paper: ~100 mm)")
+    """The ultrasonic humidifier's plume: where its droplets land and how the wet air around it lingers."""
+
+    range_mm: float = param(110.0, unit="mm", lo=0.0, hi=500.0, lo_open=True,
+                            doc="deposition reaches zero at this nozzle-to-surface distance (paper: no mist "
+                                "beyond ~100 mm, so the paper's r = 100 mm sits just inside the range)")
+    falloff_exponent: float = param(2.0, lo=0.5, hi=8.0,
+                                    doc="deposited fraction (1 - d/range)^k: droplets lost in flight, 0 at range")
+    flow_ul_s: float = param(20.0, unit="µL/s", lo=0.0, hi=1000.0, lo_open=True,
+                             doc="water the plume lands on a surface at the nozzle (d -> 0), full intensity "
+                                 "(calibrated: a one-way pass under 2 s leaves nearly no visible mist)")
+    ring_diameter_mm: float = param(12.0, unit="mm", lo=0.0, hi=50.0, doc="the donut-shaped outlet")
+    ring_blur_mm: float = param(1.5, unit="mm", lo=0.1, hi=20.0, doc="width (1 sigma) of the ring's jet at the outlet")
+    spread_half_angle_deg: float = param(10.0, unit="deg", lo=0.0, hi=60.0,
+                                         doc="the plume's 2-sigma edge widens at this half-angle beyond the ring")
+    plume_radius_mm: float = param(40.0, unit="mm", lo=1.0, hi=300.0,
+                                   doc="radius (1 sigma) of the saturated air the plume spreads over the plate")
+    plume_clear_time_s: float = param(1.0, unit="s", lo=0.01, hi=30.0,
+                                      doc="time constant of that wet air clearing once the spray moves or stops")
+    plume_saturation: float = param(0.9, lo=0.0, hi=1.0,
+                                    doc="fraction of the room's vapour deficit the plume's air removes at its centre")
 
 
 @dataclass
 class MistConfig:
+    """The water film on the plate: its grid, how it dries and when it scatters enough to be seen."""
+
     grid_mm: float = param(1.0, unit="mm", lo=0.1, hi=10.0, doc="film-thickness grid cell")
+    mass_transfer_m_s: float = param(0.05, unit="m/s", lo=0.0, hi=10.0, lo_open=True,
+                                     doc="vapour mass-transfer coefficient of the droplet film at 20 °C "
+                                         "(calibrated: the paper's cross vanishes ~6 s after spraying)")
+    wet_bulb_fraction: float = param(1.0, lo=0.0, hi=1.0,
+                                     doc="the drying film's temperature: T - f (T - T_wet_bulb)")
+    opacity_onset_um: float = param(0.3, unit="µm", lo=0.0, hi=100.0,
+                                    doc="films thinner than this do not scatter (too few, too small droplets)")
+    opacity_scale_um: float = param(1.0, unit="µm", lo=0.001, hi=100.0,
+                                    doc="opacity = 1 - exp(-(h - onset) / scale) above the onset")
+    visible_opacity: float = param(0.2, lo=0.0, hi=1.0, lo_open=True,
+                                   doc="a cell counts as visible mist (true mask) at this opacity or more")
+    grain_std: float = param(0.3, lo=0.0, hi=1.0, doc="relative spread of the droplet speckle in the deposit")
+    grain_size_mm: float = param(1.0, unit="mm", lo=0.05, hi=20.0, doc="size of a speckle (droplet cluster)")
+    unevenness_std: float = param(0.08, lo=0.0, hi=0.5, doc="relative spread of the slow unevenness of the deposit")
+    unevenness_scale_mm: float = param(15.0, unit="mm", lo=1.0, hi=200.0, doc="length scale of that unevenness")
 
 
 @dataclass
@@ -134,6 +173,31 @@ class InkConfig:
     area_initial_mm2: float = param(5000.0, unit="mm²", lo=1.0, hi=1e6, doc="A_initial as the paper writes it")
     centre_x_mm: float = param(0.0, unit="mm", lo=-300.0, hi=300.0, doc="stain centre on the plate, right")
     centre_y_mm: float = param(-60.0, unit="mm", lo=-300.0, hi=300.0, doc="stain centre on the plate, up")
+    # The painted stain (sim/ink.py). The default stain's visible area is about 2800 mm² (150 x 20 mm, ragged), not
+    # the paper's A_initial = 5000 mm²: area_initial_mm2 is used only in the paper's score formulas; the true alpha
+    # comes from the field's own visible-area ratio.
+    film_thickness_um: float = param(10.0, unit="µm", lo=0.1, hi=200.0,
+                                     doc="median thickness of the loose (wet-wipeable) ink film as painted")
+    density_variation: float = param(0.45, lo=0.0, hi=2.0,
+                                     doc="log-normal sigma of the film thickness (brush strokes, bristle streaks)")
+    edge_roughness_mm: float = param(1.5, unit="mm", lo=0.0, hi=10.0, doc="std of the hand-painted edge wobble")
+    dried_fraction: float = param(0.38, lo=0.0, hi=1.0,
+                                  doc="share of the stain where ink dried into the glass (brush-stroke cores)")
+    dried_thickness_um: float = param(6.0, unit="µm", lo=0.0, hi=100.0,
+                                      doc="thickness of that dried-in layer; removed dried_removal_ratio times slower")
+    visible_thickness_um: float = param(1.2, unit="µm", lo=0.01, hi=50.0,
+                                        doc="ink counts as visible (true coverage) at or above this thickness")
+    optical_thickness_um: float = param(4.0, unit="µm", lo=0.1, hi=100.0,
+                                        doc="opacity of the decal = 1 - exp(-thickness / this)")
+    preston_k_um_per_kpa_mm: float = param(0.14, unit="µm/(kPa·mm)", lo=0.0, hi=10.0,
+                                           doc="Preston coefficient: dh/dt = -k (p - p_pickup) |v|")
+    pickup_pressure_kpa: float = param(0.1, unit="kPa", lo=0.0, hi=50.0,
+                                       doc="below this pad pressure the cloth slips over the ink and lifts none")
+    dried_removal_ratio: float = param(0.01, lo=0.0, hi=1.0,
+                                       doc="Preston coefficient of the dried-in layer relative to the loose film")
+    smear_fraction: float = param(0.15, lo=0.0, hi=1.0,
+                                  doc="share of the lifted ink laid back down just behind the moving pad")
+    smear_width_mm: float = param(3.0, unit="mm", lo=0.1, hi=50.0, doc="width of the smear strip behind the pad")
 
 
 @dataclass

@@ -53,10 +53,11 @@ class SimArm:
         self.stiffness = CartesianStiffness()
         self._cart_target: tuple[np.ndarray, int] | None = None
         force = world.scenario.force
+        # Two first-order stages at the published cut-off: the observer itself, then the low-pass.
         self.observer = MomentumObserver(7, gain_per_s=2.0 * np.pi * force.lowpass_hz)
         self.torque_noise = force.torque_noise_nm
         self.pinv_damping = force.pinv_damping
-        self.filter = WrenchFilter(cutoff_hz=force.lowpass_hz * 4.0)  # the observer is the main low-pass
+        self.filter = WrenchFilter(cutoff_hz=force.lowpass_hz)  # on the external joint torques, as lbr_fri
         self.deadband_n = force.deadband_n
         self.tau_ext = np.zeros(7)
         self._mass = np.zeros((model.nv, model.nv))
