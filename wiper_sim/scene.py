@@ -138,7 +138,7 @@ def _configure_wall(spec: mujoco.MjSpec, scenario: Scenario) -> None:
         quad = (half_w, half_w / aspect)
     else:
         quad = (half_h * aspect, half_h)
-    body = spec.body(wall.parent.name) if hasattr(wall, "parent") and wall.parent else spec.worldbody
+    body = wall.parent
     # The picture hangs on the wall's face toward the robot (the wall geom's +z face).
     name = "background_picture"
     _add_texture(spec, f"{name}_texture", image)
@@ -146,12 +146,29 @@ def _configure_wall(spec: mujoco.MjSpec, scenario: Scenario) -> None:
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"{name}_texture"
     mat.specular = 0.1
     _add_quad_mesh(spec, f"{name}_quad", *quad)
-    frame_pos = np.asarray(wall.pos, dtype=float)
-    frame_quat = np.asarray(wall.quat, dtype=float)
+    wall_quat = _geom_quat(wall)
     offset = np.zeros(3)
-    mujoco.mju_rotVecQuat(offset, np.array([0.0, 0.0, wall.size[2] + 0.0005]), frame_quat)
+    mujoco.mju_rotVecQuat(offset, np.array([0.0, 0.0, wall.size[2] + 0.0005]), wall_quat)
     body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_quad", material=f"{name}_material",
-                  pos=frame_pos + offset, quat=frame_quat, contype=0, conaffinity=0, group=1, mass=0.0)
+                  pos=np.asarray(wall.pos, dtype=float) + offset, quat=wall_quat, contype=0, conaffinity=0,
+                  group=1, mass=0.0)
+
+
+def _geom_quat(geom) -> np.ndarray:
+    """A geom's orientation as a quaternion, whether the MJCF gave it as quat or as xyaxes."""
+    if geom.alt.type == mujoco.mjtOrientation.mjORIENTATION_XYAXES:
+        x = np.asarray(geom.alt.xyaxes[:3], dtype=float)
+        y = np.asarray(geom.alt.xyaxes[3:], dtype=float)
+        x /= np.linalg.norm(x)
+        y -= np.dot(x, y) * x
+        y /= np.linalg.norm(y)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, np.column_stack([x, y, np.cross(x, y)]).reshape(-1))
+        return quat
+    if geom.alt.type != mujoco.mjtOrientation.mjORIENTATION_QUAT:
+        raise ValueError(f"geom {geom.name!r}: orientation type {geom.alt.type} is not supported here; use quat "
+                         "or xyaxes")
+    return np.asarray(geom.quat, dtype=float)
 
 
 def check_camera(scenario: Scenario) -> None:

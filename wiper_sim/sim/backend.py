@@ -66,16 +66,23 @@ class MistLayer:
         self.mist = mist
         self.board = decal_board(world)
         self.board.register("mist_decal", lambda: self.mist.rgba_texture(double_draw_correction=True))
+        self._wet = False
+        self._ticks = 0
         world.add_hook("mist", self._tick)
 
     def deposit(self, plate_T_nozzle: np.ndarray, dt: float, intensity: float, occluded: bool) -> None:
-        self.mist.deposit(plate_T_nozzle, dt, intensity, occluded=occluded)
+        if self.mist.deposit(plate_T_nozzle, dt, intensity, occluded=occluded) > 0.0:
+            self._wet = True
 
     def _tick(self, world: SimWorld, dt: float) -> None:
         room = world.scenario.room
-        if self.mist.has_water():
-            self.mist.evaporate(dt, room.temperature_c, room.humidity_pct)
+        self.mist.evaporate(dt, room.temperature_c, room.humidity_pct)
+        if self._wet:
             self.board.touch("mist_decal")
+            self._ticks += 1
+            # A dry plate needs no more texture uploads; checking the water now and then is cheap enough.
+            if self._ticks % 50 == 0 and self.mist.water_volume_ul() <= 0.0:
+                self._wet = False
 
     def true_mask(self, plate_T_cam: np.ndarray, intrinsics: CameraIntrinsics, occluded: np.ndarray) -> np.ndarray:
         return self.mist.true_mask(plate_T_cam, intrinsics, occluded)
