@@ -111,18 +111,18 @@ class HumidifierConfig:
                                 "beyond ~100 mm, so the paper's r = 100 mm sits just inside the range)")
     falloff_exponent: float = param(2.0, lo=0.5, hi=8.0,
                                     doc="deposited fraction (1 - d/range)^k: droplets lost in flight, 0 at range")
-    flow_ul_s: float = param(20.0, unit="µL/s", lo=0.0, hi=1000.0, lo_open=True,
+    flow_ul_s: float = param(23.25, unit="µL/s", lo=0.0, hi=1000.0, lo_open=True,
                              doc="water the plume lands on a surface at the nozzle (d -> 0), full intensity "
                                  "(calibrated: a one-way pass under 2 s leaves nearly no visible mist)")
-    ring_diameter_mm: float = param(12.0, unit="mm", lo=0.0, hi=50.0, doc="the donut-shaped outlet")
-    ring_blur_mm: float = param(1.5, unit="mm", lo=0.1, hi=20.0, doc="width (1 sigma) of the ring's jet at the outlet")
-    spread_half_angle_deg: float = param(10.0, unit="deg", lo=0.0, hi=60.0,
+    ring_diameter_mm: float = param(10.0, unit="mm", lo=0.0, hi=50.0, doc="the donut-shaped outlet")
+    ring_blur_mm: float = param(1.0, unit="mm", lo=0.1, hi=20.0, doc="width (1 sigma) of the ring's jet at the outlet")
+    spread_half_angle_deg: float = param(5.0, unit="deg", lo=0.0, hi=60.0,
                                          doc="the plume's 2-sigma edge widens at this half-angle beyond the ring")
-    plume_radius_mm: float = param(40.0, unit="mm", lo=1.0, hi=300.0,
+    plume_radius_mm: float = param(100.0, unit="mm", lo=1.0, hi=300.0,
                                    doc="radius (1 sigma) of the saturated air the plume spreads over the plate")
     plume_clear_time_s: float = param(1.0, unit="s", lo=0.01, hi=30.0,
                                       doc="time constant of that wet air clearing once the spray moves or stops")
-    plume_saturation: float = param(0.9, lo=0.0, hi=1.0,
+    plume_saturation: float = param(1.0, lo=0.0, hi=1.0,
                                     doc="fraction of the room's vapour deficit the plume's air removes at its centre")
 
 
@@ -131,11 +131,13 @@ class MistConfig:
     """The water film on the plate: its grid, how it dries and when it scatters enough to be seen."""
 
     grid_mm: float = param(1.0, unit="mm", lo=0.1, hi=10.0, doc="film-thickness grid cell")
-    mass_transfer_m_s: float = param(0.05, unit="m/s", lo=0.0, hi=10.0, lo_open=True,
+    mass_transfer_m_s: float = param(0.256, unit="m/s", lo=0.0, hi=10.0, lo_open=True,
                                      doc="vapour mass-transfer coefficient of the droplet film at 20 °C "
                                          "(calibrated: the paper's cross vanishes ~6 s after spraying)")
     wet_bulb_fraction: float = param(1.0, lo=0.0, hi=1.0,
                                      doc="the drying film's temperature: T - f (T - T_wet_bulb)")
+    drying_exponent: float = param(1.0 / 3.0, lo=0.0, hi=1.0,
+                                   doc="dh/dt ∝ (h / 1 µm)^m: droplets dry at a rate ∝ their radius (m = 1/3)")
     opacity_onset_um: float = param(0.3, unit="µm", lo=0.0, hi=100.0,
                                     doc="films thinner than this do not scatter (too few, too small droplets)")
     opacity_scale_um: float = param(1.0, unit="µm", lo=0.001, hi=100.0,
@@ -143,7 +145,7 @@ class MistConfig:
     visible_opacity: float = param(0.2, lo=0.0, hi=1.0, lo_open=True,
                                    doc="a cell counts as visible mist (true mask) at this opacity or more")
     grain_std: float = param(0.3, lo=0.0, hi=1.0, doc="relative spread of the droplet speckle in the deposit")
-    grain_size_mm: float = param(1.0, unit="mm", lo=0.05, hi=20.0, doc="size of a speckle (droplet cluster)")
+    grain_size_mm: float = param(2.0, unit="mm", lo=0.05, hi=20.0, doc="size of a speckle (droplet cluster)")
     unevenness_std: float = param(0.08, lo=0.0, hi=0.5, doc="relative spread of the slow unevenness of the deposit")
     unevenness_scale_mm: float = param(15.0, unit="mm", lo=1.0, hi=200.0, doc="length scale of that unevenness")
 
@@ -164,6 +166,9 @@ class ScanConfig:
     elevation: bool = param(False, doc="also scan in elevation (the paper scanned azimuth only)")
     segmentation: str = param("diff", choices=("grabcut", "diff", "diff_grabcut"),
                               doc="misted-area extraction: the paper's GrabCut or the difference-based method")
+    reference: str = param("scan", choices=("scan", "start"),
+                           doc="mist-free references: a dry run of the scan before spraying (one per viewpoint), "
+                               "or one frame from the start pose")
 
 
 @dataclass

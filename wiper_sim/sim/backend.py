@@ -84,6 +84,9 @@ class MistLayer:
             if self._ticks % 50 == 0 and self.mist.water_volume_ul() <= 0.0:
                 self._wet = False
 
+    def has_visible_mist(self) -> bool:
+        return self._wet and self.mist.visible_area_mm2() > 0.0
+
     def true_mask(self, plate_T_cam: np.ndarray, intrinsics: CameraIntrinsics, occluded: np.ndarray) -> np.ndarray:
         return self.mist.true_mask(plate_T_cam, intrinsics, occluded)
 
@@ -104,7 +107,8 @@ class SimBackend:
             self.ink = self.ink_layer.ink
         self.arm = SimArm(self.world)
         self.humidifier = SimHumidifier(self.world, self.mist_layer)
-        self.camera = SimCamera(self.world, truth_mask_fn=self.mist_layer.true_mask)
+        self.camera = SimCamera(self.world, truth_mask_fn=self.mist_layer.true_mask,
+                                truth_needed=self.mist_layer.has_visible_mist)
         self.clock = SimClock(self.world)
         self.truth = GroundTruth(self)
         self._overview: SimRenderer | None = None

@@ -98,7 +98,8 @@ class SimCamera:
     """
 
     def __init__(self, world: SimWorld, truth_mask_fn: Callable[[np.ndarray, CameraIntrinsics, np.ndarray], np.ndarray]
-                 | None = None, camera_name: str = "gripper_camera", site_name: str = "camera_site"):
+                 | None = None, camera_name: str = "gripper_camera", site_name: str = "camera_site",
+                 truth_needed: Callable[[], bool] | None = None):
         cfg = world.scenario.camera
         self.world = world
         self.config = cfg
@@ -107,6 +108,7 @@ class SimCamera:
         self.camera_id = world.model.camera(camera_name).id
         self.site_id = world.model.site(site_name).id
         self.truth_mask_fn = truth_mask_fn
+        self.truth_needed = truth_needed or (lambda: True)
         self._occlusion_renderer: SimRenderer | None = None
         self.truth_masks: dict[int, np.ndarray] = {}
         self._index = 0
@@ -186,8 +188,11 @@ class SimCamera:
         frame = Frame(image=image, stamp_s=self.world.time, world_T_cam=world_T_cam, intrinsics=self._intrinsics,
                       exposure_s=self.config.exposure_ms / 1000.0, meta={"index": self._index})
         if self.truth_mask_fn is not None:
-            plate_T_cam = self.world.plate_T(world_T_cam)
-            self.truth_masks[self._index] = self.truth_mask_fn(plate_T_cam, self._intrinsics, self._occlusion())
+            if self.truth_needed():
+                plate_T_cam = self.world.plate_T(world_T_cam)
+                self.truth_masks[self._index] = self.truth_mask_fn(plate_T_cam, self._intrinsics, self._occlusion())
+            else:  # no visible mist anywhere: the true mask is empty, no need to cast rays
+                self.truth_masks[self._index] = np.zeros((self.config.height, self.config.width), bool)
         self._index += 1
         return frame
 

@@ -37,8 +37,13 @@ def motion_blur(image: np.ndarray, displacement_px: np.ndarray, min_length_px: f
 
 
 def add_sensor_noise(image: np.ndarray, std_dn: float, rng: np.random.Generator) -> np.ndarray:
-    """Gaussian read noise in 8-bit digital numbers, clipped to the sensor's range."""
+    """Gaussian read noise in 8-bit digital numbers, saturated to the sensor's range.
+
+    OpenCV draws the noise (several times faster than numpy at 720p); its generator is seeded from `rng`
+    for every frame, so the trial's seed still decides every pixel."""
     if std_dn <= 0.0:
         return image
-    noise = rng.normal(0.0, std_dn, image.shape).astype(np.float32)
-    return np.clip(image.astype(np.float32) + noise, 0, 255).astype(np.uint8)
+    cv2.setRNGSeed(int(rng.integers(2**31 - 1)))
+    noise = np.empty(image.shape, np.float32)
+    cv2.randn(noise, 0.0, float(std_dn))
+    return cv2.add(image, noise, dtype=cv2.CV_8U)

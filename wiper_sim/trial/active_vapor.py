@@ -1,0 +1,173 @@
+"""The Active Vapor procedure (paper, section II): approach, spray the cross, scan along an arc, estimate the normal.
+
+Only the interfaces are used: the arm's commanded motions and measured tool poses, the humidifier, the camera's
+frames with their poses and intrinsics. The robot knows the stage's calibrated frame (`world_T_stage`) and its
+own commanded geometry (r, 2l); it never learns the plate's true pose here.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wiper_sim.config import Scenario
+from wiper_sim.geometry import invert
+from wiper_sim.perception.cross import CrossMeasurement, measure_cross
+from wiper_sim.perception.normal import (Estimate, ScanTimingError, ViewObservation, check_scan_timing,
+                                         estimate_model, estimate_paper)
+from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, segment
+from wiper_sim.robot.interfaces import Frame
+from wiper_sim.robot.motion import Arc, Chain, Line, cross_spray_path, follow
+from wiper_sim.trial.devices import Devices
+from wiper_sim.trial.poses import spray_start_pose
+
+APPROACH_SPEED_M_S = 0.10
+SETTLE_S = 0.3
+
+
+class TrialRefused(ValueError):
+    """The procedure cannot run as configured (says why, with the numbers)."""
+
+
+@dataclass
+class ScanPlan:
+    """The arc scan: segments of arcs about the cross centre, and the numbers of the paper's timing check."""
+
+    path: Chain
+    radius_mm: float
+    total_angle_rad: float
+    min_speed_mm_s: float
+
+
+@dataclass
+class FrameAnalysis:
+    frame: Frame
+    mask: np.ndarray
+    measurement: CrossMeasurement
+    perception_ms: float
+
+
+@dataclass
+class ActiveVaporResult:
+    reference: Frame
+    analyses: list[FrameAnalysis]
+    estimate_paper: Estimate
+    estimate_model: Estimate
+    scan: ScanPlan
+    timings_s: dict = field(default_factory=dict)
+
+
+def plan_scan(scenario: Scenario, world_T_cam_start: np.ndarray, world_T_stage: np.ndarray) -> ScanPlan:
+    """Arcs of the camera about the cross centre: to -β/2, then through +β/2 in azimuth (about the stage's
+    vertical axis), then, when asked, -β/2 .. +β/2 in elevation (about the camera's horizontal axis).
+
+    Refuses, with the numbers and the minimum speed, a scan that cannot finish within T_completion.
+    """
+    scan = scenario.scan
+    centre = world_T_stage[:3, 3]
+    beta = np.deg2rad(scan.arc_deg)
+    speed = scan.speed_mm_s / 1000.0
+    vertical = world_T_stage[:3, 2]
+    segments = [Arc(world_T_cam_start, centre, vertical, -beta / 2.0, speed, "camera")]
+    segments.append(Arc(segments[-1].pose_at(segments[-1].duration_s), centre, vertical, beta, speed, "camera"))
+    if scan.elevation:
+        last = segments[-1].pose_at(segments[-1].duration_s)
+        horizontal = last[:3, 0]
+        # A positive turn about the camera's x axis raises the camera (its y axis points down).
+        segments.append(Arc(last, centre, horizontal, beta / 2.0, speed, "camera"))
+        last = segments[-1].pose_at(segments[-1].duration_s)
+        segments.append(Arc(last, centre, horizontal, -beta, speed, "camera"))
+    radius_mm = segments[0].radius_m * 1000.0
+    total = sum(abs(s.angle_rad) for s in segments)
+    try:
+        min_speed = check_scan_timing(radius_mm, total, scan.speed_mm_s, scan.t_completion_s)
+    except ScanTimingError as exc:
+        raise TrialRefused(f"scan refused: {exc}") from None
+    return ScanPlan(Chain(segments), radius_mm, total, min_speed)
+
+
+def analyse_frame(frame: Frame, reference: Frame, scenario: Scenario, world_T_stage: np.ndarray) -> FrameAnalysis:
+    """Segment the misted area and measure the cross in one frame (perception only: images and poses)."""
+    t0 = time.perf_counter()
+    rect = expected_cross_rect(frame.intrinsics, frame.world_T_cam, world_T_stage, scenario.spray.arm_length_mm)
+    context = SegmentContext(reference=reference.image, rect=rect, intrinsics=frame.intrinsics,
+                             world_T_cam=frame.world_T_cam, world_T_ref=reference.world_T_cam,
+                             plane_point_world=world_T_stage[:3, 3], plane_normal_world=world_T_stage[:3, 0])
+    mask = segment(scenario.scan.segmentation, frame.image, context)
+    # Arm lengths in mm on the nominal plate plane, expressed in the camera frame.
+    cam_T_stage = invert(frame.world_T_cam) @ world_T_stage
+    measurement = measure_cross(mask, frame.intrinsics, plane_point_cam=cam_T_stage[:3, 3],
+                                plane_normal_cam=cam_T_stage[:3, 0])
+    return FrameAnalysis(frame, mask, measurement, (time.perf_counter() - t0) * 1000.0)
+
+
+def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray) -> ActiveVaporResult:
+    arm, camera, humidifier, clock = devices.arm, devices.camera, devices.humidifier, devices.clock
+    rate = scenario.physics.control_rate_hz
+    timings: dict[str, float] = {}
+
+    # Approach: the nozzle at r from the plate centre, pointing along the stage's -x.
+    devices.report("approach", 0.0)
+    t = clock.now()
+    world_T_nozzle = spray_start_pose(world_T_stage, scenario.spray.distance_mm / 1000.0)
+    follow(arm, Line(arm.tool_pose("nozzle"), world_T_nozzle, APPROACH_SPEED_M_S, "nozzle"), rate)
+    arm.servo(world_T_nozzle, SETTLE_S, "nozzle")
+    reference = camera.frame()
+    timings["approach"] = clock.now() - t
+
+    # The scan's plan is checked before any mist is made: a scan that cannot finish is refused up front.
+    scan = plan_scan(scenario, arm.tool_pose("camera"), world_T_stage)
+    references: list[Frame] = []
+    if scenario.scan.reference == "scan":
+        # A dry run of the same arcs records a mist-free view from every viewpoint the scan will take
+        # (the arm repeats a path to a fraction of a millimetre): per-viewpoint backgrounds, reflections included.
+        devices.report("reference scan", 0.0)
+        t = clock.now()
+        camera.start_stream()
+        try:
+            follow(arm, scan.path, rate)
+        finally:
+            references = camera.stop_stream()
+        follow(arm, Line(arm.tool_pose("nozzle"), world_T_nozzle, APPROACH_SPEED_M_S, "nozzle"), rate)
+        arm.servo(world_T_nozzle, SETTLE_S, "nozzle")
+        timings["reference_scan"] = clock.now() - t
+
+    devices.report("spray", 0.0)
+    t = clock.now()
+    spray = cross_spray_path(world_T_nozzle, scenario.spray.arm_length_mm / 1000.0, scenario.spray.one_way_time_s,
+                             scenario.spray.reciprocations, last_arm="horizontal")
+    humidifier.on()
+    try:
+        follow(arm, spray, rate, on_tick=lambda tt, sp: devices.report("spray", tt / spray.duration_s))
+    finally:
+        humidifier.off()
+    timings["spray"] = clock.now() - t
+
+    devices.report("scan", 0.0)
+    t = clock.now()
+    camera.start_stream()
+    try:
+        follow(arm, scan.path, rate, on_tick=lambda tt, sp: devices.report("scan", tt / scan.path.duration_s))
+    finally:
+        frames = camera.stop_stream()
+    timings["scan"] = clock.now() - t
+
+    devices.report("estimate", 0.0)
+    analyses = []
+    scan_start = frames[0].stamp_s if frames else 0.0
+    ref_start = references[0].stamp_s if references else 0.0
+    for i, frame in enumerate(frames):
+        background = reference
+        if references:
+            # The reference taken at the same time along the (repeated) path.
+            k = int(np.argmin([abs((r.stamp_s - ref_start) - (frame.stamp_s - scan_start)) for r in references]))
+            background = references[k]
+        analyses.append(analyse_frame(frame, background, scenario, world_T_stage))
+        devices.report("estimate", (i + 1) / max(len(frames), 1))
+    observations = [ViewObservation(a.measurement, a.frame.world_T_cam) for a in analyses]
+    two_l, r = scenario.spray.arm_length_mm, scenario.spray.distance_mm
+    paper = estimate_paper(observations, world_T_stage, arm_length_mm=two_l, r_mm=r)
+    model = estimate_model(observations, world_T_stage, reference.intrinsics, arm_length_mm=two_l, r_mm=r)
+    return ActiveVaporResult(reference, analyses, paper, model, scan, timings)
