@@ -111,7 +111,7 @@ class HumidifierConfig:
                                 "beyond ~100 mm, so the paper's r = 100 mm sits just inside the range)")
     falloff_exponent: float = param(2.0, lo=0.5, hi=8.0,
                                     doc="deposited fraction (1 - d/range)^k: droplets lost in flight, 0 at range")
-    flow_ul_s: float = param(23.25, unit="µL/s", lo=0.0, hi=1000.0, lo_open=True,
+    flow_ul_s: float = param(23.15, unit="µL/s", lo=0.0, hi=1000.0, lo_open=True,
                              doc="water the plume lands on a surface at the nozzle (d -> 0), full intensity "
                                  "(calibrated: a one-way pass under 2 s leaves nearly no visible mist)")
     ring_diameter_mm: float = param(10.0, unit="mm", lo=0.0, hi=50.0, doc="the donut-shaped outlet")
@@ -131,7 +131,7 @@ class MistConfig:
     """The water film on the plate: its grid, how it dries and when it scatters enough to be seen."""
 
     grid_mm: float = param(1.0, unit="mm", lo=0.1, hi=10.0, doc="film-thickness grid cell")
-    mass_transfer_m_s: float = param(0.256, unit="m/s", lo=0.0, hi=10.0, lo_open=True,
+    mass_transfer_m_s: float = param(0.1849, unit="m/s", lo=0.0, hi=10.0, lo_open=True,
                                      doc="vapour mass-transfer coefficient of the droplet film at 20 °C "
                                          "(calibrated: the paper's cross vanishes ~6 s after spraying)")
     wet_bulb_fraction: float = param(1.0, lo=0.0, hi=1.0,
