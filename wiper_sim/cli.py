@@ -59,9 +59,76 @@ def cmd_render(args) -> int:
     return 0
 
 
+class PhaseProgress:
+    """One progress bar per trial phase on stderr (approach, spray, scan, estimate, wipe, ...)."""
+
+    def __init__(self, enabled: bool = True):
+        self.enabled = enabled
+        self.phase = None
+        self.bar = None
+
+    def __call__(self, phase: str, fraction: float) -> None:
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+
+        if phase != self.phase:
+            self.close()
+            self.phase = phase
+            self.bar = tqdm(total=100, desc=f"{phase:>14s}", unit="%", leave=True, file=sys.stderr,
+                            bar_format="{desc} |{bar}| {n:3.0f}% [{elapsed}]")
+        target = int(round(100 * min(max(fraction, 0.0), 1.0)))
+        if target > self.bar.n:
+            self.bar.update(target - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _default_out(scenario) -> Path:
+    return Path("runs") / f"{scenario.name}-seed{scenario.seed}"
+
+
+def cmd_run(args) -> int:
+    import json
+
+    scenario = _load(args)
+    out = Path(args.out) if args.out else _default_out(scenario)
+    record_path = Path(args.record) if args.record else None
+    if record_path is not None and record_path.exists():
+        raise ScenarioError("--record", "LOG", str(record_path), "the log exists already; choose a new path")
+    from wiper_sim.trial.run import run_trial
+
+    progress = PhaseProgress(enabled=not args.quiet)
+    try:
+        outcome = run_trial(scenario, progress=progress, record_path=record_path, video_path=args.video)
+    finally:
+        progress.close()
+    out.mkdir(parents=True, exist_ok=True)
+    result_path = out / "result.json"
+    result_path.write_text(json.dumps(outcome.record, indent=2, default=float) + "\n")
+    r = outcome.record
+    summary = (f"{r['status']}: azimuth {r['azimuth_true_deg']} deg true, {r['azimuth_est_deg']} estimated; "
+               f"normal error {r['normal_error_deg']} deg; alpha {r['alpha_pct']} % (camera), "
+               f"{r['alpha_true_pct']} % (true); sim {r['sim_time_s']:.1f} s in {r['wall_time_s']:.1f} s")
+    print(summary)
+    print(result_path)
+    return 0 if r["status"] == "ok" else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wiper-sim", description="MuJoCo digital twin of the Active Vapor wiper")
     sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="one full trial: approach, spray, scan, estimate, align, wipe, score")
+    _scenario_args(p)
+    p.add_argument("--out", default=None, help="output folder for result.json (default runs/NAME-seedN)")
+    p.add_argument("--video", default=None, metavar="PATH", help="also write an mp4 of the trial (slower)")
+    p.add_argument("--record", default=None, metavar="LOG", help="record the run to an MCAP log")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("render", help="write the gripper camera's and the overview camera's PNGs")
     _scenario_args(p)

@@ -1,0 +1,194 @@
+"""Normal-estimation accuracy on rendered frames: the paper's protocol, a wider sweep, segmentation F-scores,
+perception speed, and how the estimate degrades as the scan gets faster.
+
+    python benchmarks/estimation.py --json [--workers 2] [--quick]
+
+Each run is the Active Vapor phase of a trial on the twin (approach, dry reference scan, spray, arc scan,
+segmentation, cross lengths, both estimators); errors are scored against the stage's true angles.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import platform
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+
+PAPER_AZIMUTHS = (-20.0, 0.0, 20.0)
+PAPER_SEEDS = (0, 1, 2)
+WIDE_AZIMUTHS = (-40.0, -20.0, 0.0, 20.0, 40.0)
+WIDE_ELEVATIONS = (-20.0, 0.0, 20.0)
+WIDE_PHOTOS = ("coffee", "rocket", "chelsea")
+SCAN_TIMES_S = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+GRABCUT_FRAMES_PER_RUN = 6
+
+
+def run_vapor(overrides: list[str]) -> dict:
+    """One Active Vapor phase on the twin; returns the estimates, their errors and per-frame scores."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    from wiper_sim.config import load_scenario
+    from wiper_sim.geometry import angle_between_deg
+    from wiper_sim.perception.metrics import fscore
+    from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, segment
+    from wiper_sim.sim.backend import SimBackend
+    from wiper_sim.trial.active_vapor import TrialRefused, run_active_vapor
+    from wiper_sim.trial.devices import Devices
+
+    scenario = load_scenario(None, overrides)
+    backend = SimBackend(scenario, with_ink=False)
+    out = {"overrides": overrides, "azimuth_true_deg": scenario.plate.azimuth_deg,
+           "elevation_true_deg": scenario.plate.elevation_deg}
+    try:
+        stage = backend.world.cell.world_T_stage
+        devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
+        t0 = time.perf_counter()
+        try:
+            result = run_active_vapor(devices, scenario, stage)
+        except TrialRefused as exc:
+            out["refused"] = str(exc)
+            return out
+        out["wall_s"] = time.perf_counter() - t0
+        out["scan_s"] = result.scan.path.duration_s
+        true_normal = backend.truth.normal_stage()
+        for name in ("paper", "model"):
+            est = getattr(result, f"estimate_{name}")
+            out[name] = {"valid": bool(est.valid), "reason": est.reason,
+                         "azimuth_deg": float(np.rad2deg(est.azimuth_rad)) if est.valid else None,
+                         "elevation_deg": float(np.rad2deg(est.elevation_rad)) if est.valid else None,
+                         "normal_error_deg": angle_between_deg(est.normal, true_normal) if est.valid else None,
+                         "uncertainty_deg": float(est.uncertainty_deg) if est.valid else None}
+        scored = [(a, backend.truth.mist_mask(a.frame)) for a in result.analyses]
+        scored = [(a, t) for a, t in scored if t is not None and t.any()]
+        out["fscores"] = [fscore(a.mask, t) for a, t in scored]
+        out["perception_ms"] = [a.perception_ms for a in result.analyses]
+        # The paper's GrabCut on a few frames spread over the scan.
+        picks = np.linspace(0, len(scored) - 1, min(GRABCUT_FRAMES_PER_RUN, len(scored))).astype(int)
+        grab = []
+        for k in picks if scored else []:
+            a, truth_mask = scored[k]
+            rect = expected_cross_rect(a.frame.intrinsics, a.frame.world_T_cam, stage, scenario.spray.arm_length_mm)
+            mask = segment("grabcut", a.frame.image, SegmentContext(rect=rect))
+            grab.append(fscore(mask, truth_mask))
+        out["fscores_grabcut"] = grab
+        return out
+    finally:
+        backend.close()
+
+
+def _rmse(errors) -> float | None:
+    errors = [e for e in errors if e is not None]
+    return float(np.sqrt(np.mean(np.square(errors)))) if errors else None
+
+
+def _err(run: dict, estimator: str, key: str, truth_key: str) -> float | None:
+    est = run.get(estimator)
+    if not est or not est["valid"]:
+        return None
+    return est[key] - run[truth_key]
+
+
+def _summary(runs: list[dict], estimator: str) -> dict:
+    az = [_err(r, estimator, "azimuth_deg", "azimuth_true_deg") for r in runs]
+    el = [_err(r, estimator, "elevation_deg", "elevation_true_deg") for r in runs]
+    normal = [r[estimator]["normal_error_deg"] for r in runs if r.get(estimator) and r[estimator]["valid"]]
+    return {"rmse_azimuth_deg": _rmse(az), "rmse_elevation_deg": _rmse(el), "rmse_normal_angle_deg": _rmse(normal),
+            "valid": int(sum(e is not None for e in az)), "runs": len(runs)}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--quick", action="store_true", help="one seed, fewer wide and scan-time points")
+    parser.add_argument("--save", default=None, help="also write the JSON (and every run) to this file")
+    args = parser.parse_args()
+
+    seeds = PAPER_SEEDS[:1] if args.quick else PAPER_SEEDS
+    jobs: dict[str, list[list[str]]] = {"paper.mirror": [], "paper.glass": [], "wide": [], "scan_time": []}
+    for material in ("mirror", "glass"):
+        for az in PAPER_AZIMUTHS:
+            for seed in seeds:
+                jobs[f"paper.{material}"].append([f"plate.material={material}", f"plate.azimuth_deg={az}",
+                                                  f"seed={seed}"])
+    wide_az = WIDE_AZIMUTHS[::2] if args.quick else WIDE_AZIMUTHS
+    wide_el = WIDE_ELEVATIONS[::2] if args.quick else WIDE_ELEVATIONS
+    for i, (az, el) in enumerate((a, e) for a in wide_az for e in wide_el):
+        jobs["wide"].append(["plate.material=glass", f"background={WIDE_PHOTOS[i % len(WIDE_PHOTOS)]}",
+                             f"plate.azimuth_deg={az}", f"plate.elevation_deg={el}", "scan.elevation=true",
+                             f"seed={i}"])
+    from wiper_sim.config import load_scenario
+
+    base = load_scenario()
+    radius_mm = 114.0  # the camera's distance from the cross centre at the start pose
+    total_angle = np.deg2rad(base.scan.arc_deg) * 1.5  # to -β/2, then through β
+    for scan_time in (SCAN_TIMES_S[::2] if args.quick else SCAN_TIMES_S):
+        speed = radius_mm * total_angle / scan_time
+        jobs["scan_time"].append(["plate.material=mirror", "plate.azimuth_deg=20", f"scan.speed_mm_s={speed:.2f}",
+                                  "scan.t_completion_s=60", "seed=0"])
+
+    flat = [(group, overrides) for group, items in jobs.items() for overrides in items]
+    t0 = time.perf_counter()
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
+        runs = list(pool.map(run_vapor, [o for _, o in flat]))
+    by_group: dict[str, list[dict]] = {g: [] for g in jobs}
+    for (group, _), run in zip(flat, runs):
+        by_group[group].append(run)
+
+    result: dict = {"command": " ".join(["python", *sys.argv]),
+                    "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
+                                "python": sys.version.split()[0]},
+                    "workers": args.workers, "wall_s": round(time.perf_counter() - t0, 1), "paper": {}}
+    for material in ("mirror", "glass"):
+        group = by_group[f"paper.{material}"]
+        result["paper"][material] = {
+            "rmse_paper_deg": _summary(group, "paper")["rmse_azimuth_deg"],
+            "rmse_model_deg": _summary(group, "model")["rmse_azimuth_deg"],
+            "valid_model": _summary(group, "model")["valid"], "runs": len(group)}
+    wide = _summary(by_group["wide"], "model")
+    result["wide"] = wide
+    result["wide_paper_estimator"] = _summary(by_group["wide"], "paper")
+    textureless = [f for r in by_group["paper.glass"] for f in r.get("fscores", [])]
+    photo = [f for r in by_group["wide"] for f in r.get("fscores", [])]
+    result["fscore"] = {"textureless": float(np.mean(textureless)) if textureless else None,
+                        "photo": float(np.mean(photo)) if photo else None,
+                        "mirror": float(np.mean([f for r in by_group["paper.mirror"] for f in r.get("fscores", [])]
+                                                or [np.nan]))}
+    grab_plain = [f for r in by_group["paper.glass"] for f in r.get("fscores_grabcut", [])]
+    grab_photo = [f for r in by_group["wide"] for f in r.get("fscores_grabcut", [])]
+    result["fscore_grabcut"] = {"textureless": float(np.mean(grab_plain)) if grab_plain else None,
+                                "photo": float(np.mean(grab_photo)) if grab_photo else None}
+    ms = [m for r in runs for m in r.get("perception_ms", [])]
+    result["perception_ms_per_frame"] = float(np.median(ms)) if ms else None
+    sweep = []
+    for run in by_group["scan_time"]:
+        err = _err(run, "model", "azimuth_deg", "azimuth_true_deg")
+        sweep.append({"scan_s": run.get("scan_s"), "model_error_deg": None if err is None else abs(err),
+                      "paper_error_deg": None if _err(run, "paper", "azimuth_deg", "azimuth_true_deg") is None
+                      else abs(_err(run, "paper", "azimuth_deg", "azimuth_true_deg")),
+                      "reason": (run.get("model") or {}).get("reason") or run.get("refused")})
+    result["scan_time_sweep"] = sweep
+    ok = [s["scan_s"] for s in sweep if s["model_error_deg"] is not None and s["model_error_deg"] < 3.0]
+    result["scan_time_failure_s"] = min(ok) if ok else None
+    result["targets"] = {"paper.*.rmse_model_deg": "<= 1.0", "wide.rmse_azimuth_deg": "<= 2",
+                         "wide.rmse_elevation_deg": "<= 2", "fscore.textureless": ">= 0.9",
+                         "fscore.photo": ">= 0.85", "perception_ms_per_frame": "<= 100"}
+    if args.save:
+        with open(args.save, "w") as f:
+            json.dump({"summary": result, "runs": by_group}, f, indent=2, default=float)
+    print(json.dumps(result, indent=2, default=float) if args.json else result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,170 @@
+"""One trial end to end — approach, spray, scan, estimate, align, wipe, score — and its result record.
+
+`run_trial(scenario)` runs on the twin. `run_on_devices(devices, scenario, world_T_stage, truth)` is the same
+procedure over any devices (the physical cell, a recorded log); `truth` is the simulator's ground truth or None,
+and it flows only into scoring (and into the experimental condition `wipe.normal_error_deg`, which turns the
+true normal by a set error as the paper did).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wiper_sim.config import Scenario
+from wiper_sim.geometry import angle_between_deg, angles_from_normal, axis_angle, normal_from_angles
+from wiper_sim.perception.metrics import mask_scores
+from wiper_sim.trial.active_vapor import ActiveVaporResult, TrialRefused, run_active_vapor
+from wiper_sim.trial.devices import Devices
+
+RESULT_KEYS = ("scenario", "seed", "status", "material", "background", "azimuth_true_deg", "elevation_true_deg",
+               "azimuth_est_deg", "elevation_est_deg", "normal_error_deg", "mist_fscore", "alpha_pct",
+               "alpha_true_pct", "force_in_band_frac", "force_max_n", "sim_time_s", "wall_time_s")
+
+
+@dataclass
+class TrialOutcome:
+    """The result record (JSON-ready) and the live objects behind it, for pictures and videos."""
+
+    record: dict
+    vapor: ActiveVaporResult | None = None
+    wiping: object | None = None
+    extras: dict = field(default_factory=dict)
+
+
+def _deg(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(np.rad2deg(x))
+
+
+def turned_normal(normal: np.ndarray, error_deg: float, rng: np.random.Generator) -> np.ndarray:
+    """`normal` turned by exactly `error_deg` about a random axis perpendicular to it."""
+    helper = np.array([0.0, 0.0, 1.0]) if abs(normal[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(normal, helper)
+    u /= np.linalg.norm(u)
+    v = np.cross(normal, u)
+    angle = rng.uniform(0.0, 2.0 * np.pi)
+    axis = np.cos(angle) * u + np.sin(angle) * v
+    return axis_angle(axis, np.deg2rad(error_deg)) @ normal
+
+
+def _mist_scores(vapor: ActiveVaporResult, truth) -> dict:
+    if truth is None:
+        return {}
+    scores = [mask_scores(a.mask, truth.mist_mask(a.frame)) for a in vapor.analyses if
+              truth.mist_mask(a.frame) is not None and truth.mist_mask(a.frame).any()]
+    if not scores:
+        return {"mist_fscore": None, "mist_iou": None, "frame_fscores": []}
+    return {"mist_fscore": float(np.mean([s.fscore for s in scores])),
+            "mist_iou": float(np.mean([s.iou for s in scores])),
+            "frame_fscores": [round(s.fscore, 4) for s in scores]}
+
+
+def _estimate_record(vapor: ActiveVaporResult) -> dict:
+    out = {}
+    for name, est in (("paper", vapor.estimate_paper), ("model", vapor.estimate_model)):
+        out[name] = {"valid": bool(est.valid), "reason": est.reason, "azimuth_deg": _deg(est.azimuth_rad),
+                     "elevation_deg": _deg(est.elevation_rad), "uncertainty_deg": est.uncertainty_deg
+                     if est.uncertainty_deg is None or math.isfinite(est.uncertainty_deg) else None,
+                     "n_valid_frames": int(est.n_valid_frames), "flags": list(est.flags)}
+    return out
+
+
+def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, truth=None) -> TrialOutcome:
+    from wiper_sim.trial.wiping import run_wiping
+
+    wall0 = time.perf_counter()
+    sim0 = devices.clock.now()
+    record: dict = {"scenario": scenario.name, "seed": scenario.seed, "status": "ok",
+                    "material": scenario.plate.material, "background": scenario.background}
+    if truth is not None:
+        az_true, el_true = truth.angles_deg()
+        record.update(azimuth_true_deg=az_true, elevation_true_deg=el_true)
+    outcome = TrialOutcome(record)
+    try:
+        vapor = run_active_vapor(devices, scenario, world_T_stage)
+        outcome.vapor = vapor
+        estimate = vapor.estimate_model if vapor.estimate_model.valid else vapor.estimate_paper
+        record["estimator"] = "model" if vapor.estimate_model.valid else "paper"
+        record["estimates"] = _estimate_record(vapor)
+        record["azimuth_est_deg"] = _deg(estimate.azimuth_rad) if estimate.valid else None
+        record["elevation_est_deg"] = _deg(estimate.elevation_rad) if estimate.valid else None
+        record["perception_ms_per_frame"] = float(np.median([a.perception_ms for a in vapor.analyses])) \
+            if vapor.analyses else None
+        record["n_frames"] = len(vapor.analyses)
+        record["n_valid_frames"] = int(sum(a.measurement.valid for a in vapor.analyses))
+        record["phase_sim_s"] = dict(vapor.timings_s)
+        record.update(_mist_scores(vapor, truth))
+        if truth is not None:
+            true_normal = truth.normal_stage()
+            for name in ("paper", "model"):
+                est = getattr(vapor, f"estimate_{name}")
+                record["estimates"][name]["normal_error_deg"] = angle_between_deg(est.normal, true_normal) \
+                    if est.valid else None
+            record["normal_error_deg"] = angle_between_deg(estimate.normal, true_normal) if estimate.valid else None
+
+        if scenario.wipe.normal_error_deg is not None:
+            if truth is None:
+                raise TrialRefused("wipe.normal_error_deg needs the true normal, which only the twin knows")
+            wipe_normal = turned_normal(truth.normal_stage(), scenario.wipe.normal_error_deg,
+                                        np.random.default_rng(scenario.seed + 7919))
+            record["wipe_normal_source"] = f"true normal turned by {scenario.wipe.normal_error_deg} deg"
+        elif estimate.valid:
+            wipe_normal = estimate.normal
+            record["wipe_normal_source"] = f"estimate ({record['estimator']})"
+        else:
+            raise TrialRefused(f"no valid normal estimate to wipe along: {vapor.estimate_model.reason}; "
+                               f"{vapor.estimate_paper.reason}")
+        wiping = run_wiping(devices, scenario, world_T_stage, wipe_normal, truth)
+        outcome.wiping = wiping
+        record.update(wiping.record())
+    except TrialRefused as exc:
+        record["status"] = f"refused: {exc}"
+    except Exception as exc:  # a trial that breaks is recorded, never lost; the sweep goes on
+        record["status"] = f"error: {type(exc).__name__}: {exc}"
+        record["traceback"] = traceback.format_exc(limit=8)
+    record["sim_time_s"] = devices.clock.now() - sim0
+    record["wall_time_s"] = time.perf_counter() - wall0
+    for key in RESULT_KEYS:
+        record.setdefault(key, None)
+    return outcome
+
+
+def run_trial(scenario: Scenario, progress=None, record_path=None, video_path=None) -> TrialOutcome:
+    """One full trial on the twin; optionally recorded to an MCAP log and filmed to an mp4."""
+    from wiper_sim.sim.backend import SimBackend
+
+    backend = SimBackend(scenario)
+    devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
+    if progress is not None:
+        devices.progress = progress
+    log = None
+    video = None
+    try:
+        if record_path is not None:
+            from wiper_sim.record import (RecordingArm, RecordingCamera, RecordingClock, RecordingHumidifier,
+                                          RunLog)
+
+            log = RunLog(record_path, backend.clock)
+            log.scenario(scenario.to_dict())
+            devices = Devices(RecordingArm(devices.arm, log), RecordingHumidifier(devices.humidifier, log),
+                              RecordingCamera(devices.camera, log), RecordingClock(devices.clock, log),
+                              progress=devices.progress)
+        if video_path is not None:
+            from wiper_sim.video import TrialFilm
+
+            video = TrialFilm(backend, video_path)
+            devices.progress = video.wrap_progress(devices.progress)
+        outcome = run_on_devices(devices, scenario, backend.world.cell.world_T_stage, backend.truth)
+        if log is not None:
+            log.result(outcome.record)
+        if video is not None:
+            outcome.extras["video"] = video.finish(outcome)
+        return outcome
+    finally:
+        if log is not None:
+            log.close()
+        backend.close()
