@@ -111,12 +111,12 @@ class HumidifierConfig:
                                 "beyond ~100 mm, so the paper's r = 100 mm sits just inside the range)")
     falloff_exponent: float = param(2.0, lo=0.5, hi=8.0,
                                     doc="deposited fraction (1 - d/range)^k: droplets lost in flight, 0 at range")
-    flow_ul_s: float = param(23.15, unit="µL/s", lo=0.0, hi=1000.0, lo_open=True,
+    flow_ul_s: float = param(16.82, unit="µL/s", lo=0.0, hi=1000.0, lo_open=True,
                              doc="water the plume lands on a surface at the nozzle (d -> 0), full intensity "
                                  "(calibrated: a one-way pass under 2 s leaves nearly no visible mist)")
-    ring_diameter_mm: float = param(10.0, unit="mm", lo=0.0, hi=50.0, doc="the donut-shaped outlet")
+    ring_diameter_mm: float = param(6.0, unit="mm", lo=0.0, hi=50.0, doc="the donut-shaped outlet")
     ring_blur_mm: float = param(1.0, unit="mm", lo=0.1, hi=20.0, doc="width (1 sigma) of the ring's jet at the outlet")
-    spread_half_angle_deg: float = param(5.0, unit="deg", lo=0.0, hi=60.0,
+    spread_half_angle_deg: float = param(2.5, unit="deg", lo=0.0, hi=60.0,
                                          doc="the plume's 2-sigma edge widens at this half-angle beyond the ring")
     plume_radius_mm: float = param(100.0, unit="mm", lo=1.0, hi=300.0,
                                    doc="radius (1 sigma) of the saturated air the plume spreads over the plate")
@@ -131,7 +131,7 @@ class MistConfig:
     """The water film on the plate: its grid, how it dries and when it scatters enough to be seen."""
 
     grid_mm: float = param(1.0, unit="mm", lo=0.1, hi=10.0, doc="film-thickness grid cell")
-    mass_transfer_m_s: float = param(0.1849, unit="m/s", lo=0.0, hi=10.0, lo_open=True,
+    mass_transfer_m_s: float = param(0.19078, unit="m/s", lo=0.0, hi=10.0, lo_open=True,
                                      doc="vapour mass-transfer coefficient of the droplet film at 20 °C "
                                          "(calibrated: the paper's cross vanishes ~6 s after spraying)")
     wet_bulb_fraction: float = param(1.0, lo=0.0, hi=1.0,
@@ -144,7 +144,7 @@ class MistConfig:
                                     doc="opacity = 1 - exp(-(h - onset) / scale) above the onset")
     visible_opacity: float = param(0.2, lo=0.0, hi=1.0, lo_open=True,
                                    doc="a cell counts as visible mist (true mask) at this opacity or more")
-    grain_std: float = param(0.3, lo=0.0, hi=1.0, doc="relative spread of the droplet speckle in the deposit")
+    grain_std: float = param(0.2, lo=0.0, hi=1.0, doc="relative spread of the droplet speckle in the deposit")
     grain_size_mm: float = param(2.0, unit="mm", lo=0.05, hi=20.0, doc="size of a speckle (droplet cluster)")
     unevenness_std: float = param(0.08, lo=0.0, hi=0.5, doc="relative spread of the slow unevenness of the deposit")
     unevenness_scale_mm: float = param(15.0, unit="mm", lo=1.0, hi=200.0, doc="length scale of that unevenness")
@@ -217,6 +217,29 @@ class WipeConfig:
     speed_mm_s: float = param(50.0, unit="mm/s", lo=1.0, hi=300.0, doc="stroke speed")
     target_alpha_pct: float = param(95.0, unit="%", lo=0.0, hi=100.0, doc="closed loop: stop when α reaches it")
     stroke_budget: int = param(12, lo=1, hi=200, doc="closed loop: at most this many extra strokes")
+    # How the wiping phase (trial/wiping.py) drives the arm; the robot's own choices, not the paper's numbers.
+    cartesian_stiffness_n_per_m: float = param(1500.0, unit="N/m", lo=50.0, hi=5000.0,
+                                               doc="Cartesian impedance of the tool while wiping (iiwa <= 5000)")
+    rotational_stiffness_nm_per_rad: float = param(200.0, unit="N·m/rad", lo=5.0, hi=300.0,
+                                                   doc="rotational Cartesian impedance while wiping (iiwa <= 300)")
+    press_depth_mm: float = param(6.0, unit="mm", lo=0.0, hi=30.0,
+                                  doc="unregulated: set-point depth beyond the first contact, held along the plane")
+    contact_threshold_n: float = param(1.5, unit="N", lo=0.1, hi=20.0, lo_open=True,
+                                       doc="approach: contact when the estimated F_n exceeds this")
+    approach_speed_mm_s: float = param(10.0, unit="mm/s", lo=1.0, hi=100.0, doc="approach along the normal")
+    standoff_mm: float = param(20.0, unit="mm", lo=2.0, hi=100.0, doc="approach starts this far from the plane")
+    max_travel_mm: float = param(40.0, unit="mm", lo=1.0, hi=100.0,
+                                 doc="approach: give up without contact after this travel; also the regulator's "
+                                     "depth range around the first contact")
+    regulator_gain_mm_s_per_n: float = param(6.0, unit="mm/(s·N)", lo=0.1, hi=100.0,
+                                             doc="band regulator: depth speed per N of error beyond the hold zone")
+    regulator_max_speed_mm_s: float = param(25.0, unit="mm/s", lo=1.0, hi=200.0, doc="band regulator: its limit")
+    pad_length_mm: float = param(40.0, unit="mm", lo=5.0, hi=200.0, doc="the tool's pad along the stroke (tool x)")
+    pad_width_mm: float = param(60.0, unit="mm", lo=5.0, hi=200.0, doc="the tool's pad across the stroke (tool y)")
+    scoring_distance_mm: float = param(270.0, unit="mm", lo=100.0, hi=600.0,
+                                       doc="the scoring view: camera distance from the stain along the normal")
+    roi_margin_mm: float = param(25.0, unit="mm", lo=0.0, hi=150.0,
+                                 doc="the scoring ROI: the nominal stain grown by this on the estimated plane")
 
 
 @dataclass
