@@ -342,6 +342,50 @@ def machine() -> dict:
             "cpu": cpu, "cores": os.cpu_count()}
 
 
+def render_overhead_pct(frames: int = 20) -> dict:
+    """Fast-profile 1280x720 gripper-camera frames of a misted plate (texture regenerated and uploaded every
+    frame, as during the scan) against the same frames of a dry plate; median ms of each and the overhead."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from wiper_sim.config import load_scenario
+    from wiper_sim.robot.motion import cross_spray_path
+    from wiper_sim.sim.backend import SimBackend
+    from wiper_sim.sim.mist import spray_path
+    from wiper_sim.trial.poses import spray_start_pose
+
+    scenario = load_scenario(None, ["render.profile=fast"])
+    backend = SimBackend(scenario, with_ink=False)
+    try:
+        arm = backend.arm
+        start = spray_start_pose(backend.world.cell.world_T_stage, 0.1)
+        arm.reset_to(arm.solve_ik(start, "nozzle"))
+        renderer, camera_id = backend.camera.renderer, backend.camera.camera_id
+
+        path = cross_spray_path(start, 0.05, scenario.spray.one_way_time_s, scenario.spray.reciprocations)
+        spray_path(backend.mist, path, backend.world.world_T_plate(), dt_s=0.01)
+        misted_film = backend.mist.film_um.copy()
+        times = {"dry": [], "misted": []}
+        # Interleaved blocks, so that a busy machine slows both alike.
+        for _ in range(max(1, frames // 5)):
+            for kind in ("dry", "misted"):
+                backend.mist.film_um[:] = 0.0 if kind == "dry" else misted_film
+                backend.world.decals.touch("mist_decal")
+                renderer.render(camera_id)  # the switch's upload, not timed
+                for _ in range(5):
+                    t0 = time.perf_counter()
+                    if kind == "misted":  # during a scan the film changes every frame: regenerate and upload
+                        backend.world.decals.touch("mist_decal")
+                    renderer.render(camera_id)
+                    times[kind].append(time.perf_counter() - t0)
+        dry = float(np.median(times["dry"]) * 1000.0)
+        misted = float(np.median(times["misted"]) * 1000.0)
+    finally:
+        backend.close()
+    return {"render_ms_dry": round(dry, 2), "render_ms_misted": round(misted, 2),
+            "render_overhead_pct": round(100.0 * (misted - dry) / dry, 1)}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -358,6 +402,9 @@ def main(argv=None) -> int:
               "constants": {"humidifier": vars(HumidifierConfig()), "mist": vars(MistConfig()),
                             "heavy_misting": {"distance_mm": HEAVY_DISTANCE_MM, "hold_s": HEAVY_HOLD_S}},
               "machine": machine()}
+    rendering = render_overhead_pct()
+    result["render_overhead_pct"] = rendering.pop("render_overhead_pct")
+    result["rendering"] = rendering
     result["wall_s"] = round(time.perf_counter() - t0, 1)
     text = json.dumps(result, indent=2, default=float)
     if args.save:

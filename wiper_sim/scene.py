@@ -90,7 +90,7 @@ def _add_decal(spec: mujoco.MjSpec, body, name: str, half_x: float, half_y: floa
 def background_image(name: str) -> np.ndarray:
     """An RGB uint8 photo for the wall (from scikit-image's bundled data), or a plain light grey."""
     if name == "none":
-        return np.full((8, 8, 3), 205, dtype=np.uint8)
+        return np.full((8, 8, 3), 140, dtype=np.uint8)  # a plain mid-grey lab wall
     import skimage.data
 
     image = getattr(skimage.data, name)()

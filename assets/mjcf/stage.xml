@@ -35,7 +35,7 @@
 
   <asset>
     <material name="plate_mirror" rgba="0.80 0.82 0.85 1" reflectance="0.9" specular="1" shininess="1"/>
-    <material name="wall_material" rgba="0.82 0.82 0.80 1" specular="0.05" shininess="0.1"/>
+    <material name="wall_material" rgba="0.55 0.55 0.54 1" specular="0.05" shininess="0.1"/>
     <material name="stage_dark" rgba="0.18 0.18 0.19 1" specular="0.4" shininess="0.5"/>
     <material name="stage_alu" rgba="0.66 0.67 0.70 1" specular="0.7" shininess="0.7"/>
     <material name="stage_black" rgba="0.05 0.05 0.05 1" specular="0.2"/>
