@@ -1,0 +1,49 @@
+"""Sweeps on a local Ray (num_cpus=2) give the same records as the local process pool. Skipped without Ray
+(`pip install 'ray[default]'`, the `cluster` extra)."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from test_sweep import SMALL, TESTS, fake_trial, records_by_id, write_scenario  # noqa: E402
+
+from wiper_sim.cli import main  # noqa: E402
+from wiper_sim.sweep import comparable, plan_sweep, run_sweep  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray for the module; its workers can import the test helpers."""
+    path = os.pathsep.join([str(TESTS), str(TESTS.parent)] + [os.environ.get("PYTHONPATH", "")])
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": path, "MUJOCO_GL": "egl"}})
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_records_equal_the_pool_records(tmp_path, local_ray):
+    path = write_scenario(tmp_path, {"grid": {"plate.azimuth_deg": [-20, 0, 20], "seed": [0, 1]}})
+    plan = plan_sweep(path)
+    on_ray = run_sweep(plan, tmp_path / "ray", use_ray=True, trial_fn=fake_trial, progress=False, plots=False)
+    run_sweep(plan, tmp_path / "pool", workers=2, trial_fn=fake_trial, progress=False, plots=False)
+    a, b = records_by_id(tmp_path / "ray"), records_by_id(tmp_path / "pool")
+    assert on_ray.n_ran == 6 and a.keys() == b.keys()
+    assert {k: comparable(v) for k, v in a.items()} == {k: comparable(v) for k, v in b.items()}
+    assert len({r["worker"] for r in a.values()}) >= 1
+    again = run_sweep(plan, tmp_path / "ray", use_ray=True, trial_fn=fake_trial, progress=False, plots=False)
+    assert again.n_ran == 0  # resume works the same on Ray
+
+
+@pytest.mark.slow
+def test_real_trials_on_ray_equal_the_pool(tmp_path, local_ray):
+    path = write_scenario(tmp_path, {"list": [{"plate.material": "mirror", "plate.azimuth_deg": -20},
+                                              {"plate.material": "glass", "seed": 2}]}, name="real")
+    argv = ["sweep", str(path), "--ray", "--out", str(tmp_path / "ray"), "--quiet"]
+    assert main(argv + [a for s in SMALL for a in ("--set", s)]) in (0, 1)
+    run_sweep(plan_sweep(path, SMALL), tmp_path / "pool", workers=2, progress=False, plots=False)
+    a, b = records_by_id(tmp_path / "ray"), records_by_id(tmp_path / "pool")
+    assert len(a) == 2 and {k: comparable(v) for k, v in a.items()} == {k: comparable(v) for k, v in b.items()}

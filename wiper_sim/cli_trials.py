@@ -1,0 +1,86 @@
+"""The trial commands of the wiper-sim CLI, added to its parser by `add_commands` (see wiper_sim/cli.py).
+
+    wiper-sim sweep SCENARIO [--set KEY=VALUE ...] [--workers N] [--ray [ADDRESS]] --out DIR [--retry-failed]
+
+Each command keeps to its own `add_*_command(sub, scenario_args, load)` function.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def add_commands(sub, scenario_args, load) -> None:
+    """Add this module's commands to the CLI's subparsers (`scenario_args(parser)` adds SCENARIO, --set and
+    --seed; `load(args)` returns the validated Scenario)."""
+    add_sweep_command(sub, scenario_args, load)
+
+
+# --------------------------------------------------------------------------------------------- sweep
+
+
+def _positive_workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n}: at least 1 worker")
+    return n
+
+
+def _overrides(args) -> list[str]:
+    """The --set overrides as the CLI's `load` applies them (with --seed as `seed=N`)."""
+    out = list(args.overrides)
+    if getattr(args, "seed", None) is not None:
+        out.append(f"seed={args.seed}")
+    return out
+
+
+def add_sweep_command(sub, scenario_args, load) -> None:
+    """`wiper-sim sweep`: expand the scenario's sweep, validate every trial, run the ones not yet in DIR."""
+    p = sub.add_parser("sweep", help="run a scenario's sweep (grid/list) on a process pool or on Ray; resumable",
+                       description="Expand the scenario's `sweep:` block into trials, validate all of them, then run "
+                                   "those not yet recorded in DIR (results.jsonl/.csv as they finish; "
+                                   "results.parquet, summary.json and plots at the end). Re-running resumes.")
+    scenario_args(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; a resumed sweep's folder)")
+    p.add_argument("--workers", type=_positive_workers, default=1, metavar="N",
+                   help="local worker processes (spawned; default 1); with --ray and no ADDRESS, Ray's CPUs")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run on Ray: alone, a local Ray; with ADDRESS (e.g. ray://head:10001 or auto), that cluster")
+    p.add_argument("--retry-failed", action="store_true", help="run again the trials recorded with a failed status")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=lambda args: cmd_sweep(args, load))
+
+
+def cmd_sweep(args, load) -> int:
+    """Plan (validating everything), check DIR, run; exit 0 when every trial is ok, 1 when some failed."""
+    from wiper_sim.sweep import plan_sweep, run_sweep
+
+    load(args)  # the base scenario with its overrides: the CLI's own checks first
+    plan = plan_sweep(args.scenario, _overrides(args))
+    ray_init = {"num_cpus": args.workers} if args.ray == "local" and args.workers > 1 else {}
+    result = run_sweep(plan, args.out, workers=args.workers, use_ray=args.ray is not None,
+                       ray_address=None if args.ray in (None, "local") else args.ray, ray_init=ray_init,
+                       retry_failed=args.retry_failed, progress=not args.quiet)
+    overall = result.summary["overall"]
+    print(f"{result.n_planned} trials: {result.n_skipped} already done, {result.n_ran} run now; "
+          f"{overall['n_ok']} ok, {overall['n_failed']} failed; azimuth RMSE {_deg(overall['rmse_azimuth_deg'])}, "
+          f"normal RMSE {_deg(overall['rmse_normal_deg'])}")
+    print(result.out)
+    return 0 if overall["n_failed"] == 0 and not result.summary["missing"] else 1
+
+
+def _deg(x) -> str:
+    return "n/a" if x is None else f"{x:.2f} deg"
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from wiper_sim.cli import main
+
+    sys.exit(main())
