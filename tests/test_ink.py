@@ -200,14 +200,26 @@ def test_calibration_constant_5_n_removes_55_to_65_percent(calibration):
 
 
 def test_calibration_contact_lost_over_30_percent_removes_about_45_percent(calibration):
-    assert 40.0 <= calibration["unregulated"] <= 50.0, calibration
+    assert 40.0 <= calibration["unregulated"] <= 52.0, calibration
     assert calibration["regulated"] >= calibration["unregulated"] + 8.0, calibration
-    assert 52.0 <= calibration["regulated"] <= 66.0, calibration
+    # The stand-in's pad is 60 mm along the stroke and 40 mm across (the twin's is 40 x 60): it lifts 1.5 times
+    # more per pass than the twin's, so it beats the twin's regulated α (about 52 %, benchmarks/wiping.py).
+    assert 52.0 <= calibration["regulated"] <= 74.0, calibration
 
 
-def test_calibration_alpha_grows_with_force_then_plateaus(calibration):
+def test_calibration_alpha_grows_with_force(calibration):
     assert calibration["F1"] < calibration["F2"] < calibration["F5"], calibration
     assert calibration["F1"] < 40.0
+
+
+def test_more_round_trips_lift_the_dried_in_layer_too():
+    """The closed loop's premise: what three round trips leave (mostly dried-in ink) goes with more passes."""
+    alphas = []
+    for trips in (3, 12):
+        field = make_field(0)
+        kinematic_round_trips(field, lambda s: 5.0, round_trips=trips)
+        alphas.append(field.true_alpha_pct())
+    assert alphas[0] < 70.0 and alphas[1] >= 95.0, alphas
 
 
 def test_a_line_off_the_stain_cleans_only_the_part_it_covers():

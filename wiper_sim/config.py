@@ -186,7 +186,7 @@ class InkConfig:
     density_variation: float = param(0.45, lo=0.0, hi=2.0,
                                      doc="log-normal sigma of the film thickness (brush strokes, bristle streaks)")
     edge_roughness_mm: float = param(1.5, unit="mm", lo=0.0, hi=10.0, doc="std of the hand-painted edge wobble")
-    dried_fraction: float = param(0.38, lo=0.0, hi=1.0,
+    dried_fraction: float = param(0.5, lo=0.0, hi=1.0,
                                   doc="share of the stain where ink dried into the glass (brush-stroke cores)")
     dried_thickness_um: float = param(6.0, unit="µm", lo=0.0, hi=100.0,
                                       doc="thickness of that dried-in layer; removed dried_removal_ratio times slower")
@@ -198,7 +198,7 @@ class InkConfig:
                                            doc="Preston coefficient: dh/dt = -k (p - p_pickup) |v|")
     pickup_pressure_kpa: float = param(0.1, unit="kPa", lo=0.0, hi=50.0,
                                        doc="below this pad pressure the cloth slips over the ink and lifts none")
-    dried_removal_ratio: float = param(0.01, lo=0.0, hi=1.0,
+    dried_removal_ratio: float = param(0.05, lo=0.0, hi=1.0,
                                        doc="Preston coefficient of the dried-in layer relative to the loose film")
     smear_fraction: float = param(0.15, lo=0.0, hi=1.0,
                                   doc="share of the lifted ink laid back down just behind the moving pad")
@@ -222,7 +222,7 @@ class WipeConfig:
                                                doc="Cartesian impedance of the tool while wiping (iiwa <= 5000)")
     rotational_stiffness_nm_per_rad: float = param(200.0, unit="N·m/rad", lo=5.0, hi=300.0,
                                                    doc="rotational Cartesian impedance while wiping (iiwa <= 300)")
-    press_depth_mm: float = param(6.0, unit="mm", lo=0.0, hi=30.0,
+    press_depth_mm: float = param(4.2, unit="mm", lo=0.0, hi=30.0,
                                   doc="unregulated: set-point depth beyond the first contact, held along the plane")
     contact_threshold_n: float = param(1.5, unit="N", lo=0.1, hi=20.0, lo_open=True,
                                        doc="approach: contact when the estimated F_n exceeds this")

@@ -17,7 +17,9 @@ blue = sure ink, the colour mask = probable ink, a ring around it = probable bac
 run on the crop around the mask only.
 
 Limits: very faint ink (opacity below about 0.5) over a saturated orange reflection is not blue any more and is
-missed; blue things behind the glass (a sky, a blue suit: skimage's rocket and astronaut) pass the colour test, so
+missed (so is half-lifted, thinned dried-in ink over the mirror or a photo: up to ~19 points of α there in
+tests/test_perception_ink.py's synthetic views with the recalibrated ink); blue things behind the glass (a sky,
+a blue suit: skimage's rocket and astronaut) pass the colour test, so
 give an `roi` around the plate or the stain there. On synthetic views (tests/test_perception_ink.py) the F-score is
 0.93-0.99 over grey, the orange-grey mirror reflection, and the coffee and chelsea photos, before and after wiping.
 """
@@ -92,6 +94,30 @@ def segment_ink(image: np.ndarray, method: str = "color", roi=None, *, min_bluen
         colour = _grabcut(crop, colour, blueness >= 2.0 * min_blueness, grabcut_iterations)
     mask[y0:y1, x0:x1] = colour
     return mask
+
+
+def blueness(image: np.ndarray) -> np.ndarray:
+    """(H, W) blueness B - max(G, RED_WEIGHT·R) (DN) after a 3x3 median: the colour test's first feature."""
+    return _colour_features(_as_rgb8(image))[0]
+
+
+def coverage_blueness(image: np.ndarray, mask: np.ndarray, fraction: float = 0.4, quantile: float = 90.0) -> float:
+    """A share of the blueness of solid ink in `image` (DN): `fraction` x the `quantile` % blueness over `mask`.
+
+    As `min_blueness`, a pixel then counts as ink when solid ink covers about `fraction` of it, or when ink about
+    as thin as the twin's visibility threshold covers it (1.2 µm shows at an opacity of about 0.45 of solid ink),
+    so a ragged, broken stain after a wipe and the compact stain before it are counted by one rule. The default
+    threshold (18 DN, about 1/6 of solid ink) counts every pixel an ink edge touches, which makes a broken stain
+    look larger. Take it from the image before wiping and keep it for the images after.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != np.shape(image)[:2] or not mask.any():
+        raise ValueError(f"mask: must be a non-empty (H, W) = {np.shape(image)[:2]} boolean ink mask")
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fraction = {fraction!r}: must be in (0, 1]")
+    if not 0.0 < quantile <= 100.0:
+        raise ValueError(f"quantile = {quantile!r}: must be in (0, 100] %")
+    return fraction * float(np.percentile(blueness(image)[mask], quantile))
 
 
 def _as_rgb8(image) -> np.ndarray:

@@ -27,15 +27,17 @@ A_initial: the paper writes A_initial = 5000 mm² for a stain of about 150 mm x 
 A_initial·(1 - N_final/N_initial)/A_initial, the number cancels and α depends only on the pixel-count ratio. The true
 α here uses the field's own visible area before and after, about 3000 mm² for the default stain.
 
-Calibration (kinematic stand-in `kinematic_round_trips`: a 60 x 40 mm pad as 3 x 2 contact points, 50 mm/s,
-three round trips over a stroke of stain length + pad length = 210 mm, dt 20 ms; default constants; mean of seeds
-0-2): F = 5 N constant gives α = 62.0 %; 1 N 27 %, 2 N 58 %, 3 N 62 %, 12 N 62 %; the regulated stand-in (F swinging
-over 3-8 N) 62.0 %; the unregulated stand-in on a plane 5.8° off (contact lost over the first 30 % of the stroke,
-then a linear ramp to 12 N) 44.6 % (42.7-48.2). The paper: 52.2 % regulated, 45.2 % unregulated, 65.1 % human. The
-plateau (1 - dried_fraction = 62 %) is the dried-in share, which three round trips at any force in the band barely
-touch; the loose film is gone by about 3 N. The stand-in's regulated wipe keeps full contact, which is why it beats
-the paper's 52.2 %: the real robot also lost contact at times and its line could miss part of the stain's width.
-tests/test_ink.py checks these numbers.
+Calibration (on the twin, benchmarks/wiping.py; the robot wipes on 3 mm glass along the true normal turned by 5.8°,
+three round trips, the pad's footprint from sim/ink_layer.py, seeds 0-2): dried_fraction = 0.5 and
+dried_removal_ratio = 0.05 (the other constants as first set) give a true α of about 51 % with the 3-8 N band
+regulator and about 45 % without it (fixed depth; contact lost near one end, up to 13 N at the other), against the
+paper's 52.2 % and 45.2 %. Three round trips at 5 N lift the loose film and a part of the dried-in layer (which
+needs some 10-20 passes), so more strokes keep cleaning: the closed loop reaches 95 % within 12 extra passes.
+The kinematic stand-in `kinematic_round_trips` (a 60 x 40 mm pad, long side along the stroke, 3 x 2 contact points,
+50 mm/s, stroke = stain length + pad length, dt 20 ms; mean of seeds 0-2): 5 N constant 62 %, 1 N 22 %, 2 N 47 %,
+the regulated stand-in (F swinging over 3-8 N) 69 %, the unregulated stand-in (contact lost over the first 30 % of
+the stroke, then a ramp to 12 N) 50 %; its pad is 1.5 times longer along the stroke than the twin's, so it lifts
+more per pass. tests/test_ink.py checks these numbers.
 """
 
 from __future__ import annotations

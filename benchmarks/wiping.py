@@ -1,0 +1,154 @@
+"""Wiping accuracy of the twin against the paper (section IV-B), and the closed loop.
+
+    python benchmarks/wiping.py --json > benchmarks/results/wiping.json
+
+paper: 3 mm glass, the wiping normal = the true normal turned by 5.8° (run.py's `turned_normal`, the paper's
+  azimuth RMSE on glass), three round trips, seeds 0-2, camera 1280x720. The estimation phase is skipped:
+  `run_wiping` is called directly on a fresh SimBackend. alpha_*_pct are the camera's α (the paper's score from
+  the pixel counts), alpha_*_true_pct the ink field's own α. Paper: 52.2 % regulated, 45.2 % unregulated.
+  force_in_band_frac / force_max_n: regulated, over the stroke ticks (the pad is meant to be on the plate), from
+  the joint-torque estimate; *_true from the contacts.
+closed_loop: wipe.mode = closed_loop (regulated round trips, then look, plan strokes over what the camera still
+  sees, repeat until α >= wipe.target_alpha_pct or wipe.stroke_budget extra strokes):
+  - "turned_1deg": run_wiping with the true normal turned by 1° (seed 0);
+  - "estimated_normal": the full trial (wiper_sim.trial.run.run_trial, seed 0) wiping along the twin's own
+    estimated normal from the Active Vapor phase (its error is reported; that phase is still being tuned).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+
+SCENARIO = "scenarios/paper_glass.yaml"
+KEYS = ("alpha_pct", "alpha_true_pct", "alpha_camera_vs_true_abs_diff_pct", "force_in_band_frac",
+        "force_in_band_frac_true", "force_max_n", "force_mean_n", "contact_lost_frac_true", "strokes",
+        "extra_strokes", "safety_stop", "safety_reason", "wipe_sim_time_s")
+
+
+def _machine() -> dict:
+    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "python": sys.version.split()[0]}
+
+
+def _scenario_path() -> str:
+    return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), SCENARIO)
+
+
+def wipe_direct(mode: str, seed: int, error_deg: float, overrides=()) -> dict:
+    """run_wiping on a fresh backend with the true normal turned by error_deg; the record's main keys."""
+    from wiper_sim.config import load_scenario
+    from wiper_sim.sim.backend import SimBackend
+    from wiper_sim.trial.devices import Devices
+    from wiper_sim.trial.run import turned_normal
+    from wiper_sim.trial.wiping import run_wiping
+
+    scenario = load_scenario(_scenario_path(), [f"seed={seed}", f"wipe.mode={mode}",
+                                                f"wipe.normal_error_deg={error_deg}", *overrides])
+    backend = SimBackend(scenario)
+    t0 = time.perf_counter()
+    try:
+        devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
+        normal = turned_normal(backend.truth.normal_stage(), error_deg, np.random.default_rng(seed + 7919))
+        record = run_wiping(devices, scenario, backend.world.cell.world_T_stage, normal, backend.truth).record()
+    finally:
+        backend.close()
+    out = {k: record.get(k) for k in KEYS}
+    out |= {"seed": seed, "wall_time_s": time.perf_counter() - t0,
+            "camera_alpha_history_pct": record.get("camera_alpha_history_pct")}
+    return out
+
+
+def paper(seeds=(0, 1, 2)) -> dict:
+    runs = {mode: [wipe_direct(mode, s, 5.8) for s in seeds] for mode in ("regulated", "unregulated")}
+    mean = lambda mode, key: float(np.mean([r[key] for r in runs[mode]]))
+    reg = runs["regulated"]
+    return {
+        "condition": "glass, true normal turned by 5.8 deg, 3 round trips, camera 1280x720, seeds "
+                     + ",".join(map(str, seeds)),
+        "alpha_regulated_pct": mean("regulated", "alpha_pct"),
+        "alpha_unregulated_pct": mean("unregulated", "alpha_pct"),
+        "alpha_regulated_true_pct": mean("regulated", "alpha_true_pct"),
+        "alpha_unregulated_true_pct": mean("unregulated", "alpha_true_pct"),
+        "paper_alpha_regulated_pct": 52.2, "paper_alpha_unregulated_pct": 45.2, "paper_alpha_human_pct": 65.1,
+        "force_in_band_frac": float(min(r["force_in_band_frac"] for r in reg)),
+        "force_in_band_frac_true": float(min(r["force_in_band_frac_true"] for r in reg)),
+        "force_max_n": float(max(r["force_max_n"] for r in reg)),
+        "alpha_camera_vs_true_abs_diff_pct": float(max(r["alpha_camera_vs_true_abs_diff_pct"]
+                                                       for m in runs for r in runs[m])),
+        "runs": runs,
+    }
+
+
+def closed_loop_full_trial(seed: int = 0) -> dict:
+    from wiper_sim.config import load_scenario
+    from wiper_sim.trial.run import run_trial
+
+    scenario = load_scenario(_scenario_path(), [f"seed={seed}", "wipe.mode=closed_loop"])
+    t0 = time.perf_counter()
+    outcome = run_trial(scenario)
+    rec = outcome.record
+    backend = outcome.extras.get("backend")
+    if backend is not None:
+        backend.close()
+    out = {k: rec.get(k) for k in KEYS} | {
+        "normal_source": rec.get("wipe_normal_source"), "status": rec.get("status"),
+        "normal_error_deg": rec.get("normal_error_deg"), "azimuth_est_deg": rec.get("azimuth_est_deg"),
+        "camera_alpha_history_pct": rec.get("camera_alpha_history_pct"), "trial_sim_time_s": rec.get("sim_time_s"),
+        "wall_time_s": time.perf_counter() - t0, "seed": seed}
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args()
+    from wiper_sim.config import WipeConfig
+
+    t0 = time.perf_counter()
+    paper_part = paper()
+    turned = wipe_direct("closed_loop", 0, 1.0)
+    full = closed_loop_full_trial(0)
+    w = WipeConfig()
+    result = {
+        "command": "python benchmarks/wiping.py --json",
+        "machine": _machine(),
+        "control": f"Cartesian impedance {w.cartesian_stiffness_n_per_m:g} N/m, "
+                   f"{w.rotational_stiffness_nm_per_rad:g} N·m/rad (pad spring 2000 N/m in series)",
+        "paper": paper_part,
+        "force_in_band_frac": paper_part["force_in_band_frac"],
+        "force_max_n": paper_part["force_max_n"],
+        "alpha_camera_vs_true_abs_diff_pct": max(paper_part["alpha_camera_vs_true_abs_diff_pct"],
+                                                 turned["alpha_camera_vs_true_abs_diff_pct"]),
+        "closed_loop": {
+            "what": "turned_1deg: true normal turned by 1 deg (run_wiping direct); estimated_normal: full trial "
+                    "(run_trial) along the twin's own estimate",
+            "target_alpha_pct": w.target_alpha_pct, "stroke_budget_extra": w.stroke_budget,
+            "alpha_pct": turned["alpha_pct"], "strokes": turned["strokes"],
+            "sim_time_s": turned["wipe_sim_time_s"],
+            "turned_1deg": turned, "estimated_normal": full},
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    if args.json:
+        print(json.dumps(result, indent=1, default=float))
+    else:
+        p = result["paper"]
+        print(f"paper (5.8 deg, glass): regulated {p['alpha_regulated_pct']:.1f} % (paper 52.2), unregulated "
+              f"{p['alpha_unregulated_pct']:.1f} % (paper 45.2); band {p['force_in_band_frac']:.3f}, "
+              f"max {p['force_max_n']:.2f} N")
+        for name in ("turned_1deg", "estimated_normal"):
+            c = result["closed_loop"][name]
+            print(f"closed loop {name}: alpha {c['alpha_pct']}, strokes {c['strokes']}, {c['wipe_sim_time_s']} s")
+
+
+if __name__ == "__main__":
+    main()

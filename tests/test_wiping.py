@@ -1,0 +1,183 @@
+"""The wiping phase (wiper_sim/trial/wiping.py) on the twin: force band, safety stop, contact loss, scoring.
+
+Small camera (640x360) and one round trip where the number of trips does not matter, to keep the file fast.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wiper_sim.config import ScenarioError, load_scenario
+from wiper_sim.sim.backend import SimBackend
+from wiper_sim.sim.ink_layer import winkler_forces
+from wiper_sim.trial.devices import Devices
+from wiper_sim.trial.run import turned_normal
+from wiper_sim.trial.wiping import EstimatedPlane, median_filter, plan_lines, run_wiping
+
+SMALL = ["camera.width=640", "camera.height=360"]
+
+
+def wipe(mode: str, error_deg: float = 5.8, seed: int = 1, overrides=()):
+    """One wiping phase on 3 mm glass with the true normal turned by error_deg (as run.py's wipe.normal_error_deg)."""
+    scenario = load_scenario(None, SMALL + ["plate.material=glass", f"seed={seed}", f"wipe.mode={mode}",
+                                            f"wipe.normal_error_deg={error_deg}", *overrides])
+    backend = SimBackend(scenario)
+    try:
+        devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
+        normal = turned_normal(backend.truth.normal_stage(), error_deg, np.random.default_rng(seed + 7919))
+        result = run_wiping(devices, scenario, backend.world.cell.world_T_stage, normal, backend.truth)
+    finally:
+        backend.close()
+    return result
+
+
+@pytest.fixture(scope="module")
+def regulated():
+    return wipe("regulated", overrides=["wipe.round_trips=1"])
+
+
+@pytest.fixture(scope="module")
+def unregulated():
+    return wipe("unregulated", overrides=["wipe.round_trips=1"])
+
+
+# ---------------------------------------------------------------------------------------------- on the twin
+
+
+def test_regulated_keeps_the_estimated_force_in_the_band_95_percent_of_the_time(regulated):
+    rec = regulated.record()
+    assert rec["stroke_ticks"] > 300
+    assert rec["force_in_band_frac"] >= 0.95, rec
+    assert rec["force_max_n"] < 15.0 and not rec["safety_stop"]
+    # The estimate is not fooling itself: the true contact force is in the band nearly as often.
+    assert rec["force_in_band_frac_true"] >= 0.9, rec
+
+
+def test_unregulated_loses_contact_over_part_of_the_stroke_and_regulated_does_not(regulated, unregulated):
+    lost_unreg = unregulated.record()["contact_lost_frac_true"]
+    lost_reg = regulated.record()["contact_lost_frac_true"]
+    assert lost_unreg > 0.08, f"unregulated lost contact over {lost_unreg:.1%} of the stroke ticks only"
+    assert lost_reg < 0.01, f"regulated lost contact over {lost_reg:.1%} of the stroke ticks"
+    # ... and presses harder at the other end than the band allows.
+    assert unregulated.record()["force_max_n"] > 8.0
+    assert unregulated.record()["force_in_band_frac"] < 0.6
+
+
+def test_camera_alpha_is_within_5_points_of_the_true_alpha(regulated, unregulated):
+    for result in (regulated, unregulated):
+        rec = result.record()
+        assert 10.0 < rec["alpha_true_pct"] < 90.0, rec  # something, but not everything, was wiped
+        assert rec["alpha_camera_vs_true_abs_diff_pct"] <= 5.0, rec
+        assert rec["a_unwiped_mm2"] == pytest.approx(5000.0 * rec["n_final_px"] / rec["n_initial_px"])
+
+
+def test_record_and_trace_hold_what_plots_need(regulated):
+    rec = regulated.record()
+    for key in ("alpha_pct", "alpha_true_pct", "n_initial_px", "n_final_px", "force_mean_n", "contact_time_s",
+                "strokes", "safety_reason", "wipe_mode", "wipe_sim_time_s"):
+        assert key in rec
+    assert rec["strokes"] == 2 and rec["wipe_mode"] == "regulated"
+    t, est, true = regulated.trace.arrays("stroke")
+    assert len(t) == len(est) == len(true) == rec["stroke_ticks"] and np.all(np.diff(t) > 0)
+    assert regulated.initial.frame.image.shape == (360, 640, 3) and regulated.final is not None
+    assert 0.8 * rec["stroke_ticks"] * 0.01 < rec["contact_time_s"] <= rec["wipe_sim_time_s"]
+
+
+def test_a_press_past_the_force_limit_stops_and_retracts():
+    result = wipe("unregulated", overrides=["wipe.round_trips=1", "wipe.press_depth_mm=25"])
+    rec = result.record()
+    assert rec["safety_stop"] is True
+    assert "force_limit_n" in rec["safety_reason"] and "15" in rec["safety_reason"]
+    assert rec["strokes"] == 0
+    # It retracted: the last force samples read no contact.
+    _, est, true = result.trace.arrays()
+    assert true[-1] == pytest.approx(0.0, abs=0.05) and est.max() > 15.0
+
+
+def test_closed_loop_wipes_what_the_camera_still_sees():
+    result = wipe("closed_loop", error_deg=1.0, seed=0,
+                  overrides=["wipe.round_trips=1", "wipe.stroke_budget=4", "wipe.target_alpha_pct=99"])
+    rec = result.record()
+    history = rec["camera_alpha_history_pct"]
+    assert rec["extra_strokes"] == 4 and rec["strokes"] == 6
+    assert len(history) >= 3 and history[-1] > history[0] + 10.0, history
+    assert rec["alpha_camera_vs_true_abs_diff_pct"] <= 5.0
+
+
+# ---------------------------------------------------------------------------------------------- refusals
+
+
+@pytest.mark.parametrize("normal", [(-1.0, 0.0, 0.0), (0.05, 1.0, 0.0), (0.0, 0.0, 1.0)])
+def test_a_normal_pointing_away_from_the_robot_is_refused(normal):
+    scenario = load_scenario(None, SMALL)
+    with pytest.raises(ValueError, match=r"normal = .*must point toward the robot"):
+        run_wiping(None, scenario, np.eye(4), np.array(normal), None)
+
+
+def test_a_degenerate_normal_is_refused():
+    with pytest.raises(ValueError, match="normal"):
+        EstimatedPlane.from_normal(np.eye(4), [0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("override, key", [
+    ("ink.centre_y_mm=-145", "ink.centre_y_mm"),
+    ("ink.centre_x_mm=100", "ink.centre_x_mm"),
+    ("wipe.band_min_n=8", "wipe.band_min_n"),
+    ("wipe.force_limit_n=7", "wipe.force_limit_n"),
+])
+def test_the_config_loader_refuses_impossible_wiping_set_ups(override, key):
+    with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
+        load_scenario(None, [override])
+
+
+# ---------------------------------------------------------------------------------------------- pure parts
+
+
+def test_estimated_plane_frame_is_right_handed_with_x_horizontal_and_y_up():
+    stage = np.eye(4)
+    stage[:3, 3] = (0.9, 0.0, 0.65)
+    plane = EstimatedPlane.from_normal(stage, [np.cos(0.2), np.sin(0.2), 0.0])
+    r = plane.world_T_plane[:3, :3]
+    assert np.allclose(r.T @ r, np.eye(3)) and np.linalg.det(r) == pytest.approx(1.0)
+    assert r[2, 0] == pytest.approx(0.0, abs=1e-12) and r[2, 1] > 0.99
+    pose = plane.wiper_pose(10.0, -60.0, 0.002)
+    assert np.allclose(pose[:3, 2], -plane.normal)                    # the wiper's z into the plane
+    assert plane.to_plane_mm(pose[:3, 3]) == pytest.approx(np.array([[10.0, -60.0]]))
+    assert (pose[:3, 3] - plane.point(10.0, -60.0)) @ plane.normal == pytest.approx(-0.002)
+
+
+def test_back_projection_inverts_the_projection():
+    from wiper_sim.geometry import CameraIntrinsics
+    from wiper_sim.robot.interfaces import Frame
+
+    stage = np.eye(4)
+    plane = EstimatedPlane.from_normal(stage, [0.98, 0.1, 0.17])
+    cam = plane.facing_pose(5.0, -60.0, 0.27)
+    frame = Frame(np.zeros((360, 640, 3), np.uint8), 0.0, cam, CameraIntrinsics.from_fovy(640, 360, 43.3))
+    pts = np.array([[-70.0, -65.0], [70.0, -50.0], [0.0, -60.0]])
+    assert plane.back_project(plane.project_to_image(pts, frame), frame) == pytest.approx(pts, abs=1e-6)
+
+
+def test_plan_lines_splits_far_apart_blobs_and_covers_each_with_the_pad():
+    pts = np.array([[-60.0, -60.0], [-55.0, -62.0], [40.0, -58.0], [50.0, -61.0]])
+    lines = plan_lines(pts, pad_length_mm=40.0, pad_width_mm=60.0, plate_half_mm=150.0)
+    assert len(lines) == 2
+    (a0, b0, y0), (a1, b1, y1) = sorted(lines)
+    assert a0 <= -80.0 and b0 >= -35.0 and a1 <= 20.0 and b1 >= 70.0
+    assert -62.0 <= y0 <= -60.0 and -61.0 <= y1 <= -58.0
+    assert plan_lines(np.zeros((0, 2)), 40.0, 60.0, 150.0) == []
+
+
+def test_median_filter_removes_single_tick_dropouts():
+    x = np.full(20, 5.0)
+    x[7] = 0.0
+    assert median_filter(x, 5).min() == 5.0
+
+
+def test_winkler_forces_sum_to_the_total_and_press_the_low_side_harder():
+    flat = winkler_forces(np.zeros(6), 6.0, np.full(6, 0.1))
+    assert flat == pytest.approx(np.ones(6))
+    tilted = winkler_forces(np.linspace(0.0, 5.0, 6), 0.6, np.full(6, 0.1))  # gaps 0..5 mm
+    assert tilted == pytest.approx([0.3, 0.2, 0.1, 0.0, 0.0, 0.0])  # the high side lifts off
+    assert winkler_forces(np.zeros(3), 0.0, np.ones(3)) == pytest.approx(np.zeros(3))

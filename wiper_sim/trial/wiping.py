@@ -1,0 +1,555 @@
+"""The wiping phase (paper, sections III-B and IV-B): align with the estimated plane, make contact, wipe, score.
+
+Only the interfaces are used (arm, camera, clock); the simulator's ground truth (`truth`) flows only into scoring
+and the force statistics' "true" columns. The robot knows:
+- the stage's calibrated frame `world_T_stage` (x toward the robot, z up; docs/CONTRACTS.md),
+- the plane's estimated normal `normal_stage` (stage frame, pointing toward the robot), the plane passing through
+  the stage origin (both stage hinges pass through the plate's front-face centre),
+- where it painted the stain on the plate (InkConfig: centre, length, width, in plate mm) and its own tool
+  (WipeConfig.pad_length_mm x pad_width_mm).
+
+The estimated plane frame `world_T_plane` (see `EstimatedPlane`): origin at the stage origin, z = the estimated
+normal, x = horizontal in the plane (the plate's right as seen from the robot), y = z × x (up in the plane).
+Plane coordinates (x_mm, y_mm) are the robot's guess of plate coordinates. A "depth" (m) is how far a wiper
+set-point lies behind the estimated plane along -z: 0 on the plane, > 0 pressed into it.
+
+Control: the arm wipes in its Cartesian impedance mode (WipeConfig.cartesian_stiffness_n_per_m, isotropic,
+≤ 5000 N/m), so that arm + sponge (2000 N/m) give about 860 N/m along the normal: soft enough that a fixed depth
+on a plane 5.8° off loses contact at one end and presses hard but below the 15 N limit at the other (the paper's
+robot without regulation), and stiff enough to track the line. Modes:
+- "unregulated": approach until contact, press `press_depth_mm` further, then follow the estimated plane at that
+  fixed depth (the tool's compliance alone);
+- "regulated": the depth along the tool axis is changed every control tick by `robot.force.BandRegulator` to keep
+  F_n = -f_z (the joint-torque estimate) within [band_min_n, band_max_n];
+- "closed_loop": regulated round trips, then look (the scoring view), find the remaining ink (segmentation
+  back-projected onto the estimated plane), wipe round trips over what is left, until the camera's α reaches
+  `target_alpha_pct` or `stroke_budget` extra strokes (one-way passes) are used.
+Safety: an estimated F_n above `force_limit_n` stops the motion and retracts along the normal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wiper_sim.config import Scenario
+from wiper_sim.geometry import invert, make_pose
+from wiper_sim.perception.ink import coverage_blueness, ink_scores, segment_ink
+from wiper_sim.robot.force import BandRegulator
+from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
+from wiper_sim.robot.motion import Line, trapezoid_duration, trapezoid_progress
+from wiper_sim.trial.devices import Devices
+
+TRAVEL_SPEED_M_S = 0.10   # free-space moves between views and strokes
+RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
+SETTLE_S = 0.3            # hold before a scoring photo
+STROKE_ACCEL_M_S2 = 0.5   # stroke speed ramps (as motion.DEFAULT_ACCEL_M_S2)
+MIN_NORMAL_X = 0.1        # a normal whose stage-x component is at most this does not face the robot
+DEFAULT_MIN_BLUENESS = 18.0  # segment_ink's own threshold (DN): the floor of the half-coverage threshold
+CONTACT_LOST_N = 0.2      # true F_n below this (median over CONTACT_FILTER_TICKS ticks) is no contact
+CONTACT_FILTER_TICKS = 5  # MuJoCo's box contact drops out for single ticks; a lost contact lasts longer
+
+
+class WipingError(RuntimeError):
+    """The wiping phase could not go on (no contact within the travel, an unreachable pose)."""
+
+
+class SafetyStop(RuntimeError):
+    """F_n passed the force limit; carries the reason."""
+
+
+# --------------------------------------------------------------------------------------------- geometry
+
+
+@dataclass(frozen=True)
+class EstimatedPlane:
+    """The plate plane as the robot believes it: `world_T_plane` (z = estimated normal toward the robot,
+    x horizontal, y up in the plane; origin at the stage origin, metres)."""
+
+    world_T_plane: np.ndarray
+
+    @classmethod
+    def from_normal(cls, world_T_stage: np.ndarray, normal_stage) -> "EstimatedPlane":
+        """The frame from a normal in the stage frame; refuses one that does not point toward the robot."""
+        n = np.asarray(normal_stage, dtype=float).reshape(-1)
+        if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) < 1e-9:
+            raise ValueError(f"normal = {normal_stage!r}: must be a finite, non-zero 3-vector in the stage frame")
+        n = n / np.linalg.norm(n)
+        if n[0] <= MIN_NORMAL_X:
+            raise ValueError(f"normal = {np.round(n, 4).tolist()} (stage frame): its x component {n[0]:.3f} must "
+                             f"exceed {MIN_NORMAL_X}: the plane's normal must point toward the robot (stage +x)")
+        up = np.array([0.0, 0.0, 1.0])
+        x = np.cross(up, n)
+        x /= np.linalg.norm(x)
+        y = np.cross(n, x)
+        stage_T_plane = make_pose(np.column_stack([x, y, n]))
+        return cls(world_T_stage @ stage_T_plane)
+
+    @property
+    def normal(self) -> np.ndarray:
+        """The estimated normal in the world frame (unit, toward the robot)."""
+        return self.world_T_plane[:3, 2]
+
+    def point(self, x_mm: float, y_mm: float, height_m: float = 0.0) -> np.ndarray:
+        """World point (m) at plane coordinates (mm), `height_m` out of the plane along the normal."""
+        local = np.array([x_mm / 1000.0, y_mm / 1000.0, height_m, 1.0])
+        return (self.world_T_plane @ local)[:3]
+
+    def facing_pose(self, x_mm: float, y_mm: float, height_m: float) -> np.ndarray:
+        """A tcp pose `height_m` in front of a plane point, z into the plane, x along the plane's x, y down."""
+        r = self.world_T_plane[:3, :3]
+        rotation = np.column_stack([r[:, 0], -r[:, 1], -r[:, 2]])
+        return make_pose(rotation, self.point(x_mm, y_mm, height_m))
+
+    def wiper_pose(self, x_mm: float, y_mm: float, depth_m: float) -> np.ndarray:
+        """world_T_wiper with the pad face `depth_m` behind the plane (depth > 0 presses into it)."""
+        return self.facing_pose(x_mm, y_mm, -depth_m)
+
+    def to_plane_mm(self, points_world: np.ndarray) -> np.ndarray:
+        """Plane coordinates (N, 2) in mm of world points (N, 3) in m."""
+        pts = np.atleast_2d(points_world)
+        local = (invert(self.world_T_plane) @ np.column_stack([pts, np.ones(len(pts))]).T).T
+        return local[:, :2] * 1000.0
+
+    def back_project(self, pixels: np.ndarray, frame: Frame) -> np.ndarray:
+        """Plane coordinates (N, 2) mm where the rays of pixels (N, 2) (u, v) of `frame` meet the plane."""
+        k = frame.intrinsics
+        px = np.atleast_2d(np.asarray(pixels, dtype=float))
+        rays_cam = np.column_stack([(px[:, 0] - k.cx) / k.fx, (px[:, 1] - k.cy) / k.fy, np.ones(len(px))])
+        rays = rays_cam @ frame.world_T_cam[:3, :3].T
+        origin = frame.world_T_cam[:3, 3]
+        n = self.normal
+        t = ((self.world_T_plane[:3, 3] - origin) @ n) / (rays @ n)
+        return self.to_plane_mm(origin + rays * t[:, None])
+
+    def project_to_image(self, plane_mm: np.ndarray, frame: Frame) -> np.ndarray:
+        """Pixels (N, 2) of plane points (N, 2) mm in `frame` (points behind the camera are dropped)."""
+        pts = np.array([self.point(x, y) for x, y in np.atleast_2d(plane_mm)])
+        cam = (invert(frame.world_T_cam) @ np.column_stack([pts, np.ones(len(pts))]).T).T[:, :3]
+        cam = cam[cam[:, 2] > 1e-6]
+        return frame.intrinsics.project(cam) if len(cam) else np.zeros((0, 2))
+
+
+# --------------------------------------------------------------------------------------------- results
+
+
+@dataclass
+class ForceTrace:
+    """Per control tick: time (s), phase, estimated F_n = -f_z (N), true F_n from the contacts (N, NaN if no truth)."""
+
+    t_s: list = field(default_factory=list)
+    phase: list = field(default_factory=list)
+    fn_est_n: list = field(default_factory=list)
+    fn_true_n: list = field(default_factory=list)
+
+    def add(self, t: float, phase: str, est: float, true: float) -> None:
+        self.t_s.append(t)
+        self.phase.append(phase)
+        self.fn_est_n.append(est)
+        self.fn_true_n.append(true)
+
+    def arrays(self, phase: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        sel = np.array([phase is None or p == phase for p in self.phase], dtype=bool)
+        return (np.asarray(self.t_s)[sel], np.asarray(self.fn_est_n, dtype=float)[sel],
+                np.asarray(self.fn_true_n, dtype=float)[sel])
+
+
+@dataclass
+class Look:
+    """One scoring photo: the frame, the ink mask, the ROI (x0, y0, x1, y1) px and its ink pixel count."""
+
+    frame: Frame
+    mask: np.ndarray
+    roi: tuple[int, int, int, int]
+    n_px: int
+
+
+@dataclass
+class WipingResult:
+    """Everything the wiping phase did and measured; `record()` is the JSON-ready summary."""
+
+    mode: str
+    band_n: tuple[float, float]
+    force_limit_n: float
+    a_initial_mm2: float
+    initial: Look
+    final: Look | None = None
+    looks: list = field(default_factory=list)
+    trace: ForceTrace = field(default_factory=ForceTrace)
+    strokes: int = 0
+    extra_strokes: int = 0
+    safety_stop: bool = False
+    safety_reason: str | None = None
+    sim_time_s: float = 0.0
+    alpha_true_pct: float | None = None
+    stroke_lines_mm: list = field(default_factory=list)
+    contact_depth_mm: float | None = None
+    min_blueness: float | None = None
+    control: str = "cartesian_impedance"
+
+    @property
+    def alpha_pct(self) -> float | None:
+        if self.final is None or self.initial.n_px <= 0:
+            return None
+        return ink_scores(self.initial.n_px, self.final.n_px, self.a_initial_mm2).alpha_pct
+
+    def force_stats(self) -> dict:
+        """Force statistics over the stroke ticks (the tool is meant to be on the plate): estimated and true."""
+        _, est, true = self.trace.arrays("stroke")
+        lo, hi = self.band_n
+        out = {"stroke_ticks": int(est.size)}
+        if est.size == 0:
+            return out | {"force_in_band_frac": None, "force_in_band_frac_true": None, "force_max_n": None,
+                          "force_mean_n": None, "contact_lost_frac_true": None}
+        out |= {"force_in_band_frac": float(np.mean((est >= lo) & (est <= hi))),
+                "force_max_n": float(est.max()), "force_mean_n": float(est.mean()),
+                "force_min_n": float(est.min())}
+        if np.isfinite(true).all():
+            true = median_filter(true, CONTACT_FILTER_TICKS)
+            out |= {"force_in_band_frac_true": float(np.mean((true >= lo) & (true <= hi))),
+                    "force_max_true_n": float(true.max()), "force_mean_true_n": float(true.mean()),
+                    "contact_lost_frac_true": float(np.mean(true < CONTACT_LOST_N))}
+        else:
+            out |= {"force_in_band_frac_true": None, "contact_lost_frac_true": None}
+        return out
+
+    def record(self) -> dict:
+        a_unwiped = None
+        if self.final is not None and self.initial.n_px > 0:
+            a_unwiped = ink_scores(self.initial.n_px, self.final.n_px, self.a_initial_mm2).a_unwiped_mm2
+        alpha = self.alpha_pct
+        diff = None if alpha is None or self.alpha_true_pct is None else abs(alpha - self.alpha_true_pct)
+        dt = np.diff(self.trace.arrays("stroke")[0])
+        out = {"wipe_mode": self.mode, "wipe_control": self.control, "alpha_pct": alpha,
+               "alpha_true_pct": self.alpha_true_pct, "alpha_camera_vs_true_abs_diff_pct": diff,
+               "n_initial_px": int(self.initial.n_px), "n_final_px": None if self.final is None else
+               int(self.final.n_px), "a_unwiped_mm2": a_unwiped, "strokes": int(self.strokes),
+               "extra_strokes": int(self.extra_strokes), "safety_stop": bool(self.safety_stop),
+               "safety_reason": self.safety_reason, "wipe_sim_time_s": float(self.sim_time_s),
+               "contact_time_s": float(np.sum(dt[dt < 0.1])) + (float(np.median(dt)) if dt.size else 0.0),
+               "contact_depth_mm": self.contact_depth_mm, "ink_min_blueness_dn": self.min_blueness,
+               "camera_alpha_history_pct": [ink_scores(self.initial.n_px, lk.n_px, self.a_initial_mm2).alpha_pct
+                                            for lk in self.looks] if self.initial.n_px > 0 else []}
+        out |= self.force_stats()
+        return out
+
+
+# --------------------------------------------------------------------------------------------- the phase
+
+
+class _Wiper:
+    """The state of one wiping phase: devices, plane, depth, trace; small steps the modes are built from."""
+
+    def __init__(self, devices: Devices, scenario: Scenario, plane: EstimatedPlane, truth):
+        self.d = devices
+        self.arm = devices.arm
+        self.s = scenario
+        self.w = scenario.wipe
+        self.plane = plane
+        self.truth = truth
+        self.dt = 1.0 / scenario.physics.control_rate_hz
+        self.trace = ForceTrace()
+        self.depth_m = -self.w.standoff_mm / 1000.0
+        self.contact_depth_m: float | None = None
+        self.min_blueness: float | None = None  # the ink threshold (DN), fixed by the first look
+        self.regulator = BandRegulator(self.w.band_min_n, self.w.band_max_n, self.w.regulator_gain_mm_s_per_n,
+                                       self.w.regulator_max_speed_mm_s)
+
+    # -------------------------------------------------- sensing
+    def normal_force(self, phase: str) -> float:
+        """Estimated F_n = -f_z at the wiper (N); records it with the true one; raises SafetyStop above the limit."""
+        est = self.record_force(phase)
+        if est > self.w.force_limit_n:
+            raise SafetyStop(f"F_n = {est:.2f} N (joint-torque estimate) exceeded wipe.force_limit_n = "
+                             f"{self.w.force_limit_n:g} N during {phase} at t = {self.d.clock.now():.2f} s")
+        return est
+
+    def tick(self, x_mm: float, y_mm: float, phase: str) -> float:
+        self.arm.servo(self.plane.wiper_pose(x_mm, y_mm, self.depth_m), self.dt, "wiper")
+        return self.normal_force(phase)
+
+    # -------------------------------------------------- free-space moves
+    def move_to(self, world_T_tcp: np.ndarray, tcp: str, speed_m_s: float = TRAVEL_SPEED_M_S,
+                record_phase: str | None = None) -> None:
+        """A straight line of `tcp` to a pose; with `record_phase`, the forces go into the trace (no limit)."""
+        line = Line(self.arm.tool_pose(tcp), world_T_tcp, speed_m_s, tcp)
+        n = max(1, int(np.ceil(line.duration_s / self.dt)))
+        for k in range(1, n + 1):
+            self.arm.servo(line.pose_at(min(k * self.dt, line.duration_s)), self.dt, tcp)
+            if record_phase is not None:
+                self.record_force(record_phase)
+
+    def record_force(self, phase: str) -> float:
+        """Record the estimated and true F_n (N) without the safety check; returns the estimate."""
+        est = float(-self.arm.wrench("wiper")[2])
+        true = float(-self.truth.contact_wrench("wiper")[2]) if self.truth is not None else float("nan")
+        self.trace.add(self.d.clock.now(), phase, est, true)
+        return est
+
+    def look(self) -> Look:
+        """The scoring view: the camera square to the estimated plane over the nominal stain; the ink pixels.
+
+        The first look fixes the ink threshold (`coverage_blueness` of the stain as painted); every later
+        look counts with the same threshold.
+        """
+        ink = self.s.ink
+        pose = self.plane.facing_pose(ink.centre_x_mm, ink.centre_y_mm, self.w.scoring_distance_mm / 1000.0)
+        self.move_to(pose, "camera")
+        self.arm.servo(pose, SETTLE_S, "camera")
+        frame = self.d.camera.frame()
+        roi = self.stain_roi(frame)
+        if self.min_blueness is None:
+            found = segment_ink(frame.image, "color", roi)
+            if not found.any():
+                raise WipingError(f"the scoring view finds no ink in the stain's ROI {roi} (px) before wiping")
+            self.min_blueness = max(DEFAULT_MIN_BLUENESS, coverage_blueness(frame.image, found))
+        mask = segment_ink(frame.image, "color", roi, min_blueness=self.min_blueness)
+        return Look(frame, mask, roi, int(np.count_nonzero(mask)))
+
+    def stain_roi(self, frame: Frame) -> tuple[int, int, int, int]:
+        """Bounding box (x0, y0, x1, y1) px of the nominal stain grown by roi_margin_mm, on the estimated plane."""
+        ink, m = self.s.ink, self.w.roi_margin_mm
+        hx, hy = ink.length_mm / 2 + m, ink.width_mm / 2 + m
+        corners = np.array([[ink.centre_x_mm + sx * hx, ink.centre_y_mm + sy * hy]
+                            for sx in (-1, 1) for sy in (-1, 1)])
+        px = self.plane.project_to_image(corners, frame)
+        w, h = frame.intrinsics.width, frame.intrinsics.height
+        if len(px) < 4:
+            raise WipingError("the scoring view does not see the stain region: it lies behind the camera")
+        x0, y0 = np.clip(np.floor(px.min(0)), 0, [w - 1, h - 1]).astype(int)
+        x1, y1 = np.clip(np.ceil(px.max(0)) + 1, 1, [w, h]).astype(int)
+        if x1 <= x0 or y1 <= y0:
+            raise WipingError(f"the stain region projects outside the {w}x{h} image: {px.round(1).tolist()}")
+        return int(x0), int(y0), int(x1), int(y1)
+
+    # -------------------------------------------------- contact
+    def approach(self, x_mm: float, y_mm: float) -> None:
+        """From the standoff, move along the estimated normal until F_n passes the contact threshold."""
+        self.depth_m = -self.w.standoff_mm / 1000.0
+        self.move_to(self.plane.wiper_pose(x_mm, y_mm, self.depth_m), "wiper")
+        self.arm.servo(self.plane.wiper_pose(x_mm, y_mm, self.depth_m), SETTLE_S, "wiper")
+        step = self.w.approach_speed_mm_s / 1000.0 * self.dt
+        limit = self.depth_m + (self.w.standoff_mm + self.w.max_travel_mm) / 1000.0
+        while self.tick(x_mm, y_mm, "approach") < self.w.contact_threshold_n:
+            if self.depth_m >= limit:
+                raise WipingError(f"no contact: the wiper travelled {self.w.standoff_mm + self.w.max_travel_mm:g} mm "
+                                  f"along the estimated normal (wipe.max_travel_mm = {self.w.max_travel_mm:g} mm past "
+                                  f"the estimated plane) without F_n reaching wipe.contact_threshold_n = "
+                                  f"{self.w.contact_threshold_n:g} N")
+            self.depth_m += step
+        self.contact_depth_m = self.depth_m
+
+    def press(self, x_mm: float, y_mm: float, regulated: bool) -> None:
+        """Unregulated: go `press_depth_mm` deeper and hold; regulated: let the regulator bring F_n into the band."""
+        if not regulated:
+            goal = self.contact_depth_m + self.w.press_depth_mm / 1000.0
+            step = self.w.approach_speed_mm_s / 1000.0 * self.dt
+            while self.depth_m < goal:
+                self.depth_m = min(goal, self.depth_m + step)
+                self.tick(x_mm, y_mm, "press")
+            for _ in range(int(SETTLE_S / self.dt)):
+                self.tick(x_mm, y_mm, "press")
+            return
+        settled = 0
+        for _ in range(int(3.0 / self.dt)):
+            f = self.tick(x_mm, y_mm, "press")
+            self.regulate(f)
+            settled = settled + 1 if abs(f - self.regulator.middle_n) < 1.0 else 0
+            if settled * self.dt >= SETTLE_S:
+                break
+
+    def regulate(self, fn: float) -> None:
+        """One BandRegulator step on the depth, kept within max_travel_mm of the first contact."""
+        self.depth_m += self.regulator.depth_step_mm(fn, self.dt) / 1000.0
+        span = self.w.max_travel_mm / 1000.0
+        self.depth_m = float(np.clip(self.depth_m, self.contact_depth_m - span, self.contact_depth_m + span))
+
+    def stroke(self, x0: float, x1: float, y_mm: float, regulated: bool) -> None:
+        """One pass in contact from plane x0 to x1 (mm) at plane y, at WipeConfig.speed_mm_s."""
+        length = abs(x1 - x0) / 1000.0
+        speed = self.w.speed_mm_s / 1000.0
+        duration = trapezoid_duration(length, speed, STROKE_ACCEL_M_S2)
+        sign = 1.0 if x1 >= x0 else -1.0
+        n = max(1, int(np.ceil(duration / self.dt)))
+        for k in range(1, n + 1):
+            s = trapezoid_progress(min(k * self.dt, duration), length, speed, STROKE_ACCEL_M_S2) * 1000.0
+            f = self.tick(x0 + sign * s, y_mm, "stroke")
+            if regulated:
+                self.regulate(f)
+
+    def round_trip(self, line: tuple[float, float, float], regulated: bool) -> int:
+        """centre -> one end -> the other end -> centre along a line (x_a, x_b, y) mm: two passes of the line."""
+        xa, xb, y = line
+        xc = 0.5 * (xa + xb)
+        self.stroke(xc, xa, y, regulated)
+        self.stroke(xa, xb, y, regulated)
+        self.stroke(xb, xc, y, regulated)
+        return 2
+
+    def retract(self, x_mm: float, y_mm: float) -> None:
+        """Back along the estimated normal to the standoff (no safety check: this is the way out)."""
+        goal = -self.w.standoff_mm / 1000.0
+        step = RETRACT_SPEED_M_S * self.dt
+        while self.depth_m > goal:
+            self.depth_m = max(goal, self.depth_m - step)
+            self.arm.servo(self.plane.wiper_pose(x_mm, y_mm, self.depth_m), self.dt, "wiper")
+            self.record_force("retract")
+
+    def safety_retract(self) -> None:
+        """Stop where the arm is and leave along the estimated normal by the standoff plus the press."""
+        self.arm.stop()
+        pose = self.arm.tool_pose("wiper")
+        back = pose.copy()
+        back[:3, 3] = pose[:3, 3] + self.plane.normal * (self.w.standoff_mm / 1000.0 + max(self.depth_m, 0.0))
+        self.move_to(back, "wiper", RETRACT_SPEED_M_S, record_phase="retract")
+        local = self.plane.to_plane_mm(back[:3, 3])[0]
+        self.depth_m = -self.w.standoff_mm / 1000.0
+        self.arm.servo(self.plane.wiper_pose(local[0], local[1], self.depth_m), SETTLE_S, "wiper")
+
+
+def median_filter(values: np.ndarray, ticks: int) -> np.ndarray:
+    """Running median over `ticks` (odd) samples, edges padded with the end values."""
+    if values.size < ticks:
+        return values
+    half = ticks // 2
+    padded = np.concatenate([np.full(half, values[0]), values, np.full(half, values[-1])])
+    return np.median(np.lib.stride_tricks.sliding_window_view(padded, ticks), axis=1)
+
+
+def stain_line(scenario: Scenario) -> tuple[float, float, float]:
+    """The paper's stroke: the stain's centre line along the estimated x, stain length + pad length long."""
+    ink, w = scenario.ink, scenario.wipe
+    half = (ink.length_mm + w.pad_length_mm) / 2.0
+    return ink.centre_x_mm - half, ink.centre_x_mm + half, ink.centre_y_mm
+
+
+def plan_lines(points_mm: np.ndarray, pad_length_mm: float, pad_width_mm: float,
+               plate_half_mm: float) -> list[tuple[float, float, float]]:
+    """Stroke lines (x_a, x_b, y) in plane mm over remaining ink points (N, 2) plane mm.
+
+    Points are split into lanes across the stroke (a lane is 0.8 pad widths tall, so neighbouring lanes overlap)
+    and, within a lane, into runs wherever two points are more than a pad length apart along x. Each run gets a
+    line through its points' median y that carries the pad's centre half a pad length past both ends of the run,
+    clipped so that the pad stays on the plate.
+    """
+    if len(points_mm) == 0:
+        return []
+    lines = []
+    lane_h = 0.8 * pad_width_mm
+    y = points_mm[:, 1]
+    n_lanes = max(1, int(np.ceil((y.max() - y.min()) / lane_h)))
+    edges = np.linspace(y.min(), y.max() + 1e-6, n_lanes + 1)
+    limit = plate_half_mm - pad_length_mm / 2.0
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        lane = points_mm[(y >= lo) & (y < hi)] if hi < edges[-1] else points_mm[(y >= lo) & (y <= hi)]
+        if len(lane) == 0:
+            continue
+        xs = np.sort(lane[:, 0])
+        breaks = np.flatnonzero(np.diff(xs) > pad_length_mm)
+        starts = np.concatenate([[0], breaks + 1])
+        ends = np.concatenate([breaks, [len(xs) - 1]])
+        y_line = float(np.median(lane[:, 1]))
+        for i0, i1 in zip(starts, ends):
+            xa = float(np.clip(xs[i0] - pad_length_mm / 2.0, -limit, limit))
+            xb = float(np.clip(xs[i1] + pad_length_mm / 2.0, -limit, limit))
+            if xb - xa < pad_length_mm / 2.0:
+                xa, xb = xa - pad_length_mm / 4.0, xb + pad_length_mm / 4.0
+            lines.append((xa, xb, y_line))
+    return lines
+
+
+def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, normal_stage,
+               truth=None) -> WipingResult:
+    """Score the stain, wipe it in `scenario.wipe.mode` along the plane of `normal_stage`, score it again.
+
+    Args:
+        devices: the arm, camera and clock (the humidifier is not used).
+        scenario: the trial's scenario (WipeConfig, InkConfig, physics.control_rate_hz).
+        world_T_stage: the stage's calibrated frame (4x4, m).
+        normal_stage: the plane normal to wipe along, stage frame, toward the robot (stage-x component > 0.1).
+        truth: the simulator's ground truth (GroundTruth) or None; used only for alpha_true_pct and the true forces.
+
+    Raises:
+        ValueError: a normal that does not point toward the robot (named `normal`, with its value).
+        WipingError: no contact within the travel.
+    """
+    plane = EstimatedPlane.from_normal(world_T_stage, normal_stage)
+    w = scenario.wipe
+    t0 = devices.clock.now()
+    wiper = _Wiper(devices, scenario, plane, truth)
+    devices.report("wipe: look", 0.0)
+    initial = wiper.look()
+    result = WipingResult(mode=w.mode, band_n=(w.band_min_n, w.band_max_n), force_limit_n=w.force_limit_n,
+                          a_initial_mm2=scenario.ink.area_initial_mm2, initial=initial, trace=wiper.trace)
+    if initial.n_px == 0:
+        raise WipingError(f"the scoring view finds no ink pixels in the stain's ROI {initial.roi} (px) before "
+                          "wiping: nothing to score")
+    arm = devices.arm
+    arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE,
+                         CartesianStiffness((w.cartesian_stiffness_n_per_m,) * 3,
+                                            (w.rotational_stiffness_nm_per_rad,) * 3, 0.7))
+    regulated = w.mode in ("regulated", "closed_loop")
+    final = None
+    try:
+        line = stain_line(scenario)
+        _wipe_lines(wiper, result, [line], w.round_trips, regulated)
+        if w.mode == "closed_loop":
+            final = _closed_loop(wiper, result, scenario)
+    except SafetyStop as stop:
+        result.safety_stop, result.safety_reason = True, str(stop)
+        wiper.safety_retract()
+    finally:
+        arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
+    result.min_blueness = wiper.min_blueness
+    result.contact_depth_mm = None if wiper.contact_depth_m is None else wiper.contact_depth_m * 1000.0
+    devices.report("wipe: look", 1.0)
+    if final is None:  # the closed loop's last look is the final one when nothing was wiped after it
+        final = wiper.look()
+        result.looks.append(final)
+    result.final = final
+    result.sim_time_s = devices.clock.now() - t0
+    if truth is not None:
+        result.alpha_true_pct = truth.ink_alpha_pct()
+    return result
+
+
+def _wipe_lines(wiper: _Wiper, result: WipingResult, lines, round_trips: int, regulated: bool) -> int:
+    """Approach at each line's centre, press, wipe round trips, retract. Returns the passes done."""
+    done = 0
+    for line in lines:
+        xc, y = 0.5 * (line[0] + line[1]), line[2]
+        wiper.approach(xc, y)
+        wiper.press(xc, y, regulated)
+        for i in range(round_trips):
+            wiper.d.report("wipe", i / round_trips)
+            done += wiper.round_trip(line, regulated)
+            result.strokes += 2
+        wiper.retract(xc, y)
+        result.stroke_lines_mm.append(tuple(round(v, 2) for v in line))
+    return done
+
+
+def _closed_loop(wiper: _Wiper, result: WipingResult, scenario: Scenario) -> Look | None:
+    """Look, find what is left, wipe it; until the camera's α reaches the target or the stroke budget is spent.
+
+    Each round trip over a planned line is two strokes (one-way passes) of the budget. Returns the last look when
+    nothing was wiped after it (it is then the final score), else None.
+    """
+    w = scenario.wipe
+    while True:
+        look = wiper.look()
+        result.looks.append(look)
+        alpha = ink_scores(result.initial.n_px, look.n_px, result.a_initial_mm2).alpha_pct
+        budget_lines = (w.stroke_budget - result.extra_strokes) // 2
+        vs, us = np.nonzero(look.mask)
+        if alpha >= w.target_alpha_pct or budget_lines <= 0 or len(us) == 0:
+            return look
+        pick = np.linspace(0, len(us) - 1, min(len(us), 4000)).astype(int)
+        points = wiper.plane.back_project(np.column_stack([us[pick], vs[pick]]), look.frame)
+        lines = plan_lines(points, w.pad_length_mm, w.pad_width_mm, scenario.plate.size_mm / 2.0)
+        if not lines:
+            return look
+        before = result.strokes
+        _wipe_lines(wiper, result, lines[:budget_lines], 1, regulated=True)
+        result.extra_strokes += result.strokes - before
