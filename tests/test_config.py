@@ -7,7 +7,9 @@ from wiper_sim.config import ScenarioError, load_scenario, parse_override, schem
 
 def test_defaults_are_the_papers_constants():
     s = load_scenario()
-    assert s.spray.distance_mm == 100.0 and s.humidifier.range_mm == 100.0
+    # The paper: no mist forms beyond about 100 mm. Deposition falls to zero at the humidifier's range, which
+    # therefore sits a little past the paper's r = 100 mm and short of the 120 mm that must leave no mist.
+    assert s.spray.distance_mm == 100.0 and 100.0 < s.humidifier.range_mm < 120.0
     assert s.scan.speed_mm_s == 50.0 and s.scan.t_completion_s == 6.0
     assert (s.wipe.band_min_n, s.wipe.band_max_n) == (3.0, 8.0)
     assert s.wipe.round_trips == 3 and s.spray.reciprocations == 3

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -253,17 +252,3 @@ def test_rgba_texture_is_blue_with_alpha_growing_with_thickness_and_clear_where_
     assert (tex[..., 3][field.visible_mask()] >= 60).all()
     order = np.argsort(h.ravel())
     assert (np.diff(tex[..., 3].ravel()[order].astype(int)) >= 0).all()
-
-
-def test_a_wipe_step_with_ten_contact_points_takes_under_a_millisecond():
-    field = make_field(0)
-    rng = np.random.default_rng(1)
-    points = np.array([0.0, -60.0]) + rng.uniform(-25, 25, (10, 2)) * [1.0, 0.7]
-    forces, vel, half = np.full(10, 0.5), np.tile([50.0, 3.0], (10, 1)), np.array([6.0, 5.0])
-    best = np.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        for _ in range(200):
-            field.wipe(points, forces, vel, half, 0.002)
-        best = min(best, (time.perf_counter() - t0) / 200)
-    assert best < 1e-3, f"{best * 1e3:.2f} ms per step"

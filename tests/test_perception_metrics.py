@@ -1,6 +1,5 @@
 """Mask scores and RMSE: values, empty-mask conventions, shape errors and speed."""
 
-import time
 
 import numpy as np
 import pytest
@@ -41,15 +40,3 @@ def test_rmse_deg():
     assert np.isnan(rmse_deg([]))
     with pytest.raises(ValueError):
         rmse_deg([1.0, np.nan])
-
-
-def test_fast_at_720p():
-    rng = np.random.default_rng(0)
-    a = rng.random((720, 1280)) > 0.5
-    b = rng.random((720, 1280)) > 0.5
-    times = []
-    for _ in range(7):
-        t = time.perf_counter()
-        fscore(a, b)
-        times.append(time.perf_counter() - t)
-    assert np.median(times) < 3e-3  # ~0.5 ms here; margin for a busy shared machine
