@@ -310,10 +310,12 @@ class MistField:
             u = ring / sigma
             return 2.0 * math.pi * sigma * sigma * (
                 math.exp(-u * u / 2) + u * math.sqrt(math.pi / 2) * (1.0 + math.erf(u / math.sqrt(2))))
-        if s_hi - s_lo < 1e-6:
-            return norm(s_lo), 0.0, 0.0
-        xs = (s_lo, 0.5 * (s_lo + s_hi), s_hi)
-        return tuple(float(c) for c in np.polyfit(xs, [norm(x) for x in xs], 2)[::-1])
+        if s_hi - s_lo < 1e-3:  # a footprint this shallow has one normalisation
+            return norm(0.5 * (s_lo + s_hi)), 0.0, 0.0
+        xs = np.array([s_lo, 0.5 * (s_lo + s_hi), s_hi])
+        # The quadratic through three points, exactly (a least-squares fit would warn on narrow spans).
+        c2, c1, c0 = np.linalg.solve(np.vander(xs, 3), [norm(x) for x in xs])
+        return float(c0), float(c1), float(c2)
 
     def _footprint_window(self, nozzle: np.ndarray, axis: np.ndarray):
         """Rows and columns (i0, i1, j0, j1) that bound the plume's deposit on the plate, or None if none.
