@@ -109,6 +109,9 @@ def cmd_run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     result_path = out / "result.json"
     result_path.write_text(json.dumps(outcome.record, indent=2, default=float) + "\n")
+    from wiper_sim.report import trial_pictures
+
+    trial_pictures(outcome, out)
     r = outcome.record
     summary = (f"{r['status']}: azimuth {r['azimuth_true_deg']} deg true, {r['azimuth_est_deg']} estimated; "
                f"normal error {r['normal_error_deg']} deg; alpha {r['alpha_pct']} % (camera), "

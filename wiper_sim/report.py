@@ -1,4 +1,7 @@
-"""Pictures, tables and videos of trials and sweeps."""
+"""Pictures of a trial: the misted cross as perception saw it, L against the viewpoint, the force trace.
+
+Sweeps draw their own plots (sweep_plots.py); videos are made by video.py.
+"""
 
 from __future__ import annotations
 
@@ -33,3 +36,97 @@ def render_views(scenario: Scenario, out: Path) -> list[Path]:
         return [save_png(Path(out) / "gripper_camera.png", gripper), save_png(Path(out) / "overview.png", overview)]
     finally:
         backend.close()
+
+
+def _figure():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_cross_lengths(outcome, path: Path) -> Path | None:
+    """Measured horizontal and vertical arm lengths (mm on the nominal plane) against the viewpoint azimuth."""
+    from wiper_sim.perception.normal import viewpoint_angles
+
+    vapor = outcome.vapor
+    if vapor is None or not vapor.analyses:
+        return None
+    stage = outcome.world_T_stage
+    rows = []
+    for a in vapor.analyses:
+        if not a.measurement.valid:
+            continue
+        az, el = viewpoint_angles(a.frame.world_T_cam, stage)
+        rows.append((np.rad2deg(az), np.rad2deg(el), a.measurement.L_h_mm, a.measurement.L_v_mm))
+    if not rows:
+        return None
+    rows = np.array(rows, dtype=float)
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
+    ax.plot(rows[:, 0], rows[:, 2], ".", label="L horizontal arm")
+    ax.plot(rows[:, 0], rows[:, 3], ".", label="L vertical arm")
+    for name, est, style in (("paper", vapor.estimate_paper, "--"), ("model", vapor.estimate_model, "-")):
+        if est.valid:
+            ax.axvline(np.rad2deg(est.azimuth_rad), ls=style, color="k", lw=1, label=f"{name} estimate")
+    ax.set_xlabel("viewpoint azimuth (deg)")
+    ax.set_ylabel("arm length on the plate (mm)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_force_trace(outcome, path: Path) -> Path | None:
+    """F_n (estimated from the joint torques, and the true contact force) against time, with the band."""
+    wiping = outcome.wiping
+    if wiping is None or not wiping.trace.t_s:
+        return None
+    t, est, true = (np.asarray(x, dtype=float) for x in (wiping.trace.t_s, wiping.trace.fn_est_n,
+                                                         wiping.trace.fn_true_n))
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(6.4, 3.2), dpi=120)
+    lo, hi = wiping.band_n
+    ax.axhspan(lo, hi, color="tab:green", alpha=0.15, label=f"band {lo:g}-{hi:g} N")
+    ax.axhline(wiping.force_limit_n, color="tab:red", lw=1, ls="--", label="safety limit")
+    ax.plot(t - t[0], true, lw=0.8, color="0.5", label="true contact force")
+    ax.plot(t - t[0], est, lw=1.0, label="estimated F_n (joint torques)")
+    ax.set_xlabel("time in the wiping phase (s)")
+    ax.set_ylabel("F_n (N)")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def overlay_mask(image: np.ndarray, mask: np.ndarray, colour=(255, 220, 0)) -> np.ndarray:
+    """The image with the mask's outline drawn on it."""
+    import cv2
+
+    out = image.copy()
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(out, contours, -1, colour, 2)
+    return out
+
+
+def trial_pictures(outcome, out: Path) -> list[Path]:
+    """What a user wants to look at after a trial: the misted cross as segmented, L(viewpoint), the forces."""
+    out = Path(out)
+    written = []
+    vapor = outcome.vapor
+    if vapor is not None and vapor.analyses:
+        best = max(vapor.analyses, key=lambda a: int(a.mask.sum()))
+        written.append(save_png(out / "scan_frame.png", overlay_mask(best.frame.image, best.mask)))
+    for fn, name in ((plot_cross_lengths, "cross_lengths.png"), (plot_force_trace, "force_trace.png")):
+        path = fn(outcome, out / name)
+        if path is not None:
+            written.append(path)
+    return written

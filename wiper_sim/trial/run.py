@@ -31,6 +31,7 @@ class TrialOutcome:
     """The result record (JSON-ready) and the live objects behind it, for pictures and videos."""
 
     record: dict
+    world_T_stage: np.ndarray | None = None
     vapor: ActiveVaporResult | None = None
     wiping: object | None = None
     extras: dict = field(default_factory=dict)
@@ -83,7 +84,7 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
     if truth is not None:
         az_true, el_true = truth.angles_deg()
         record.update(azimuth_true_deg=az_true, elevation_true_deg=el_true)
-    outcome = TrialOutcome(record)
+    outcome = TrialOutcome(record, world_T_stage=world_T_stage)
     try:
         vapor = run_active_vapor(devices, scenario, world_T_stage)
         outcome.vapor = vapor
@@ -143,23 +144,29 @@ def run_trial(scenario: Scenario, progress=None, record_path=None, video_path=No
         devices.progress = progress
     log = None
     video = None
+    truth = backend.truth
     try:
         if record_path is not None:
             from wiper_sim.record import (RecordingArm, RecordingCamera, RecordingClock, RecordingHumidifier,
-                                          RunLog)
+                                          RecordingTruth, RunLog)
 
             log = RunLog(record_path, backend.clock)
             log.scenario(scenario.to_dict())
+            log.event("world_T_stage", world_T_stage=backend.world.cell.world_T_stage)
             devices = Devices(RecordingArm(devices.arm, log), RecordingHumidifier(devices.humidifier, log),
                               RecordingCamera(devices.camera, log), RecordingClock(devices.clock, log),
                               progress=devices.progress)
+            truth = RecordingTruth(backend.truth)  # remembers the per-call truth for a replay's scoring
         if video_path is not None:
             from wiper_sim.video import TrialFilm
 
             video = TrialFilm(backend, video_path)
             devices.progress = video.wrap_progress(devices.progress)
-        outcome = run_on_devices(devices, scenario, backend.world.cell.world_T_stage, backend.truth)
+        outcome = run_on_devices(devices, scenario, backend.world.cell.world_T_stage, truth)
         if log is not None:
+            from wiper_sim.record import write_truth
+
+            write_truth(log, truth, backend.camera.truth_masks)
             log.result(outcome.record)
         if video is not None:
             outcome.extras["video"] = video.finish(outcome)
