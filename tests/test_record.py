@@ -320,8 +320,10 @@ def test_a_refused_switch_is_replayed_as_refused(tmp_path):
         with pytest.raises(ValueError, match="refused"):
             RecordingArm(arm, log).set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, stiff)
     session = open_replay(tmp_path / "r.mcap")
-    with pytest.raises(ReplayedDeviceError, match="ValueError: refused"):
+    with pytest.raises(ReplayedDeviceError, match="refused") as raised:
         session.arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, stiff)
+    # named like the recorded exception, so a trial's "error: ValueError: ..." status comes out the same
+    assert type(raised.value).__name__ == "ValueError" and raised.value.topic == "/arm/control_mode"
 
 
 # ---------------------------------------------------------------------------------------------------------------

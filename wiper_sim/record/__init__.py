@@ -5,6 +5,8 @@
 - Reading: RunLogReader(path) (messages by topic in log-time order, and every sample decoded into RunData).
 - Replay: open_replay(path) gives an arm, camera, humidifier and clock that serve back the recording in call
   order and raise ReplayDivergence where the trial asks something else.
+- Truth: a recorded twin run also logs its scoring ground truth on /truth/* (RecordingTruth, write_truth);
+  RecordedTruth reads it back for a replay that scores as the live run did.
 - Bags: read_ros_bag(path) imports a ROS 1 or ROS 2 bag of an iiwa_stack session into RunData.
 
 Every failure to read or write a log raises LogError naming the file and the byte offset or topic.
@@ -50,7 +52,9 @@ from wiper_sim.record.replay_devices import (
     ReplayScript,
     ReplaySession,
     open_replay,
+    replayed_error,
 )
+from wiper_sim.record.truth import TRUTH_TOPICS, RecordedTruth, RecordedTruthError, RecordingTruth, write_truth
 
 __all__ = [
     "TOPIC_SCHEMAS", "TOPICS", "CameraInfoSample", "ClockSample", "CommandSample", "ControlModeSample",
@@ -58,5 +62,6 @@ __all__ = [
     "PoseSample", "RecordingArm", "RecordingCamera", "RecordingClock", "RecordingHumidifier", "ReplayArm",
     "ReplayCamera", "ReplayClock", "ReplayDivergence", "ReplayHumidifier", "ReplayScript", "ReplaySession",
     "ReplayedDeviceError", "RunData", "RunLog", "RunLogReader", "StreamSample", "WrenchSample", "decode_image",
-    "encode_image", "iiwa_typestore", "open_replay", "read_ros_bag", "read_run_log",
+    "encode_image", "iiwa_typestore", "open_replay", "read_ros_bag", "read_run_log", "replayed_error",
+    "TRUTH_TOPICS", "RecordedTruth", "RecordedTruthError", "RecordingTruth", "write_truth",
 ]

@@ -17,6 +17,10 @@ Topics (see TOPIC_SCHEMAS for the schemas):
   /camera/frame  per frame: stamp, world_T_cam, intrinsics, exposure, meta, image shape
   /camera/image  per frame: the image (foxglove.CompressedImage-compatible, base64 PNG or JPEG `data`)
   /camera/stream start_stream() and stop_stream() calls
+  /arm/state     not a trial call: joint angles and wrench sampled by RecordingArm at the start and after every
+                 servo()/stop() (the joint trajectory for `wiper-sim replay --twin`)
+  /truth/angles, /truth/normal, /truth/mist_mask, /truth/ink_alpha, /truth/contact_force
+                 a twin run's scoring ground truth, written after the trial (wiper_sim/record/truth.py)
 """
 
 from __future__ import annotations
@@ -354,6 +358,26 @@ TOPIC_SCHEMAS: dict[str, tuple[str, dict]] = {
     "/camera/stream": ("wiper_sim.CameraStream", _schema("camera stream call", {
         "command": {"enum": ["start", "stop"]}, "call_index": _INT, "n_frames": {"type": ["integer", "null"]}},
         ["command", "call_index"])),
+    # Not trial calls: the arm's measured state, sampled by RecordingArm when it starts and after every
+    # servo()/stop(), so that a log holds the joint trajectory and the wrench even where the trial never asked.
+    "/arm/state": ("wiper_sim.ArmState", _schema("arm state after a command", {
+        "after": {"enum": ["start", "servo", "stop"]}, "command_seq": {"type": ["integer", "null"]},
+        "positions_rad": {"type": ["array", "null"], "items": _NUM}, "tcp": _STR,
+        "force_n": _vec(3, "N"), "torque_nm": _vec(3, "N·m")}, ["after", "positions_rad", "tcp"])),
+    # Ground truth of a twin run (scoring only; see wiper_sim/record/truth.py). Hardware logs have none.
+    "/truth/angles": ("wiper_sim.TruthAngles", _schema("true plate angles", {
+        "azimuth_deg": _NUM, "elevation_deg": _NUM})),
+    "/truth/normal": ("wiper_sim.TruthNormal", _schema("true plate normal, stage frame", {
+        "normal_stage": _vec(3, "unit vector")})),
+    "/truth/mist_mask": ("wiper_sim.TruthMistMask", _schema("true mist mask of one frame", {
+        "frame_index": {**_INT, "description": "the frame's meta['index'] (the simulated camera's counter)"},
+        "shape": {"type": "array", "items": _INT}, "format": _STR,
+        "data": {"type": "string", "contentEncoding": "base64", "description": "PNG, 0 or 255 per pixel"}})),
+    "/truth/ink_alpha": ("wiper_sim.TruthInkAlpha", _schema("true wiped fraction, per ink_alpha_pct() call", {
+        "calls": {"type": "array", "items": _OPT_NUM, "description": "%"}, "final": _OPT_NUM})),
+    "/truth/contact_force": ("wiper_sim.TruthContactWrench", _schema("true contact wrench, per call", {
+        "tcp": {"type": "array", "items": _STR},
+        "wrench": {"type": "array", "items": _vec(6, "N, N·m"), "description": "fx fy fz tx ty tz per call"}})),
 }
 TOPICS = tuple(TOPIC_SCHEMAS)
 JOINT_NAMES = ("a1", "a2", "a3", "a4", "a5", "a6", "a7")
@@ -401,6 +425,7 @@ class RunLog:
                                                 "image_format": image_format})
         self._channels: dict[str, int] = {}
         self._seq = 0
+        self.last_seq: int | None = None  # the seq of the latest message written
         self._frame_index = 0
         self.closed = False
 
@@ -432,6 +457,7 @@ class RunLog:
         t_s = self.now() if t_s is None else float(t_s)
         seq = self._seq
         self._seq += 1
+        self.last_seq = seq
         message = to_json({"seq": seq, "t_s": t_s, **payload}, topic)
         data = json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
         log_time = max(0, int(round(t_s * 1e9))) if math.isfinite(t_s) else 0
@@ -541,10 +567,32 @@ class RecordingClock:
 
 
 class RecordingArm:
-    """An Arm that forwards every call to `arm` and logs its result or command (poses 4x4 world_T_tcp, m)."""
+    """An Arm that forwards every call to `arm` and logs its result or command (poses 4x4 world_T_tcp, m).
 
-    def __init__(self, arm, log: RunLog):
+    With `sample_state` (the default) it also logs the arm's measured state on /arm/state when it starts and
+    after every servo() and stop(): the joint angles (rad) and the estimated wrench at `state_tcp`. These are
+    reads the trial did not make (replay devices ignore them); they give `wiper-sim replay --twin` the joint
+    trajectory and the forces to compare. A read that fails is logged with its error and not raised.
+    """
+
+    def __init__(self, arm, log: RunLog, *, sample_state: bool = True, state_tcp: str = "wiper"):
         self._arm, self._log = arm, log
+        self._sample_state, self._state_tcp = sample_state, state_tcp
+        self._sample("start", None)
+
+    def _sample(self, after: str, command_seq: int | None) -> None:
+        """Log the measured joint angles and wrench on /arm/state (errors logged, never raised)."""
+        if not self._sample_state:
+            return
+        payload = {"after": after, "command_seq": command_seq, "positions_rad": None, "tcp": self._state_tcp,
+                   "force_n": None, "torque_nm": None}
+        try:
+            payload["positions_rad"] = np.asarray(self._arm.joint_positions(), float).reshape(-1)
+            w = np.asarray(self._arm.wrench(self._state_tcp), float).reshape(6)
+            payload["force_n"], payload["torque_nm"] = w[:3], w[3:]
+        except Exception as exc:  # a state read must never change what the trial sees
+            payload["error"] = _error_text(exc)
+        self._log.write("/arm/state", payload)
 
     def tool_pose(self, tcp: str = "flange") -> np.ndarray:
         return _logged(self._log, "/arm/tool_pose", {"tcp": tcp, "world_T_tcp": None},
@@ -554,8 +602,11 @@ class RecordingArm:
     def servo(self, world_T_tcp: np.ndarray, duration_s: float, tcp: str = "flange") -> None:
         request = {"kind": "servo", "tcp": tcp, "world_T_tcp": np.asarray(world_T_tcp, float).reshape(16),
                    "duration_s": float(duration_s)}
-        _logged(self._log, "/arm/command", request, lambda: self._arm.servo(world_T_tcp, duration_s, tcp),
-                lambda _: {})
+        try:
+            _logged(self._log, "/arm/command", request, lambda: self._arm.servo(world_T_tcp, duration_s, tcp),
+                    lambda _: {})
+        finally:
+            self._sample("servo", self._log.last_seq)
 
     def wrench(self, tcp: str = "wiper") -> np.ndarray:
         def respond(w):
@@ -578,8 +629,11 @@ class RecordingArm:
                 lambda _: {})
 
     def stop(self) -> None:
-        _logged(self._log, "/arm/command", {"kind": "stop", "tcp": None, "world_T_tcp": None, "duration_s": None},
-                self._arm.stop, lambda _: {})
+        try:
+            _logged(self._log, "/arm/command", {"kind": "stop", "tcp": None, "world_T_tcp": None,
+                                                "duration_s": None}, self._arm.stop, lambda _: {})
+        finally:
+            self._sample("stop", self._log.last_seq)
 
 
 class RecordingHumidifier:

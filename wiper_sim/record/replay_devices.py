@@ -31,7 +31,33 @@ class ReplayDivergence(RuntimeError):
 
 
 class ReplayedDeviceError(RuntimeError):
-    """The recorded call raised on the recorded run; replay raises again with the recorded message."""
+    """The recorded call raised on the recorded run; replay raises again with the recorded message.
+
+    What is raised is a subclass named like the recorded exception (e.g. `SimArmError`), with the recorded
+    message as its text, so that a trial's record (`status: "error: SimArmError: ..."`) comes out the same as
+    live; `topic` and `index` say which recorded call it was."""
+
+    topic: str = ""
+    index: int = -1
+
+
+_REPLAYED_TYPES: dict[str, type] = {}
+
+
+def replayed_error(recorded: str, topic: str, index: int) -> ReplayedDeviceError:
+    """The exception to raise for a recorded error text "TypeName: message" (see ReplayedDeviceError)."""
+    name, sep, message = recorded.partition(": ")
+    if not sep or not name.isidentifier():
+        name, message = "ReplayedDeviceError", recorded
+    cls = _REPLAYED_TYPES.get(name)
+    if cls is None:
+        cls = ReplayedDeviceError if name == "ReplayedDeviceError" else type(name, (ReplayedDeviceError,), {
+            "__doc__": f"A {name} that the recorded run raised, raised again by replay.",
+            "__module__": __name__})
+        _REPLAYED_TYPES[name] = cls
+    error = cls(message)
+    error.topic, error.index = topic, index
+    return error
 
 
 def _as_data(source) -> RunData:
@@ -77,7 +103,7 @@ class ReplayScript:
             self.position += 1
         self.cursor[topic] = index + 1
         if sample.error is not None:
-            raise ReplayedDeviceError(f"{topic} call #{index} raised on the recorded run: {sample.error}")
+            raise replayed_error(sample.error, topic, index)
         return sample
 
     def next_seq(self, *topics: str) -> int | None:

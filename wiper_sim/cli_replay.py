@@ -1,0 +1,114 @@
+"""The replay command of the wiper-sim CLI, added to its parser by `add_replay_command` (see wiper_sim/cli.py).
+
+    wiper-sim replay LOG [--out DIR] [--twin] [--force]
+
+Without --twin: the recorded run goes through perception and scoring again (wiper_sim.replay.replay_log) and
+DIR/result.json is written as the live run wrote it; the command says whether the record equals the recorded one
+(timings aside). With --twin: the twin follows the recorded joint trajectory (replay_twin) and DIR/twin_report.json
+says how its forces and images differ from the recorded ones.
+
+DIR defaults to runs/replay-<log name>/. Nothing is written over an existing file unless --force. A missing,
+truncated, corrupted or other-format log, or a missing topic, prints one line naming the file and the byte offset or
+topic and exits 2 without writing anything.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+EXIT_BAD_INPUT = 2
+
+
+def add_replay_command(sub, scenario_args=None, load=None) -> None:
+    """Add `wiper-sim replay` to the CLI's subparsers (`scenario_args` and `load` are not needed: the scenario
+    comes from the log)."""
+    p = sub.add_parser("replay", help="replay a recorded run (MCAP log) through the pipeline, or on the twin",
+                       description="Run perception and scoring again on a recorded run's frames and poses and write "
+                                   "the result.json the live run wrote; with --twin, drive the twin's arm through "
+                                   "the recorded joint trajectory and report how forces and images differ.")
+    p.add_argument("log", metavar="LOG", help="an MCAP run log written by `wiper-sim run ... --record LOG`")
+    p.add_argument("--out", default=None, metavar="DIR", help="output folder (default runs/replay-<log name>)")
+    p.add_argument("--twin", action="store_true",
+                   help="drive the twin with the recorded joint trajectory; write twin_report.json")
+    p.add_argument("--force", action="store_true", help="replace an existing result.json / twin_report.json")
+    p.set_defaults(func=cmd_replay)
+
+
+def default_out(log: Path) -> Path:
+    return Path("runs") / f"replay-{log.stem}"
+
+
+def _fail(message: str) -> int:
+    print(f"wiper-sim replay: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def _write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(data, indent=2, default=float) + "\n")
+    os.replace(tmp, path)
+
+
+def cmd_replay(args) -> int:
+    """Check the output path and the log first (exit 2, nothing written), then replay and write."""
+    from wiper_sim.record import LogError
+    from wiper_sim.replay import open_log
+
+    log = Path(args.log)
+    out = Path(args.out) if args.out else default_out(log)
+    target = out / ("twin_report.json" if args.twin else "result.json")
+    if target.exists() and not args.force:
+        return _fail(f"{target} exists; pass --force to replace it (nothing was written)")
+    try:
+        reader = open_log(log)
+        return _replay_twin(reader, target) if args.twin else _replay(reader, target)
+    except LogError as exc:
+        return _fail(str(exc).replace("\n", " "))
+
+
+def _replay(reader, target: Path) -> int:
+    from wiper_sim.replay import log_scenario, replay_log
+
+    log_scenario(reader)  # a scenario that does not rebuild fails here, before anything runs
+    outcome = replay_log(reader.path, reader)
+    record = outcome.record
+    _write_json(target, record)
+    diffs = outcome.extras["differences"]
+    if diffs is None:
+        verdict = "the log has no /run/result to compare with"
+    elif not diffs:
+        verdict = "the same record as the live run (timings aside)"
+    else:
+        verdict = f"{len(diffs)} fields differ from the live run: " + "; ".join(diffs[:5])
+    truth = "with the log's ground truth" if outcome.extras["truth"] else "without ground truth (a hardware log)"
+    print(f"{record['status']}: azimuth {record['azimuth_est_deg']} deg estimated, normal error "
+          f"{record['normal_error_deg']} deg, mist F {record.get('mist_fscore')}, alpha {record['alpha_pct']} % "
+          f"(camera), {record['alpha_true_pct']} % (true); replayed {truth}; {verdict}")
+    print(target)
+    return 0 if record["status"] == "ok" and not diffs else 1
+
+
+def _replay_twin(reader, target: Path) -> int:
+    from wiper_sim.replay import log_scenario, replay_twin
+
+    log_scenario(reader)
+    report = replay_twin(reader.path, reader)
+    _write_json(target, report)
+    f, im = report["forces"], report["images"]
+    print(f"twin vs log: force RMS difference {f['rms_force_diff_n']} N (max {f['max_force_diff_n']} N) over "
+          f"{f['n_samples']} samples; images: mean |diff| {im['mean_abs_diff_dn']['mean']} DN, PSNR "
+          f"{im['psnr_db']['mean']} dB mean over {im['n_frames']} frames")
+    print(target)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from wiper_sim.cli import main
+
+    sys.exit(main())

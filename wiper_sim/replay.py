@@ -1,0 +1,374 @@
+"""Replay of a recorded run: through the pipeline (`replay_log`), or on the twin (`replay_twin`).
+
+`replay_log(path)` rebuilds the scenario from /run/scenario and the stage frame from the log, and runs the same
+trial code (`trial.run.run_on_devices`) over replay devices that serve back, in call order, what the recorded
+run measured (poses, wrenches, frames bit-exact from PNG, humidifier state, clock times). A twin log also holds
+its scoring truth (/truth/*; record/truth.py), so the replay scores as the live run did: the replayed record
+equals the recorded one except for the timing fields (TIMING_KEYS). A hardware log has no truth: the replay
+scores without it (the truth fields None), as the live hardware run did.
+
+`replay_twin(path)` builds the twin for the log's scenario and drives its arm through the recorded joint
+trajectory (/arm/state, sampled after every servo), with the recorded humidifier and camera calls at their
+places in the call order, and reports how the twin's estimated wrench and camera images differ from the
+recorded ones.
+
+Every problem with the log raises `LogError` naming the file and the byte offset or topic.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from wiper_sim.config import Scenario, ScenarioError, load_scenario, schema_keys  # noqa: E402
+from wiper_sim.record import LogError, RecordedTruth, RunLogReader, open_replay  # noqa: E402
+from wiper_sim.record.mcap_log import from_json, to_json  # noqa: E402
+
+# Fields of a result record that measure the computer, not the trial: they differ between any two runs.
+TIMING_KEYS = ("wall_time_s", "perception_ms_per_frame")
+# Topics every replay through the pipeline needs.
+REPLAY_TOPICS = ("/run/scenario", "/clock", "/arm/tool_pose", "/arm/command")
+
+
+# --------------------------------------------------------------------------------------------- the log's scenario
+
+
+def _flatten(data: dict, prefix: str = "") -> dict:
+    """{'plate': {'azimuth_deg': 20}} -> {'plate.azimuth_deg': 20}."""
+    out = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def scenario_from_dict(data: dict, source: str = "/run/scenario") -> Scenario:
+    """The Scenario of a logged `Scenario.to_dict()`; every value validated by the schema. Keys the current
+    schema lacks raise LogError naming `source`; keys the log lacks keep their defaults (see missing_keys)."""
+    flat = _flatten(data)
+    known = schema_keys()
+    unknown = sorted(k for k in flat if k not in known)
+    if unknown:
+        raise LogError(f"{source}: the logged scenario has keys this version does not know: {unknown[:8]}")
+    try:
+        scenario = load_scenario(None, flat)
+    except ScenarioError as exc:
+        raise LogError(f"{source}: the logged scenario does not validate: {exc.key} = {exc.value!r}: "
+                       f"{exc.allowed}") from None
+    scenario.source = source
+    return scenario
+
+
+def missing_keys(data: dict) -> list[str]:
+    """Schema keys a logged scenario does not set (their defaults are used)."""
+    flat = _flatten(data)
+    return sorted(k for k in schema_keys() if k not in flat)
+
+
+def _world_T_stage(reader: RunLogReader, scenario: Scenario) -> np.ndarray:
+    """The stage frame the recorded trial used: the logged "world_T_stage" event, else the scenario's."""
+    from wiper_sim.scene import world_T_stage_for
+
+    for event in reader.events():
+        if event.name == "world_T_stage":
+            pose = np.array(event.data.get("world_T_stage"), dtype=float)
+            if pose.shape != (4, 4) or not np.isfinite(pose).all():
+                raise LogError(f"{reader.path}: /run/event world_T_stage at seq {event.seq} is not a finite 4x4 "
+                               f"pose: {str(event.data)[:80]}")
+            return pose
+    return world_T_stage_for(scenario)
+
+
+def open_log(path) -> RunLogReader:
+    """The log, checked whole on opening, with the topics a replay needs (LogError otherwise)."""
+    path = Path(path)
+    if not path.exists():
+        raise LogError(f"{path}: no such log file")
+    reader = RunLogReader(path)
+    reader.require(*REPLAY_TOPICS)
+    if not reader.topics.get("/camera/frame") and not reader.topics.get("/camera/info"):
+        raise LogError(f"{path}: topic /camera/frame is missing (no frames and no /camera/info to replay a camera "
+                       f"from; the log has {sorted(reader.topics)})")
+    return reader
+
+
+def log_scenario(reader: RunLogReader) -> Scenario:
+    """The recorded run's scenario (LogError naming the file if it cannot be rebuilt)."""
+    return scenario_from_dict(reader.scenario(), f"{reader.path}: /run/scenario")
+
+
+# --------------------------------------------------------------------------------------------- replay_log
+
+
+def replay_log(path, reader: RunLogReader | None = None):
+    """The recorded trial run again over its log: a TrialOutcome whose record equals the recorded one (but for
+    TIMING_KEYS). `outcome.extras` holds "recorded" (the log's /run/result or None), "differences" (see
+    compare_records), "truth" (whether the log had ground truth), "unused_calls" and "defaulted_keys"."""
+    from wiper_sim.trial.devices import Devices
+    from wiper_sim.trial.run import run_on_devices
+
+    reader = reader or open_log(path)
+    scenario = log_scenario(reader)
+    world_T_stage = _world_T_stage(reader, scenario)
+    truth = RecordedTruth.from_reader(reader)
+    session = open_replay(reader)
+    if session.camera is None:
+        raise LogError(f"{reader.path}: topic /camera/info is missing: no camera to replay")
+    devices = Devices(session.arm, session.humidifier, session.camera, session.clock)
+    outcome = run_on_devices(devices, scenario, world_T_stage, truth)
+    recorded = reader.data().result
+    outcome.extras.update(recorded=recorded, truth=truth is not None, unused_calls=session.remaining(),
+                          defaulted_keys=missing_keys(reader.scenario()),
+                          differences=None if recorded is None else compare_records(recorded, outcome.record))
+    return outcome
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+def _diff(a, b, where: str, out: list[str]) -> None:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in sorted(set(a) | set(b)):
+            if key not in a or key not in b:
+                out.append(f"{where}{key}: only in the {'replayed' if key in b else 'recorded'} record")
+            else:
+                _diff(a[key], b[key], f"{where}{key}.", out)
+    elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        for i, (x, y) in enumerate(zip(a, b)):
+            _diff(x, y, f"{where}[{i}].", out)
+    elif not _same(a, b):
+        out.append(f"{where.rstrip('.')}: recorded {str(a)[:80]}, replayed {str(b)[:80]}")
+
+
+def compare_records(recorded: dict, replayed: dict, ignore=TIMING_KEYS) -> list[str]:
+    """Where two result records differ (one line per field), after both pass through the log's JSON form;
+    the `ignore` keys (timings) are left out. An empty list: the same record."""
+    a = from_json(to_json({k: v for k, v in recorded.items() if k not in ignore}))
+    b = from_json(to_json({k: v for k, v in replayed.items() if k not in ignore}))
+    out: list[str] = []
+    _diff(a, b, "", out)
+    return out
+
+
+# --------------------------------------------------------------------------------------------- replay_twin
+
+
+@dataclass
+class _ArmState:
+    seq: int
+    t_s: float
+    after: str
+    command_seq: int | None
+    q: np.ndarray | None
+    force_n: np.ndarray | None
+
+
+def _arm_states(reader: RunLogReader) -> list[_ArmState]:
+    """The recorded /arm/state samples in call order (LogError if the log has none)."""
+    reader.require("/arm/state")
+    states = []
+    for m in sorted(reader.messages("/arm/state"), key=lambda m: m.data["seq"]):
+        d = m.data
+        try:
+            q = None if d.get("positions_rad") is None else np.array(d["positions_rad"], float).reshape(-1)
+            f = None if d.get("force_n") is None else np.array(d["force_n"], float).reshape(3)
+            states.append(_ArmState(int(d["seq"]), float(d["t_s"]), str(d["after"]), d.get("command_seq"), q, f))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LogError(f"{reader.path}: malformed message on /arm/state at byte {m.offset}: {exc}") from None
+    if not states or states[0].q is None:
+        raise LogError(f"{reader.path}: /arm/state has no starting joint angles to put the twin's arm at")
+    return states
+
+
+class JointReplayer:
+    """Drives a SimArm through recorded joint angles, through its public joint set-point (`q_set`, the position
+    actuators `act_ids`) with a velocity feed-forward, one control tick (`world.tick()`) at a time.
+
+    The twin's arm stays in joint position control all along (the recorded run's Cartesian impedance is not
+    re-enacted: its effect is in the recorded joint angles)."""
+
+    def __init__(self, arm, q_start: np.ndarray):
+        from wiper_sim.robot.interfaces import ControlMode
+
+        self.arm = arm
+        self.world = arm.world
+        arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
+        arm.reset_to(np.asarray(q_start, float))
+        self.q = np.asarray(q_start, float).copy()
+        self.qd = np.zeros_like(self.q)
+        self._mass = np.zeros((self.world.model.nv, self.world.model.nv))
+
+    def _arm_mass(self) -> np.ndarray:
+        import mujoco
+
+        mujoco.mj_fullM(self.world.model, self.world.data, self._mass)
+        dof = self.arm.dof_adr
+        return self._mass[np.ix_(dof, dof)]
+
+    def _command(self, q_set: np.ndarray, dt: float) -> None:
+        """One tick toward `q_set`: τ = kp (q_d − q) + kv (q̇_d − q̇) + M q̈_d through the position actuators."""
+        qd = (q_set - self.arm.q_set) / dt
+        qdd = (qd - self.qd) / dt
+        self.qd = qd
+        feed_forward = self.arm.joint_kv * qd + self._arm_mass() @ qdd
+        self.arm.q_set = q_set
+        self.world.data.ctrl[self.arm.act_ids] = q_set + feed_forward / self.arm.joint_kp
+        self.world.tick()
+
+    def go(self, q_target: np.ndarray, duration_s: float) -> None:
+        """From the last set-point to `q_target` (rad), linearly over `duration_s` (at least one tick)."""
+        dt = self.world.control_dt
+        ticks = max(1, int(round(duration_s / dt)))
+        start = self.q
+        for k in range(1, ticks + 1):
+            self._command(start + (q_target - start) * (k / ticks), dt)
+        self.q = np.asarray(q_target, float).copy()
+
+    def hold(self, duration_s: float) -> None:
+        """Hold the last set-point for `duration_s`."""
+        for _ in range(max(0, int(round(duration_s / self.world.control_dt)))):
+            self._command(self.q.copy(), self.world.control_dt)
+
+
+def image_difference(recorded: np.ndarray, twin: np.ndarray) -> dict:
+    """Mean absolute difference (DN, 0..255) and PSNR (dB) of two uint8 images of one shape."""
+    if recorded.shape != twin.shape:
+        return {"mean_abs_diff_dn": None, "psnr_db": None, "note": f"shapes differ: {recorded.shape} vs {twin.shape}"}
+    diff = recorded.astype(np.float64) - twin.astype(np.float64)
+    mse = float(np.mean(diff ** 2))
+    psnr = math.inf if mse == 0 else 10.0 * math.log10(255.0 ** 2 / mse)
+    return {"mean_abs_diff_dn": float(np.mean(np.abs(diff))), "psnr_db": psnr}
+
+
+@dataclass
+class _TwinRun:
+    """What the twin produced while following the log: wrench samples and frames, paired with the recorded."""
+
+    force_pairs: list = field(default_factory=list)   # (t_s, recorded force (3,), twin force (3,))
+    frame_pairs: list = field(default_factory=list)   # (recorded Frame, twin Frame)
+    notes: list = field(default_factory=list)
+
+
+def _pair_stream(recorded: list, twin: list) -> list:
+    """Each recorded stream frame with the twin frame nearest in time (stamps in s)."""
+    if not twin:
+        return []
+    stamps = np.array([f.stamp_s for f in twin])
+    return [(r, twin[int(np.argmin(np.abs(stamps - r.stamp_s)))]) for r in recorded]
+
+
+def _drive_twin(reader: RunLogReader, backend, states: list[_ArmState]) -> _TwinRun:
+    """Walk the recorded calls in call order and do to the twin what moved the world: servo (to the recorded
+    joint angles after it), stop, clock waits, humidifier on/off, camera frames and streams."""
+    data = reader.data()
+    run = _TwinRun()
+    joints = JointReplayer(backend.arm, states[0].q)
+    after_command = {s.command_seq: s for s in states if s.command_seq is not None}
+    stream_frames = {}
+    for f in data.frames:
+        if f.source == "stream" and f.frame is not None:
+            stream_frames.setdefault(f.call_index, []).append(f.frame)
+    calls = sorted([(c.seq, "command", c) for c in data.commands] + [(c.seq, "clock", c) for c in data.clock]
+                   + [(h.seq, "humidifier", h) for h in data.humidifier] + [(s.seq, "stream", s) for s in data.streams]
+                   + [(f.seq, "frame", f) for f in data.frames if f.source == "frame"], key=lambda x: x[0])
+    for _, kind, call in calls:
+        if call.error is not None:
+            run.notes.append(f"seq {call.seq}: the recorded {kind} call raised ({call.error}); skipped")
+            continue
+        if kind == "command":
+            state = after_command.get(call.seq)
+            if call.kind == "servo":
+                if state is None or state.q is None:
+                    joints.hold(call.duration_s)
+                else:
+                    joints.go(state.q, call.duration_s)
+                    if state.force_n is not None:
+                        run.force_pairs.append((backend.world.time, state.force_n, backend.arm.wrench("wiper")[:3]))
+        elif kind == "clock" and call.call == "wait":
+            joints.hold(call.duration_s)
+        elif kind == "humidifier":
+            if call.command == "on":
+                backend.humidifier.on(call.intensity)
+            elif call.command == "off":
+                backend.humidifier.off()
+        elif kind == "stream":
+            if call.command == "start":
+                backend.camera.start_stream()
+            else:
+                run.frame_pairs += _pair_stream(stream_frames.get(call.call_index, []), backend.camera.stop_stream())
+        elif kind == "frame" and call.frame is not None:
+            run.frame_pairs.append((call.frame, backend.camera.frame()))
+    return run
+
+
+def _finite(values) -> list[float]:
+    return [float(v) for v in values if v is not None and math.isfinite(v)]
+
+
+def _summary(values: list[float]) -> dict:
+    if not values:
+        return {"mean": None, "min": None, "max": None}
+    return {"mean": float(np.mean(values)), "min": float(np.min(values)), "max": float(np.max(values))}
+
+
+def _force_report(pairs: list) -> dict:
+    if not pairs:
+        return {"n_samples": 0, "rms_force_diff_n": None, "max_force_diff_n": None}
+    rec = np.array([p[1] for p in pairs])
+    twin = np.array([p[2] for p in pairs])
+    d = np.linalg.norm(rec - twin, axis=1)
+    return {"n_samples": int(len(pairs)), "rms_force_diff_n": float(np.sqrt(np.mean(d ** 2))),
+            "max_force_diff_n": float(d.max()), "rms_recorded_force_n": float(np.sqrt(np.mean(np.sum(rec ** 2, 1)))),
+            "rms_twin_force_n": float(np.sqrt(np.mean(np.sum(twin ** 2, 1)))),
+            "rms_fz_diff_n": float(np.sqrt(np.mean((rec[:, 2] - twin[:, 2]) ** 2)))}
+
+
+def _image_report(pairs: list) -> dict:
+    frames = []
+    for rec, twin in pairs:
+        row = {"recorded_stamp_s": float(rec.stamp_s), "twin_stamp_s": float(twin.stamp_s),
+               "recorded_index": rec.meta.get("index"),
+               "pose_diff_mm": float(np.linalg.norm(rec.world_T_cam[:3, 3] - twin.world_T_cam[:3, 3]) * 1000.0)}
+        row.update(image_difference(np.asarray(rec.image), np.asarray(twin.image)))
+        frames.append(row)
+    psnr = [f["psnr_db"] for f in frames if f["psnr_db"] is not None]
+    return {"n_frames": len(frames),
+            "mean_abs_diff_dn": _summary(_finite(f["mean_abs_diff_dn"] for f in frames)),
+            "psnr_db": _summary(_finite(psnr)), "n_identical": int(sum(1 for p in psnr if p == math.inf)),
+            "camera_pose_diff_mm": _summary(_finite(f["pose_diff_mm"] for f in frames)),
+            "frames": frames}
+
+
+def replay_twin(path, reader: RunLogReader | None = None) -> dict:
+    """Drive the twin through the log's recorded joint trajectory and compare (see the module docstring).
+
+    Returns a JSON-ready report: "forces" (n_samples, rms_force_diff_n, max_force_diff_n, ... in N, over every
+    recorded wrench sample after a servo), "images" (per recorded frame at its recorded time: mean absolute
+    difference in DN and PSNR in dB against the twin's frame, with summaries; PSNR inf for identical images),
+    "log", "scenario", "sim_time_s" and "notes"."""
+    from wiper_sim.sim.backend import SimBackend
+
+    reader = reader or open_log(path)
+    scenario = log_scenario(reader)
+    states = _arm_states(reader)
+    backend = SimBackend(scenario)
+    try:
+        run = _drive_twin(reader, backend, states)
+        sim_time = backend.world.time
+    finally:
+        backend.close()
+    return {"log": str(reader.path), "scenario": scenario.name, "seed": scenario.seed, "sim_time_s": sim_time,
+            "forces": _force_report(run.force_pairs), "images": _image_report(run.frame_pairs),
+            "notes": run.notes + ["the twin's arm follows the recorded joint angles in joint position control; "
+                                  "forces are the estimated wrench at the wiper (N)"]}
