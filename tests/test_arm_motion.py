@@ -52,8 +52,10 @@ def test_arc_about_a_point_keeps_it_at_the_image_centre(world_and_arm):
 
     cam = world.scenario.camera
     intrinsics = CameraIntrinsics.from_fovy(cam.width, cam.height, cam.fovy_deg)
-    start = start_at(arm, world, tcp="camera", distance=0.1)
-    point = world.cell.world_T_stage[:3, 3]
+    # The scan's start: the nozzle square to the plate; the point is 100 mm along the camera's optical axis.
+    start_at(arm, world)
+    start = arm.tool_pose("camera")
+    point = start[:3, 3] + 0.1 * start[:3, 2]
     offsets = []
 
     def check(t, sp):

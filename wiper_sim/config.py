@@ -55,7 +55,9 @@ class PlateConfig:
     thickness_mm: float = param(3.0, unit="mm", lo=1.0, hi=10.0, doc="the paper used 3 mm mirror and glass")
     distance_mm: float = param(900.0, unit="mm", lo=700.0, hi=1000.0,
                                doc="horizontal distance from the robot base to the plate centre")
-    height_mm: float = param(650.0, unit="mm", lo=400.0, hi=900.0, doc="height of the plate centre above the floor")
+    height_mm: float = param(450.0, unit="mm", lo=350.0, hi=900.0,
+                             doc="height of the plate centre above the floor (450: the wrist stays bent, away "
+                                 "from its singularity, on the spray pose and the arcs)")
     mirror_reflectance: float = param(0.9, lo=0.0, hi=1.0, doc="MuJoCo reflectance of the mirror face")
     glass_alpha: float = param(0.12, lo=0.0, hi=0.6, doc="opacity of the glass plate as rendered")
 
@@ -169,6 +171,9 @@ class ScanConfig:
     reference: str = param("scan", choices=("scan", "start"),
                            doc="mist-free references: a dry run of the scan before spraying (one per viewpoint), "
                                "or one frame from the start pose")
+    hold_s: float = param(0.5, unit="s", lo=0.0, hi=5.0,
+                          doc="the camera holds the arc's end pose this long, still recording (dry run too): "
+                              "the arm lags the commanded arc at scan speed and reaches its end only then")
 
 
 @dataclass

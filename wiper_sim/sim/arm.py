@@ -24,7 +24,7 @@ ARM_ACTUATORS = [f"iiwa_act_{i}" for i in range(1, 8)]
 ARM_TORQUE_SENSORS = [f"iiwa_torque_{i}" for i in range(1, 8)]
 TCP_SITES = {"flange": "flange", "nozzle": "nozzle", "camera": "camera_site", "wiper": "wiper"}
 # A reaching posture with the tool level, pointing along world +x at the stage (refined by IK at start).
-READY_QPOS = np.array([0.0, 0.32, 0.0, -1.10, 0.0, 0.41, -1.56])
+READY_QPOS = np.array([0.0, 0.40, 0.0, -1.81, 0.0, -0.64, -1.57])
 VELOCITY_LIMITS_DEG_S = np.array([85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0])
 
 
@@ -45,6 +45,8 @@ class SimArm:
         self.torque_adr = np.array([model.sensor_adr[model.sensor(n).id] for n in ARM_TORQUE_SENSORS])
         self.site_ids = {tcp: model.site(site).id for tcp, site in TCP_SITES.items()}
         self.velocity_limits = np.deg2rad(VELOCITY_LIMITS_DEG_S)
+        self._implicit = model.opt.integrator in (mujoco.mjtIntegrator.mjINT_IMPLICIT,
+                                                  mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
         self.joint_damping = model.dof_damping[self.dof_adr].copy()
         physics = world.scenario.physics
         self.joint_kp = np.full(7, physics.joint_stiffness_nm_per_rad)
@@ -66,7 +68,9 @@ class SimArm:
         self._set_joint_impedance_gains()
         start = READY_QPOS if qpos is None else np.asarray(qpos, dtype=float)
         self.reset_to(start)
-        world.add_hook("arm_sensing", self._sense)
+        # The momentum observer integrates the joint torques at every physics step (as the robot's controller
+        # does at its own rate): per control tick the actuator torque changes too much within the tick.
+        world.add_step_hook("arm_sensing", self._sense)
 
     # ------------------------------------------------------------------ set-up
     def _set_joint_impedance_gains(self) -> None:
@@ -80,6 +84,10 @@ class SimArm:
             model.actuator_gainprm[act, 0] = self.joint_kp[i]
             model.actuator_biasprm[act, :3] = [0.0, -self.joint_kp[i], -kv[i]]
             model.actuator_ctrllimited[act] = 0
+
+    def _joint_kv_now(self) -> np.ndarray:
+        """The actuators' velocity gains as they are set now (0 in torque mode)."""
+        return -self.world.model.actuator_biasprm[self.act_ids, 2]
 
     def _set_torque_mode(self) -> None:
         model = self.world.model
@@ -187,8 +195,15 @@ class SimArm:
         return np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
 
     def measured_torques(self) -> np.ndarray:
-        """Joint torque sensor readings (N·m) with the sensors' noise."""
-        tau = self.world.data.sensordata[self.torque_adr].copy()
+        """Joint torque sensor readings (N·m) with the sensors' noise.
+
+        MuJoCo's implicit integrator applies the velocity-dependent part of the actuator force at the step's new
+        velocity, while the sensor is evaluated at the old one; the torque a joint really transmitted over the
+        step is the sensor's value less kv·dt·q̈. Without this, fast motions read tens of N of phantom force."""
+        data = self.world.data
+        tau = data.sensordata[self.torque_adr].copy()
+        if self.world.step_torque_law is None and self._implicit:
+            tau -= self._joint_kv_now() * self.world.model.opt.timestep * data.qacc[self.dof_adr]
         if self.torque_noise > 0.0:
             tau += self.world.rng.normal(0.0, self.torque_noise, 7)
         return tau
@@ -199,6 +214,7 @@ class SimArm:
         mass = self._mass[np.ix_(self.dof_adr, self.dof_adr)]
         self._arm_mass = mass
         qvel = data.qvel[self.dof_adr]
+        # qvel is the step's new velocity: the joint damping acted at it under the implicit integrator.
         residual = self.observer.update(mass, qvel, self.measured_torques(), data.qfrc_bias[self.dof_adr],
                                         -self.joint_damping * qvel, dt)
         self.tau_ext = self.filter.update(residual, dt)

@@ -30,6 +30,10 @@ class DifferentialIK:
         self._jacr = np.zeros((3, model.nv))
         # Keep a safety margin from the hard limits, as the iiwa's software limits do.
         self.margin = np.deg2rad(2.0)
+        # The elbow-angle task row (joint A3) and its weight (rad of A3 per metre of tool error, roughly).
+        self.e1_weight = 0.3
+        self._e1_row = np.zeros((1, len(joint_ids)))
+        self._e1_row[0, 2] = self.e1_weight
 
     def site_pose(self, qpos_arm: np.ndarray, site_id: int) -> np.ndarray:
         self.data.qpos[self.qpos_adr] = qpos_arm
@@ -47,18 +51,18 @@ class DifferentialIK:
 
     def step(self, qpos_arm: np.ndarray, world_T_target: np.ndarray, site_id: int, dt: float,
              iterations: int = 2) -> np.ndarray:
-        """The joint set-point after one control tick of length dt toward the target site pose."""
+        """The joint set-point after one control tick of length dt toward the target site pose.
+
+        The redundancy is held as KUKA's controller holds it on Cartesian motions: the elbow angle E1 (the
+        position of joint A3) is a seventh task, kept at `rest[2]`, so a long arc does not swivel the elbow."""
         q = np.array(qpos_arm, dtype=float)
         start = q.copy()
-        for i in range(iterations):
+        for _ in range(iterations):
             error = pose_error(self.site_pose(q, site_id), world_T_target)
             jac = self.site_jacobian(site_id)
-            jjt = jac @ jac.T + self.damping**2 * np.eye(6)
-            dq = jac.T @ np.linalg.solve(jjt, error)
-            if i == 0:
-                # A slow pull toward the rest posture in the null space (rate posture_gain per second).
-                null = np.eye(len(q)) - jac.T @ np.linalg.solve(jjt, jac)
-                dq += null @ (self.posture_gain * dt * (self.rest - q))
+            jac_aug = np.vstack([jac, self._e1_row])
+            err_aug = np.append(error, self.e1_weight * (self.rest[2] - q[2]))
+            dq = jac_aug.T @ np.linalg.solve(jac_aug @ jac_aug.T + self.damping**2 * np.eye(7), err_aug)
             q = q + dq
         # Scale the whole step (keeping its direction) so that no joint exceeds its speed limit.
         step = q - start

@@ -30,6 +30,8 @@ class SimWorld:
         self.steps_per_tick = max(1, int(round(self.control_dt / self.model.opt.timestep)))
         self.control_dt = self.steps_per_tick * self.model.opt.timestep
         self._hooks: list[tuple[str, TickHook]] = []
+        # Run after every physics step (dt = the MuJoCo timestep): sensing that must integrate finely.
+        self._step_hooks: list[tuple[str, TickHook]] = []
         self.step_torque_law: Callable[[], None] | None = None
         self._set_stage()
 
@@ -54,14 +56,23 @@ class SimWorld:
     def remove_hook(self, name: str) -> None:
         self._hooks = [(n, h) for n, h in self._hooks if n != name]
 
+    def add_step_hook(self, name: str, hook: TickHook) -> None:
+        self._step_hooks = [(n, h) for n, h in self._step_hooks if n != name]
+        self._step_hooks.append((name, hook))
+
     def tick(self) -> None:
-        """One control tick of physics, then every hook."""
-        if self.step_torque_law is None:
+        """One control tick of physics (the torque law and the step hooks at every physics step), then every
+        tick hook."""
+        if self.step_torque_law is None and not self._step_hooks:
             mujoco.mj_step(self.model, self.data, nstep=self.steps_per_tick)
         else:
+            dt = self.model.opt.timestep
             for _ in range(self.steps_per_tick):
-                self.step_torque_law()
+                if self.step_torque_law is not None:
+                    self.step_torque_law()
                 mujoco.mj_step(self.model, self.data)
+                for _, hook in self._step_hooks:
+                    hook(self, dt)
         for _, hook in self._hooks:
             hook(self, self.control_dt)
 
