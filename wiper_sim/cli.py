@@ -19,7 +19,10 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from wiper_sim.cli_replay import add_replay_command
+from wiper_sim.cli_sweep import add_sweep_command
 from wiper_sim.config import ScenarioError, load_scenario, schema_keys
+from wiper_sim.hardware.backend import add_hardware_options
 
 EXIT_BAD_INPUT = 2
 
@@ -132,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", default=None, metavar="LOG", help="record the run to an MCAP log")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_run)
+    add_hardware_options(p, _load)  # --hardware CELL.yaml, --i-have-checked-the-cell, --dry-run
 
     p = sub.add_parser("render", help="write the gripper camera's and the overview camera's PNGs")
     _scenario_args(p)
@@ -141,12 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("keys", help="list every scenario key with its default, unit and range")
     p.set_defaults(func=cmd_keys)
 
-    try:
-        from wiper_sim import cli_trials
-    except ImportError:
-        cli_trials = None
-    if cli_trials is not None:
-        cli_trials.add_commands(sub, _scenario_args, _load)
+    add_sweep_command(sub, _scenario_args, _load)
+    add_replay_command(sub)
     return parser
 
 

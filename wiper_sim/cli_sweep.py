@@ -1,23 +1,14 @@
-"""The trial commands of the wiper-sim CLI, added to its parser by `add_commands` (see wiper_sim/cli.py).
+"""`wiper-sim sweep`, added to the CLI's parser by `add_sweep_command` (see wiper_sim/cli.py).
 
     wiper-sim sweep SCENARIO [--set KEY=VALUE ...] [--workers N] [--ray [ADDRESS]] --out DIR [--retry-failed]
-
-Each command keeps to its own `add_*_command(sub, scenario_args, load)` function.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-
-
-def add_commands(sub, scenario_args, load) -> None:
-    """Add this module's commands to the CLI's subparsers (`scenario_args(parser)` adds SCENARIO, --set and
-    --seed; `load(args)` returns the validated Scenario)."""
-    add_sweep_command(sub, scenario_args, load)
 
 
 # --------------------------------------------------------------------------------------------- sweep
@@ -78,9 +69,3 @@ def cmd_sweep(args, load) -> int:
 
 def _deg(x) -> str:
     return "n/a" if x is None else f"{x:.2f} deg"
-
-
-if __name__ == "__main__":  # pragma: no cover
-    from wiper_sim.cli import main
-
-    sys.exit(main())
