@@ -31,8 +31,11 @@ SCAN_TIMES_S = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
 GRABCUT_FRAMES_PER_RUN = 6
 
 
-def run_vapor(overrides: list[str]) -> dict:
-    """One Active Vapor phase on the twin; returns the estimates, their errors and per-frame scores."""
+def run_vapor(overrides: list[str], full_grabcut: bool = False) -> dict:
+    """One Active Vapor phase on the twin; returns the estimates, their errors and per-frame scores.
+
+    GrabCut (the paper's segmentation) is scored on GRABCUT_FRAMES_PER_RUN frames at 0.25 scale, and with
+    `full_grabcut` also on the middle frame at full resolution."""
     import cv2
 
     cv2.setNumThreads(1)
@@ -80,6 +83,14 @@ def run_vapor(overrides: list[str]) -> dict:
             mask = segment("grabcut", a.frame.image, SegmentContext(rect=rect))
             grab.append(fscore(mask, truth_mask))
         out["fscores_grabcut"] = grab
+        # And once per run at full resolution, as the paper ran it (~8 s a frame on one core): the middle frame.
+        if scored and full_grabcut:
+            a, truth_mask = scored[len(scored) // 2]
+            rect = expected_cross_rect(a.frame.intrinsics, a.frame.world_T_cam, stage, scenario.spray.arm_length_mm)
+            mask = segment("grabcut", a.frame.image, SegmentContext(rect=rect, grabcut_scale=1.0))
+            out["fscores_grabcut_full"] = [fscore(mask, truth_mask)]
+        est = result.estimate_model
+        out["model_details"] = {k: v for k, v in est.details.items() if isinstance(v, (int, float, str, dict, list))}
         return out
     finally:
         backend.close()
@@ -140,7 +151,8 @@ def main() -> int:
     t0 = time.perf_counter()
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
-        runs = list(pool.map(run_vapor, [o for _, o in flat]))
+        runs = list(pool.map(run_vapor, [o for _, o in flat],
+                             [g in ("paper.glass", "wide") for g, _ in flat]))
     by_group: dict[str, list[dict]] = {g: [] for g in jobs}
     for (group, _), run in zip(flat, runs):
         by_group[group].append(run)
@@ -151,10 +163,15 @@ def main() -> int:
                     "workers": args.workers, "wall_s": round(time.perf_counter() - t0, 1), "paper": {}}
     for material in ("mirror", "glass"):
         group = by_group[f"paper.{material}"]
+        model, paper = _summary(group, "model"), _summary(group, "paper")
         result["paper"][material] = {
-            "rmse_paper_deg": _summary(group, "paper")["rmse_azimuth_deg"],
-            "rmse_model_deg": _summary(group, "model")["rmse_azimuth_deg"],
-            "valid_model": _summary(group, "model")["valid"], "runs": len(group)}
+            "rmse_paper_deg": paper["rmse_azimuth_deg"], "valid_paper": paper["valid"],
+            "rmse_model_deg": model["rmse_azimuth_deg"], "valid_model": model["valid"],
+            "rmse_model_elevation_deg": model["rmse_elevation_deg"],
+            "rmse_model_normal_angle_deg": model["rmse_normal_angle_deg"],
+            "paper_invalid_reasons": sorted({(r.get("paper") or {}).get("reason", "") for r in group
+                                             if r.get("paper") and not r["paper"]["valid"]}),
+            "runs": len(group)}
     wide = _summary(by_group["wide"], "model")
     result["wide"] = wide
     result["wide_paper_estimator"] = _summary(by_group["wide"], "paper")
@@ -167,7 +184,12 @@ def main() -> int:
     grab_plain = [f for r in by_group["paper.glass"] for f in r.get("fscores_grabcut", [])]
     grab_photo = [f for r in by_group["wide"] for f in r.get("fscores_grabcut", [])]
     result["fscore_grabcut"] = {"textureless": float(np.mean(grab_plain)) if grab_plain else None,
-                                "photo": float(np.mean(grab_photo)) if grab_photo else None}
+                                "photo": float(np.mean(grab_photo)) if grab_photo else None, "scale": 0.25}
+    full_plain = [f for r in by_group["paper.glass"] for f in r.get("fscores_grabcut_full", [])]
+    full_photo = [f for r in by_group["wide"] for f in r.get("fscores_grabcut_full", [])]
+    result["fscore_grabcut_full_res"] = {"textureless": float(np.mean(full_plain)) if full_plain else None,
+                                         "photo": float(np.mean(full_photo)) if full_photo else None,
+                                         "frames": len(full_plain) + len(full_photo)}
     ms = [m for r in runs for m in r.get("perception_ms", [])]
     result["perception_ms_per_frame"] = float(np.median(ms)) if ms else None
     sweep = []
@@ -179,7 +201,11 @@ def main() -> int:
                       "reason": (run.get("model") or {}).get("reason") or run.get("refused")})
     result["scan_time_sweep"] = sweep
     ok = [s["scan_s"] for s in sweep if s["model_error_deg"] is not None and s["model_error_deg"] < 3.0]
+    # The shortest scan time (s) whose model error stays under 3 deg (and every longer scan too, up to the first
+    # longer one that fails: a scan so slow that the mist is gone fails the other way).
     result["scan_time_failure_s"] = min(ok) if ok else None
+    too_slow = [s["scan_s"] for s in sweep if s["scan_s"] and (ok and s["scan_s"] > max(ok))]
+    result["scan_time_too_slow_s"] = min(too_slow) if too_slow else None
     result["targets"] = {"paper.*.rmse_model_deg": "<= 1.0", "wide.rmse_azimuth_deg": "<= 2",
                          "wide.rmse_elevation_deg": "<= 2", "fscore.textureless": ">= 0.9",
                          "fscore.photo": ">= 0.85", "perception_ms_per_frame": "<= 100"}

@@ -98,7 +98,9 @@ def test_too_few_and_all_invalid_frames():
         assert not est.valid and "too few valid frames" in est.reason
     bad = [ViewObservation(CrossMeasurement(valid=False, reason="no mist visible"), o.world_T_cam) for o in obs]
     for est in (estimate_paper(bad, WORLD_T_STAGE), estimate_model(bad, WORLD_T_STAGE, INTR)):
-        assert not est.valid and "all" in est.reason and np.isnan(est.azimuth_rad)
+        assert not est.valid and np.isnan(est.azimuth_rad)
+        assert "all" in est.reason or "no cross in any of the" in est.reason
+        assert "no mist visible" in est.reason or est.method == "paper"
 
 
 def test_scan_timing():

@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import cv2
 from scipy.optimize import least_squares
 
 from wiper_sim.geometry import CameraIntrinsics, angles_from_normal, invert, normal_from_angles
@@ -50,10 +51,13 @@ def tilt_from_length(two_l_mm: float, length_mm: float) -> float:
 
 @dataclass
 class ViewObservation:
-    """One frame of the scan: its cross measurement and the camera pose world_T_cam (m)."""
+    """One frame of the scan: its cross measurement, the camera pose world_T_cam (m) and the time since the scan's
+    first frame (s; NaN when unknown)."""
 
     measurement: CrossMeasurement
     world_T_cam: np.ndarray
+    t_s: float = float("nan")
+    texture: object | None = None  # segment.MistTexture of the frame, or None
 
 
 @dataclass
@@ -108,15 +112,31 @@ def _argmax_angle(psis: np.ndarray, lengths: np.ndarray):
 
 
 def estimate_paper(observations: list[ViewObservation], world_T_stage: np.ndarray, arm_length_mm: float = 50.0,
-                   r_mm: float = 100.0, min_frames: int = 3, min_elevation_span_deg: float = 2.0) -> Estimate:
-    """The paper's estimator: theta = psi_az of the frame with the largest L_h (phi likewise from L_v)."""
+                   r_mm: float = 100.0, min_frames: int = 3, min_elevation_span_deg: float = 10.0,
+                   world_T_cam_initial: np.ndarray | None = None) -> Estimate:
+    """The paper's estimator: theta = the turn, from the initial viewing direction (`world_T_cam_initial`, the
+    start pose's camera; None: the stage's x axis, i.e. absolute viewpoint angles), to the
+    viewpoint with the largest L_h; phi likewise from L_v, only when the views span at least
+    `min_elevation_span_deg` in elevation (an elevation scan; the arm's small path deviations do not count).
+
+    As in the paper the angle is measured from the initial direction, so a camera toed in (looking up at the spray
+    axis from below the nozzle) reports 0 at the start pose. Invalid when the maximum sits at the scan's edge (the
+    true angle may lie outside the scan) or too few frames have a measurable arm.
+    """
     method = "paper"
+    if not observations:
+        return _invalid(method, "no frames: the scan recorded nothing")
     angs = [viewpoint_angles(o.world_T_cam, world_T_stage) for o in observations]
+    az0, el0 = (0.0, 0.0) if world_T_cam_initial is None else viewpoint_angles(world_T_cam_initial, world_T_stage)
+    angs = [(a - az0, e - el0) for a, e in angs]
     hs = [(a, _lengths(o.measurement, "h")) for a, o in zip(angs, observations) if o.measurement.h_valid]
     vs = [(a, _lengths(o.measurement, "v")) for a, o in zip(angs, observations) if o.measurement.v_valid]
     n_valid = len(hs)
-    if not observations or n_valid == 0:
-        return _invalid(method, f"all {len(observations)} frames invalid (no measurable horizontal arm)")
+    if n_valid == 0:
+        reasons = _frame_reason_summary(observations)
+        why = ", ".join(f"{v} x {k}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1]))
+        return _invalid(method, f"all {len(observations)} frames invalid (no measurable horizontal arm"
+                        + (f": {why})" if why else ")"))
     if n_valid < min_frames:
         return _invalid(method, f"too few valid frames: {n_valid} < {min_frames}", n_valid)
     theta, at_edge, step, _ = _argmax_angle(np.array([a[0] for a, _ in hs]), np.array([L for _, L in hs]))
@@ -148,11 +168,13 @@ def _triangulate(origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(a, b, rcond=None)[0]
 
 
-def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarray, intrinsics: CameraIntrinsics,
-                   arm_length_mm: float = 50.0, r_mm: float = 100.0, min_frames: int = 3,
-                   max_extrapolation_deg: float = 5.0, max_uncertainty_deg: float = 3.0) -> Estimate:
-    """Projective fit of the plate normal to the centre and endpoints of every valid frame (see module docstring)."""
-    method = "model"
+def estimate_endpoints(observations: list[ViewObservation], world_T_stage: np.ndarray, intrinsics: CameraIntrinsics,
+                       arm_length_mm: float = 50.0, r_mm: float = 100.0, min_frames: int = 3,
+                       max_extrapolation_deg: float = 5.0, max_uncertainty_deg: float = 3.0) -> Estimate:
+    """Projective fit of the plate normal to the centre and endpoints of every valid frame (see module docstring).
+
+    Used by `estimate_model` when the observations carry no mist texture (e.g. masks without images)."""
+    method = "model_endpoints"
     frames = []
     for o in observations:
         m = o.measurement
@@ -244,4 +266,183 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
         est.reason = f"fit too uncertain: {unc:.1f} deg > {max_uncertainty_deg} deg (rms {details['rms_px']:.1f} px)"
     if np.rad2deg(np.ptp(psis[:, 1])) < 2.0:
         est.flags = ("elevation_from_azimuth_scan_parallax",)
+    return est
+
+
+# ------------------------------------------------------------------------------------------------ texture parallax
+
+
+def _frame_reason_summary(observations: list[ViewObservation]) -> dict:
+    """How many frames were rejected for which reason (the reason's text up to its first parenthesis or colon)."""
+    counts: dict[str, int] = {}
+    for o in observations:
+        m = o.measurement
+        if m.centre_px is not None:
+            continue
+        key = (m.reason or "no cross").split(" (")[0].split(":")[0]
+        counts[key] = counts.get(key, 0) + 1
+    return counts
+
+
+def _scaled_intrinsics(k: CameraIntrinsics, s: float) -> CameraIntrinsics:
+    """Intrinsics of the image resized by `s` (pixel centres: u_s = (u + 0.5) s - 0.5)."""
+    return CameraIntrinsics(int(round(k.width * s)), int(round(k.height * s)), k.fx * s, k.fy * s,
+                            (k.cx + 0.5) * s - 0.5, (k.cy + 0.5) * s - 0.5)
+
+
+def _plane_homography(k: np.ndarray, world_T_src: np.ndarray, world_T_dst: np.ndarray, point_w: np.ndarray,
+                      normal_w: np.ndarray) -> np.ndarray:
+    """Pixels of src -> pixels of dst for the plane through `point_w` with normal `normal_w` (world, m)."""
+    src_T_world = invert(world_T_src)
+    n = src_T_world[:3, :3] @ normal_w
+    d = float(n @ (src_T_world[:3, :3] @ point_w + src_T_world[:3, 3]))
+    dst_T_src = invert(world_T_dst) @ world_T_src
+    return k @ (dst_T_src[:3, :3] + np.outer(dst_T_src[:3, 3], n) / d) @ np.linalg.inv(k)
+
+
+def select_pairs(observations: list[ViewObservation], min_baseline_deg: float = 8.0, max_gap_s: float = 0.6,
+                 min_support_px: int = 150, max_pairs: int = 24) -> list[tuple[int, int]]:
+    """Frame pairs (i, j), i earlier, for the texture fit: the first later frame whose optical axis has turned by at
+    least `min_baseline_deg` from frame i's, within `max_gap_s` (so the mist has barely changed), both with at least
+    `min_support_px` textured pixels and a measured cross. At most `max_pairs`, spread evenly over the scan."""
+    usable = [i for i, o in enumerate(observations)
+              if o.texture is not None and o.measurement.centre_px is not None
+              and o.texture.support_px >= min_support_px]
+    axes = {i: observations[i].world_T_cam[:3, 2] for i in usable}
+    times = {i: observations[i].t_s if np.isfinite(observations[i].t_s) else float(i) for i in usable}
+    pairs = []
+    for a, i in enumerate(usable):
+        for j in usable[a + 1:]:
+            if times[j] - times[i] > max_gap_s:
+                break
+            turn = np.rad2deg(np.arccos(np.clip(axes[i] @ axes[j], -1.0, 1.0)))
+            if turn >= min_baseline_deg:
+                pairs.append((i, j))
+                break
+    if len(pairs) > max_pairs:
+        pairs = [pairs[k] for k in np.linspace(0, len(pairs) - 1, max_pairs).round().astype(int)]
+    return pairs
+
+
+def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarray, intrinsics: CameraIntrinsics,
+                   arm_length_mm: float = 50.0, r_mm: float = 100.0, min_frames: int = 3, min_pairs: int = 4,
+                   min_span_deg: float = 10.0, max_uncertainty_deg: float = 2.0, max_abs_deg: float = 70.0,
+                   fit_offset: bool = True, max_offset_mm: float = 10.0, max_extrapolation_deg: float = 5.0) -> Estimate:
+    """The plate normal from the parallax of the mist's grain across the scan (a projective model fit).
+
+    The mist lies on the plate; the plate passes through the cross centre, which the robot sprayed at the stage
+    origin (the plate's hinges pass through it, so this holds for any tilt). For a plate normal n (stage frame,
+    from (theta, phi)), two views i, j of the plate are related by the plane homography
+    H_ij(n) = K (R_ij + t_ij n_i^T / d_i) K^-1 from the known camera poses. The fit finds the (theta, phi) whose
+    homographies best carry each frame's band-passed mist grain (`segment.MistTexture`) onto a frame a few degrees
+    later along the scan (per-pair gain for the drying mist; robust loss). Only texture inside each frame's mist
+    mask counts, so a faded or cut half-arm only removes its own pixels; the grain does not move as the mist dries,
+    unlike the mask's edges. The plane's offset along its normal is fitted too (`fit_offset`; the mist sits a
+    fraction of a millimetre in front of the calibrated face, and 0.4 mm of offset would bias the tilt by ~1 deg);
+    it is reported in details["plane_offset_mm"]. Observations without textures (masks only) fall back to
+    `estimate_endpoints` (`max_extrapolation_deg` applies there only: the texture fit needs no peak in the scan).
+
+    Invalid (with the reason) when: no frame shows a cross (with counts of the frames' reasons), fewer than
+    `min_pairs` usable pairs, the usable views span under `min_span_deg` (a scan too short or too fast), the fit
+    fails or lands beyond `max_abs_deg`, or its 1-sigma uncertainty exceeds `max_uncertainty_deg`.
+    """
+    method = "model"
+    if not observations:
+        return _invalid(method, "no frames: the scan recorded nothing")
+    crosses = [i for i, o in enumerate(observations) if o.measurement.centre_px is not None]
+    reasons = _frame_reason_summary(observations)
+    why = ", ".join(f"{v} x {k}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1]))
+    if not crosses:
+        return _invalid(method, f"no cross in any of the {len(observations)} frames ({why})",
+                        details={"frame_reasons": reasons})
+    if not any(o.texture is not None for o in observations):
+        return estimate_endpoints(observations, world_T_stage, intrinsics, arm_length_mm, r_mm, min_frames,
+                                  max_extrapolation_deg)
+    textured = [i for i in crosses if observations[i].texture is not None]
+    if len(textured) < min_frames:
+        return _invalid(method, f"too few frames with a cross and mist texture: {len(textured)} < {min_frames}"
+                        + (f" (others: {why})" if why else ""), len(textured), details={"frame_reasons": reasons})
+    psis = np.array([viewpoint_angles(observations[i].world_T_cam, world_T_stage) for i in textured])
+    span = float(np.rad2deg(np.hypot(np.ptp(psis[:, 0]), np.ptp(psis[:, 1]))))
+    if span < min_span_deg:
+        return _invalid(method, f"the views with mist span only {span:.1f} deg < {min_span_deg} deg: no parallax "
+                        "(scan too short, too fast for the camera, or the mist gone early)", len(textured),
+                        details={"frame_reasons": reasons})
+    pairs = select_pairs(observations)
+    if len(pairs) < min_pairs:
+        return _invalid(method, f"too few frame pairs with a baseline and mist texture: {len(pairs)} < {min_pairs} "
+                        f"(a scan too fast gives too few frames, one too slow loses the mist)", len(textured),
+                        details={"frame_reasons": reasons})
+    scale = observations[pairs[0][0]].texture.scale
+    k = _scaled_intrinsics(intrinsics, scale).matrix
+    centre_w = world_T_stage[:3, 3]
+    stage_r = world_T_stage[:3, :3]
+
+    def shift(x, y):
+        return np.array([[1.0, 0.0, x], [0.0, 1.0, y], [0.0, 0.0, 1.0]])
+
+    data = []
+    for i, j in pairs:
+        ti, tj = observations[i].texture, observations[j].texture
+        mj = tj.values != 0.0
+        data.append((observations[i].world_T_cam, observations[j].world_T_cam, ti.values, tj.values[mj],
+                     shift(*ti.origin_px), shift(-tj.origin_px[0], -tj.origin_px[1]), mj, tj.values.shape))
+
+    def residuals(x, subset=None):
+        n_w = stage_r @ normal_from_angles(x[0], x[1])
+        point_w = centre_w + (x[2] / 1000.0 if len(x) > 2 else 0.0) * n_w
+        out = []
+        for w_T_i, w_T_j, vi, vj, to_i, from_j, mj, shape in (data if subset is None else subset):
+            h = from_j @ _plane_homography(k, w_T_i, w_T_j, point_w, n_w) @ to_i
+            warped = cv2.warpPerspective(vi, h, (shape[1], shape[0]), flags=cv2.INTER_LINEAR)[mj]
+            den = float(warped @ warped)
+            g = float(warped @ vj) / den if den > 0 else 0.0
+            out.append(g * warped - vj)  # where frame i has no texture, warped = 0: the residual is -vj
+        return np.concatenate(out)
+
+    # Coarse search (azimuth, and elevation when the scan has elevation parallax), then a robust refinement.
+    # The grain is band-passed at ~2 px, and 10 deg of tilt moves it by ~1.5 px over a pair's baseline: a 10-deg
+    # grid on a third of the pairs finds the basin; a 5-deg grid around its best point narrows it.
+    few = data[::3]
+    grid = [(a, e) for a in np.arange(-60.0, 60.1, 10.0) for e in (-20.0, 0.0, 20.0)]
+    _, a0, e0 = min((float(np.sum(residuals(np.deg2rad([a, e]), few) ** 2)), a, e) for a, e in grid)
+    grid = [(a0 + da, e0 + de) for da in (-5.0, 0.0, 5.0) for de in (-10.0, -5.0, 0.0, 5.0, 10.0)]
+    _, a0, e0 = min((float(np.sum(residuals(np.deg2rad([a, e]), few) ** 2)), a, e) for a, e in grid)
+    a0, e0 = np.deg2rad([a0, e0])
+    scale_px = float(np.median(np.abs(np.concatenate([d[3] for d in data])))) + 1e-6
+    try:
+        lim = np.deg2rad(80.0)
+        if fit_offset:
+            sol = least_squares(residuals, [a0, e0, 0.0], diff_step=2e-3, x_scale=[0.05, 0.05, 1.0], loss="soft_l1",
+                                f_scale=scale_px, bounds=([-lim, -lim, -max_offset_mm], [lim, lim, max_offset_mm]),
+                                max_nfev=60)
+        else:
+            sol = least_squares(residuals, [a0, e0], diff_step=2e-3, x_scale=0.05, loss="soft_l1", f_scale=scale_px,
+                                bounds=([-lim] * 2, [lim] * 2), max_nfev=40)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        return _invalid(method, f"texture fit failed: {exc}", len(textured))
+    theta, phi = float(sol.x[0]), float(sol.x[1])
+    r = sol.fun
+    dof = max(len(r) - len(sol.x), 1)
+    s2 = float(r @ r) / dof
+    # Pixels of the band-passed grain are correlated over about (2 sigma)^2 px: inflate the naive covariance.
+    corr_px = 4.0 * 2.0**2
+    try:
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2 * corr_px
+        sd_deg = np.rad2deg(np.sqrt(np.clip(np.diag(cov)[:2], 0.0, None)))
+    except np.linalg.LinAlgError:
+        sd_deg = np.array([np.inf, np.inf])
+    unc = float(np.hypot(sd_deg[0] * np.cos(phi), sd_deg[1]))
+    details = {"pairs": len(pairs), "frames_with_cross": len(crosses), "frames_textured": len(textured),
+               "view_span_deg": span, "coarse_deg": [float(np.rad2deg(a0)), float(np.rad2deg(e0))],
+               "rms": float(np.sqrt(np.mean(r ** 2))), "frame_reasons": reasons, "nfev": int(sol.nfev),
+               "plane_offset_mm": float(sol.x[2]) if len(sol.x) > 2 else 0.0}
+    est = Estimate(theta, phi, normal_from_angles(theta, phi), unc, len(textured), method, True, "", (),
+                   float(sd_deg[0]), float(sd_deg[1]), details)
+    if abs(np.rad2deg(theta)) > max_abs_deg or abs(np.rad2deg(phi)) > max_abs_deg:
+        est.valid, est.reason = False, (f"texture fit ran to the bounds (azimuth {np.rad2deg(theta):.1f}, elevation "
+                                        f"{np.rad2deg(phi):.1f} deg): no consistent plane")
+    elif not np.isfinite(unc) or unc > max_uncertainty_deg:
+        est.valid, est.reason = False, (f"fit too uncertain: {unc:.1f} deg > {max_uncertainty_deg} deg "
+                                        f"({len(pairs)} pairs)")
     return est

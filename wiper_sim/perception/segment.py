@@ -193,6 +193,16 @@ def _pose_homography(context: SegmentContext) -> np.ndarray | None:
     return plane_homography(c.intrinsics, c.world_T_ref, c.world_T_cam, point, normal)
 
 
+def _poses_agree(context: SegmentContext, max_shift_m: float = 1e-3, max_turn_deg: float = 0.2) -> bool:
+    """True when the reference was taken from (nearly) the current camera pose (translation, rotation)."""
+    c = context
+    if c.world_T_cam is None or c.world_T_ref is None or c.intrinsics is None:
+        return False
+    d = invert(np.asarray(c.world_T_ref, float)) @ np.asarray(c.world_T_cam, float)
+    turn = np.rad2deg(np.arccos(np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+    return bool(np.linalg.norm(d[:3, 3]) <= max_shift_m and turn <= max_turn_deg)
+
+
 def register_reference(image: np.ndarray, reference: np.ndarray, context: SegmentContext | None = None,
                        scale: float = 0.25) -> tuple[np.ndarray, np.ndarray, str]:
     """The reference warped onto the current view at `scale`: (warped HsxWsx3 float32, valid HsxWs bool, how).
@@ -206,6 +216,10 @@ def register_reference(image: np.ndarray, reference: np.ndarray, context: Segmen
     if mode not in ("auto", "features", "pose", "none"):
         raise ValueError(f"unknown registration {mode!r}: use auto, features, pose or none")
     h, how = None, "none"
+    if mode == "auto" and _poses_agree(context):
+        # A per-viewpoint reference from the dry scan: the same view, so the pose homography is exact for the
+        # plate and within a fraction of a pixel for anything else; no feature matching needed.
+        mode = "pose"
     if mode in ("auto", "features"):
         f = max(s, 0.5)  # features on a grey image at half resolution (or the work scale, if larger)
         rg, f = _resize(cv2.cvtColor(reference, cv2.COLOR_RGB2GRAY), f)
@@ -222,6 +236,8 @@ def register_reference(image: np.ndarray, reference: np.ndarray, context: Segmen
     size = (cur.shape[1], cur.shape[0])
     if h is None:
         return ref.astype(np.float32), np.ones(cur.shape[:2], bool), "none"
+    if how == "pose" and np.allclose(h, np.eye(3), atol=1e-6):
+        return ref.astype(np.float32), np.ones(cur.shape[:2], bool), how
     warped = cv2.warpPerspective(ref.astype(np.float32), h, size, flags=cv2.INTER_LINEAR,
                                  borderMode=cv2.BORDER_REPLICATE)
     valid = cv2.warpPerspective(np.ones(ref.shape[:2], np.uint8), h, size, flags=cv2.INTER_NEAREST) > 0
@@ -333,6 +349,64 @@ def segment_difference(image: np.ndarray, reference: np.ndarray, context: Segmen
     if return_small:
         return out
     return _upsample_mask(out.astype(np.float32), image.shape[:2])
+
+
+@dataclass
+class MistTexture:
+    """The mist's own grain in one frame, for registering views of the plate to each other.
+
+    `values`: float32 crop at `scale` of the full-resolution frame: a band-pass (difference of Gaussians) of the
+    frame minus its registered mist-free reference, inside the (eroded) mist mask, 0 elsewhere. `origin_px`: (x, y)
+    of the crop's top-left pixel in the scaled image. The mist's grain is fixed on the plate, so two views of it are
+    related by the plate-plane homography while the mask's edges recede as the mist dries.
+    """
+
+    values: np.ndarray
+    origin_px: tuple[int, int]
+    scale: float
+
+    @property
+    def support_px(self) -> int:
+        return int(np.count_nonzero(self.values))
+
+
+def mist_texture(image: np.ndarray, reference: np.ndarray, mask: np.ndarray, context: SegmentContext | None = None,
+                 scale: float = 0.5, sigma_px: float = 2.0, erode_px: int = 2, margin_px: int = 8) -> MistTexture | None:
+    """The band-passed mist grain inside `mask` (bool HxW, full resolution) at `scale`; None if the mask is empty.
+
+    sigma_px, erode_px, margin_px are at `scale`. Band: Gaussian(sigma/2) - Gaussian(2 sigma) of the grey difference.
+    """
+    image = _check_image(image)
+    reference = _check_image(reference, "reference")
+    mask = np.asarray(mask, bool)
+    if not mask.any():
+        return None
+    context = context or SegmentContext()
+    ys, xs = np.nonzero(mask[::4, ::4])
+    if len(xs) == 0:
+        ys, xs = np.nonzero(mask)
+        step = 1
+    else:
+        step = 4
+    h_full, w_full = mask.shape
+    ref_w, valid, _ = register_reference(image, reference, context, scale)
+    hs, ws = ref_w.shape[:2]
+    s = ws / w_full
+    pad = margin_px + int(np.ceil(3 * sigma_px))
+    x0 = max(int(xs.min() * step * s) - pad, 0)
+    y0 = max(int(ys.min() * step * s) - pad, 0)
+    x1 = min(int((xs.max() + 1) * step * s) + pad + 1, ws)
+    y1 = min(int((ys.max() + 1) * step * s) + pad + 1, hs)
+    cur, _ = _resize(image, scale)
+    d = (cur[y0:y1, x0:x1].astype(np.float32) - ref_w[y0:y1, x0:x1]).mean(axis=2)
+    band = cv2.GaussianBlur(d, (0, 0), 0.5 * sigma_px) - cv2.GaussianBlur(d, (0, 0), 2.0 * sigma_px)
+    m = cv2.resize(mask.astype(np.uint8), (ws, hs), interpolation=cv2.INTER_AREA)[y0:y1, x0:x1]
+    m = (m > 0) & valid[y0:y1, x0:x1]
+    if erode_px > 0:
+        m = cv2.erode(m.astype(np.uint8), np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)).astype(bool)
+    values = np.where(m, band, 0.0).astype(np.float32)
+    values[m & (values == 0.0)] = 1e-6  # 0 marks "no texture"; keep in-mask pixels distinguishable
+    return MistTexture(values, (x0, y0), s)
 
 
 def segment_diff_grabcut(image: np.ndarray, reference: np.ndarray, context: SegmentContext | None = None) -> np.ndarray:

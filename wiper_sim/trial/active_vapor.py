@@ -17,7 +17,7 @@ from wiper_sim.geometry import invert
 from wiper_sim.perception.cross import CrossMeasurement, measure_cross
 from wiper_sim.perception.normal import (Estimate, ScanTimingError, ViewObservation, check_scan_timing,
                                          estimate_model, estimate_paper)
-from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, segment
+from wiper_sim.perception.segment import MistTexture, SegmentContext, expected_cross_rect, mist_texture, segment
 from wiper_sim.robot.interfaces import Frame
 from wiper_sim.robot.motion import Arc, Chain, Line, cross_spray_path, follow
 from wiper_sim.trial.devices import Devices
@@ -47,6 +47,7 @@ class FrameAnalysis:
     mask: np.ndarray
     measurement: CrossMeasurement
     perception_ms: float
+    texture: MistTexture | None = None
 
 
 @dataclass
@@ -57,6 +58,7 @@ class ActiveVaporResult:
     estimate_model: Estimate
     scan: ScanPlan
     timings_s: dict = field(default_factory=dict)
+    references: list[Frame] = field(default_factory=list)
 
 
 def plan_scan(scenario: Scenario, world_T_cam_start: np.ndarray, world_T_stage: np.ndarray) -> ScanPlan:
@@ -88,6 +90,12 @@ def plan_scan(scenario: Scenario, world_T_cam_start: np.ndarray, world_T_stage: 
     return ScanPlan(Chain(segments), radius_mm, total, min_speed)
 
 
+def _hold_end(arm, scan: ScanPlan, scenario: Scenario) -> None:
+    """Hold the arc's final camera pose for `scan.hold_s` (the arm lags the commanded arc at scan speed)."""
+    if scenario.scan.hold_s > 0.0:
+        arm.servo(scan.path.pose_at(scan.path.duration_s), scenario.scan.hold_s, "camera")
+
+
 def analyse_frame(frame: Frame, reference: Frame, scenario: Scenario, world_T_stage: np.ndarray) -> FrameAnalysis:
     """Segment the misted area and measure the cross in one frame (perception only: images and poses)."""
     t0 = time.perf_counter()
@@ -100,7 +108,12 @@ def analyse_frame(frame: Frame, reference: Frame, scenario: Scenario, world_T_st
     cam_T_stage = invert(frame.world_T_cam) @ world_T_stage
     measurement = measure_cross(mask, frame.intrinsics, plane_point_cam=cam_T_stage[:3, 3],
                                 plane_normal_cam=cam_T_stage[:3, 0])
-    return FrameAnalysis(frame, mask, measurement, (time.perf_counter() - t0) * 1000.0)
+    # The mist's grain for the model estimator, only where a cross was found (a mask with no cross shape is
+    # not trusted to be mist).
+    texture = None
+    if measurement.centre_px is not None:
+        texture = mist_texture(frame.image, reference.image, mask, context)
+    return FrameAnalysis(frame, mask, measurement, (time.perf_counter() - t0) * 1000.0, texture)
 
 
 def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray) -> ActiveVaporResult:
@@ -128,6 +141,7 @@ def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.nda
         camera.start_stream()
         try:
             follow(arm, scan.path, rate)
+            _hold_end(arm, scan, scenario)
         finally:
             references = camera.stop_stream()
         follow(arm, Line(arm.tool_pose("nozzle"), world_T_nozzle, APPROACH_SPEED_M_S, "nozzle"), rate)
@@ -150,24 +164,46 @@ def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.nda
     camera.start_stream()
     try:
         follow(arm, scan.path, rate, on_tick=lambda tt, sp: devices.report("scan", tt / scan.path.duration_s))
+        _hold_end(arm, scan, scenario)
     finally:
         frames = camera.stop_stream()
     timings["scan"] = clock.now() - t
 
     devices.report("estimate", 0.0)
+    analyses, paper, model = estimate_scan(frames, references, reference, scenario, world_T_stage,
+                                           progress=lambda f: devices.report("estimate", f))
+    return ActiveVaporResult(reference, analyses, paper, model, scan, timings, references)
+
+
+def matching_reference(frame: Frame, frames_start_s: float, references: list[Frame], fallback: Frame) -> Frame:
+    """The dry-scan frame taken at the same time along the (repeated) path as `frame`, else `fallback`."""
+    if not references:
+        return fallback
+    ref_start = references[0].stamp_s
+    k = int(np.argmin([abs((r.stamp_s - ref_start) - (frame.stamp_s - frames_start_s)) for r in references]))
+    return references[k]
+
+
+def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame, scenario: Scenario,
+                  world_T_stage: np.ndarray, progress=None) -> tuple[list[FrameAnalysis], Estimate, Estimate]:
+    """Perception over a recorded scan: every frame segmented and measured, then both estimators.
+
+    `frames` are the scan's frames, `references` the dry scan's (may be empty: then `reference`, the start-pose
+    frame, is the background for all). Pure perception on images, poses and commanded geometry, so a recorded
+    scan (tools/dump_scan.py) goes through exactly the code a trial runs.
+    """
     analyses = []
     scan_start = frames[0].stamp_s if frames else 0.0
-    ref_start = references[0].stamp_s if references else 0.0
     for i, frame in enumerate(frames):
-        background = reference
-        if references:
-            # The reference taken at the same time along the (repeated) path.
-            k = int(np.argmin([abs((r.stamp_s - ref_start) - (frame.stamp_s - scan_start)) for r in references]))
-            background = references[k]
+        background = matching_reference(frame, scan_start, references, reference)
         analyses.append(analyse_frame(frame, background, scenario, world_T_stage))
-        devices.report("estimate", (i + 1) / max(len(frames), 1))
-    observations = [ViewObservation(a.measurement, a.frame.world_T_cam) for a in analyses]
+        if progress is not None:
+            progress((i + 1) / max(len(frames), 1))
+    observations = [ViewObservation(a.measurement, a.frame.world_T_cam, a.frame.stamp_s - scan_start, a.texture)
+                    for a in analyses]
     two_l, r = scenario.spray.arm_length_mm, scenario.spray.distance_mm
+    # Viewpoint angles from the stage's x axis (the nominal normal): the camera is toed in 15 deg in elevation at the
+    # start pose, so "the turn from the initial direction" would offset the paper's elevation by that toe-in.
     paper = estimate_paper(observations, world_T_stage, arm_length_mm=two_l, r_mm=r)
     model = estimate_model(observations, world_T_stage, reference.intrinsics, arm_length_mm=two_l, r_mm=r)
-    return ActiveVaporResult(reference, analyses, paper, model, scan, timings)
+    return analyses, paper, model

@@ -1,0 +1,126 @@
+"""The model estimator's texture-parallax fit, and its reasons for bad frames and bad scans (synthetic, no MuJoCo).
+
+Views of the synthetic misted cross (benchmarks/perception.py: grain fixed on the plate) at 640x360 along an arc
+about the cross centre; each is segmented ("diff" against a mist-free view from the same pose), measured, and its
+mist texture extracted, as `trial.active_vapor.analyse_frame` does on the twin.
+"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.perception import WORLD_T_STAGE, SyntheticScene, camera_pose  # noqa: E402
+from wiper_sim.geometry import CameraIntrinsics  # noqa: E402
+from wiper_sim.perception.cross import measure_cross  # noqa: E402
+from wiper_sim.perception.normal import ViewObservation, estimate_model, estimate_paper  # noqa: E402
+from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, mist_texture, segment  # noqa: E402
+
+INTR = CameraIntrinsics.from_fovy(640, 360, 43.3)
+PSIS = np.arange(-24.0, 24.1, 2.0)
+DT_S = 0.08  # time between views: 2 deg at ~25 deg/s, as the twin's 50 mm/s scan
+
+
+def _observe(scene, psi_deg, t_s, mist=True, mask_override=None):
+    pose = camera_pose(np.deg2rad(psi_deg), 0.0)
+    image, _ = scene.render(pose, mist=mist, intr=INTR, noise_seed=int(1000 + 10 * psi_deg))
+    ref, _ = scene.render(pose, mist=False, intr=INTR, noise_seed=int(2000 + 10 * psi_deg))
+    ctx = SegmentContext(reference=ref, rect=expected_cross_rect(INTR, pose, WORLD_T_STAGE, 50.0), intrinsics=INTR,
+                         world_T_cam=pose, world_T_ref=pose, plane_point_world=WORLD_T_STAGE[:3, 3],
+                         plane_normal_world=WORLD_T_STAGE[:3, 0])
+    mask = segment("diff", image, ctx) if mask_override is None else mask_override
+    cam_T_stage = np.linalg.inv(pose) @ WORLD_T_STAGE
+    m = measure_cross(mask, INTR, plane_point_cam=cam_T_stage[:3, 3], plane_normal_cam=cam_T_stage[:3, 0],
+                      min_area_px=100)
+    tex = mist_texture(image, ref, mask, ctx) if m.centre_px is not None else None
+    return ViewObservation(m, pose, t_s, tex)
+
+
+_cache = {}
+
+
+def arc_scan(az, el=0.0):
+    if (az, el) not in _cache:
+        scene = SyntheticScene(azimuth_deg=az, elevation_deg=el, background="plain", seed=3)
+        _cache[(az, el)] = [_observe(scene, p, k * DT_S) for k, p in enumerate(PSIS)]
+    return _cache[(az, el)]
+
+
+@pytest.mark.parametrize("az,el", [(15.0, 0.0), (-25.0, 6.0)])
+def test_texture_fit_recovers_the_normal(az, el):
+    est = estimate_model(arc_scan(az, el), WORLD_T_STAGE, INTR)
+    assert est.valid, est.reason
+    assert est.method == "model"
+    assert abs(est.azimuth_deg - az) < 0.7 and abs(est.elevation_deg - el) < 0.7
+    assert abs(est.details["plane_offset_mm"]) < 0.5
+    assert 0.0 < est.uncertainty_deg < 1.0
+
+
+def test_a_wrong_plane_is_not_hidden():
+    """The fit is sensitive: a plate 3 mm off the stage origin, without the offset term, moves the azimuth by more
+    than a degree (so the regression bound can catch geometry mistakes); with the offset term it is recovered."""
+    obs = arc_scan(15.0)
+    shifted = WORLD_T_STAGE.copy()
+    shifted[:3, 3] += 0.003 * WORLD_T_STAGE[:3, 0]
+    est = estimate_model(obs, shifted, INTR, fit_offset=False)
+    assert not est.valid or abs(est.azimuth_deg - 15.0) > 1.0
+    est = estimate_model(obs, shifted, INTR, fit_offset=True)
+    assert est.valid and abs(est.azimuth_deg - 15.0) < 0.7 and est.details["plane_offset_mm"] == pytest.approx(-3.0,
+                                                                                                            abs=0.5)
+
+
+def test_no_mist_anywhere_says_so():
+    scene = SyntheticScene(azimuth_deg=0.0, background="plain", seed=3)
+    obs = [_observe(scene, p, k * DT_S, mist=False) for k, p in enumerate(PSIS[::4])]
+    assert all("no mist visible" in o.measurement.reason for o in obs)
+    for est in (estimate_model(obs, WORLD_T_STAGE, INTR), estimate_paper(obs, WORLD_T_STAGE)):
+        assert not est.valid and np.isnan(est.azimuth_rad)
+    est = estimate_model(obs, WORLD_T_STAGE, INTR)
+    assert "no cross in any" in est.reason and f"{len(obs)} x no mist visible" in est.reason
+
+
+def test_a_mask_with_no_cross_shape_is_not_used():
+    scene = SyntheticScene(azimuth_deg=0.0, background="plain", seed=3)
+    yy, xx = np.mgrid[:INTR.height, :INTR.width]
+    disc = (xx - 320) ** 2 + (yy - 180) ** 2 < 60**2
+    obs = [_observe(scene, p, k * DT_S, mask_override=disc) for k, p in enumerate(PSIS[::4])]
+    assert all(o.measurement.reason.startswith("not a cross") for o in obs)
+    est = estimate_model(obs, WORLD_T_STAGE, INTR)
+    assert not est.valid and "not a cross" in est.reason
+
+
+def test_cut_arms_flagged_and_paper_drops_them():
+    obs = arc_scan(15.0)
+    m = obs[0].measurement
+    cut = {s: True for s in ("left", "right")}
+    m2 = type(m)(**{**m.__dict__, "cut": {**m.cut, **cut}, "h_valid": False, "valid": False,
+                    "reason": "left half-arm cut off at the image border"})
+    obs2 = [ViewObservation(m2, o.world_T_cam, o.t_s, o.texture) for o in obs]
+    p = estimate_paper(obs2, WORLD_T_STAGE)
+    assert not p.valid and "no measurable horizontal arm" in p.reason
+    # The texture on the plate is still good where an arm is cut: the model estimator keeps the frames.
+    est = estimate_model(obs2, WORLD_T_STAGE, INTR)
+    assert est.valid and abs(est.azimuth_deg - 15.0) < 0.7
+
+
+def test_scan_too_short_or_too_fast():
+    obs = arc_scan(15.0)
+    short = obs[10:14]  # 4 views over 6 degrees
+    est = estimate_model(short, WORLD_T_STAGE, INTR)
+    assert not est.valid and "span only" in est.reason and np.isnan(est.azimuth_rad)
+    # A scan so fast (or frames so sparse) that no two views with a baseline lie within 0.6 s of each other.
+    sparse = [ViewObservation(o.measurement, o.world_T_cam, 1.0 * k, o.texture) for k, o in enumerate(obs[::6])]
+    est = estimate_model(sparse, WORLD_T_STAGE, INTR)
+    assert not est.valid and "too few frame pairs" in est.reason
+
+
+def test_scan_too_slow_is_refused_before_spraying():
+    from wiper_sim.config import load_scenario
+    from wiper_sim.trial.active_vapor import TrialRefused, plan_scan
+
+    scenario = load_scenario(None, ["scan.speed_mm_s=10"])
+    with pytest.raises(TrialRefused, match="minimum speed"):
+        plan_scan(scenario, camera_pose(0.0, 0.0), WORLD_T_STAGE)
