@@ -205,7 +205,8 @@ def run_benchmark(repeats: int = 5, full_grabcut: bool = True) -> dict:
     """Median ms per 1280x720 frame on one core, and the F-scores on the same synthetic frames."""
     from wiper_sim.perception.cross import measure_cross
     from wiper_sim.perception.metrics import fscore
-    from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, segment, segment_grabcut
+    from wiper_sim.perception.segment import (SegmentContext, expected_cross_rect, mist_texture, segment,
+                                              segment_grabcut)
 
     cv2.setNumThreads(1)
     cases = {"plain_glass_az20_psi12": ("plain", "glass", 20.0, 12.0),
@@ -232,6 +233,10 @@ def run_benchmark(repeats: int = 5, full_grabcut: bool = True) -> dict:
     mask = segment("diff", img, ctx)
     ms["measure_cross"] = round(_median_ms(lambda: measure_cross(mask, INTRINSICS, depth_m=0.1), repeats), 1)
     ms["diff+measure_cross"] = round(ms["diff"] + ms["measure_cross"], 1)
+    # What the trial does per frame (trial.active_vapor.analyse_frame): segment, measure, and the mist texture the
+    # model estimator registers across views.
+    ms["mist_texture"] = round(_median_ms(lambda: mist_texture(img, ctx.reference, mask, ctx), repeats), 1)
+    ms["diff+measure_cross+mist_texture"] = round(ms["diff+measure_cross"] + ms["mist_texture"], 1)
     if full_grabcut:
         ms["grabcut_full_resolution_paper"] = round(
             _median_ms(lambda: segment_grabcut(img, ctx.rect, 3, 1.0), 1), 1)

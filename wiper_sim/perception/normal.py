@@ -7,20 +7,25 @@ commanded lengths in mm (2l = `arm_length_mm`, r = `r_mm`).
 
 - `estimate_paper`: the paper's estimator: the viewpoint with the largest L_h gives the azimuth, the largest L_v
   the elevation (only if the scan covers elevation; else elevation 0 with the flag "elevation_not_scanned").
-- `estimate_model`: a projective model fit. The robot sprayed along stage -x, so each half-arm tip is the point
+- `estimate_model`: a projective model fit to the parallax of the mist's grain: the plane (normal and a small
+  offset along it) whose plate-plane homographies, from the known camera poses, carry each frame's band-passed
+  mist texture onto a frame a few degrees later (see its docstring). It needs no peak of L in the scan, and the
+  fading of the arms' ends (which moves the mask's edges, not the grain) does not bias it.
+- `estimate_endpoints`: the earlier projective fit on masks only (no images): each half-arm tip is the point
   C + h * a on the plate, with a_h = e_y - (n_y/n_x) e_x and a_v = e_z - (n_z/n_x) e_x (the spray-frame arm
-  projected onto the plate of normal n; |a_h| = 1/cos(theta) for phi = 0, the paper's L = 2l / cos(theta)).
-  The normal (theta, phi), the centre C and the four half-lengths h are fitted so the projections of C and the
-  tips match the measured centre and endpoints in every frame (robust loss, px). A faded or cut half-arm only
-  shortens or drops its own h, so the near half and the centre carry the fit. Uncertainty from the Jacobian.
+  projected onto the plate of normal n; |a_h| = 1/cos(theta) for phi = 0, the paper's L = 2l / cos(theta)),
+  fitted to the measured centre and endpoints (robust loss, px). On rendered scans its constant h cannot follow
+  the drying arms (rms ~22 px), so `estimate_model` uses it only when no textures are given.
+- bad frames (no mist, a cut arm, a mask with no cross shape) and bad scans (too few frames or pairs, too little
+  span, no mist at all) give an invalid Estimate whose `reason` says which, with the frames' reasons counted.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
 import cv2
+import numpy as np
 from scipy.optimize import least_squares
 
 from wiper_sim.geometry import CameraIntrinsics, angles_from_normal, invert, normal_from_angles
@@ -154,7 +159,8 @@ def estimate_paper(observations: list[ViewObservation], world_T_stage: np.ndarra
         flags.append("elevation_not_scanned")
     half = 0.5 * np.rad2deg(np.nanmax([step, el_step]))
     return Estimate(float(theta), float(phi), normal_from_angles(theta, phi), float(half), n_valid, method, True,
-                    "", tuple(flags), 0.5 * np.rad2deg(step), 0.5 * np.rad2deg(el_step) if np.isfinite(el_step) else 0.0)
+                    "", tuple(flags), 0.5 * np.rad2deg(step),
+                    0.5 * np.rad2deg(el_step) if np.isfinite(el_step) else 0.0)
 
 
 def _triangulate(origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
@@ -327,7 +333,8 @@ def select_pairs(observations: list[ViewObservation], min_baseline_deg: float = 
 def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarray, intrinsics: CameraIntrinsics,
                    arm_length_mm: float = 50.0, r_mm: float = 100.0, min_frames: int = 3, min_pairs: int = 4,
                    min_span_deg: float = 10.0, max_uncertainty_deg: float = 2.0, max_abs_deg: float = 70.0,
-                   fit_offset: bool = True, max_offset_mm: float = 10.0, max_extrapolation_deg: float = 5.0) -> Estimate:
+                   fit_offset: bool = True, max_offset_mm: float = 10.0,
+                   max_extrapolation_deg: float = 5.0) -> Estimate:
     """The plate normal from the parallax of the mist's grain across the scan (a projective model fit).
 
     The mist lies on the plate; the plate passes through the cross centre, which the robot sprayed at the stage

@@ -371,7 +371,8 @@ class MistTexture:
 
 
 def mist_texture(image: np.ndarray, reference: np.ndarray, mask: np.ndarray, context: SegmentContext | None = None,
-                 scale: float = 0.5, sigma_px: float = 2.0, erode_px: int = 2, margin_px: int = 8) -> MistTexture | None:
+                 scale: float = 0.5, sigma_px: float = 2.0, erode_px: int = 2,
+                 margin_px: int = 8) -> MistTexture | None:
     """The band-passed mist grain inside `mask` (bool HxW, full resolution) at `scale`; None if the mask is empty.
 
     sigma_px, erode_px, margin_px are at `scale`. Band: Gaussian(sigma/2) - Gaussian(2 sigma) of the grey difference.
