@@ -74,6 +74,34 @@ def _estimate_record(vapor: ActiveVaporResult) -> dict:
     return out
 
 
+def _scan_frames_record(vapor: ActiveVaporResult, world_T_stage: np.ndarray) -> dict:
+    """Per-frame viewpoint and arm lengths, as lists (for plots of L against the viewpoint)."""
+    from wiper_sim.perception.normal import viewpoint_angles
+
+    out = {"viewpoint_azimuth_deg": [], "viewpoint_elevation_deg": [], "L_h_px": [], "L_v_px": [], "valid": []}
+    for a in vapor.analyses:
+        az, el = viewpoint_angles(a.frame.world_T_cam, world_T_stage)
+        m = a.measurement
+        out["viewpoint_azimuth_deg"].append(round(float(np.rad2deg(az)), 3))
+        out["viewpoint_elevation_deg"].append(round(float(np.rad2deg(el)), 3))
+        out["L_h_px"].append(None if not math.isfinite(m.L_h_px) else round(float(m.L_h_px), 2))
+        out["L_v_px"].append(None if not math.isfinite(m.L_v_px) else round(float(m.L_v_px), 2))
+        out["valid"].append(bool(m.valid))
+    return out
+
+
+def _force_trace_record(wiping, rate_hz: float = 20.0) -> dict | None:
+    """The estimated and true F_n of the wiping phase, downsampled to `rate_hz`."""
+    trace = getattr(wiping, "trace", None)
+    if trace is None or not trace.t_s:
+        return None
+    t = np.asarray(trace.t_s, dtype=float)
+    keep = np.unique(np.searchsorted(t, np.arange(t[0], t[-1] + 1e-9, 1.0 / rate_hz)).clip(0, len(t) - 1))
+    return {"t_s": [round(float(x), 3) for x in t[keep]],
+            "fn_n": [round(float(trace.fn_est_n[i]), 3) for i in keep],
+            "fn_true_n": [round(float(trace.fn_true_n[i]), 3) for i in keep]}
+
+
 def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, truth=None) -> TrialOutcome:
     from wiper_sim.trial.wiping import run_wiping
 
@@ -98,6 +126,7 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
         record["n_frames"] = len(vapor.analyses)
         record["n_valid_frames"] = int(sum(a.measurement.valid for a in vapor.analyses))
         record["phase_sim_s"] = dict(vapor.timings_s)
+        record["scan_frames"] = _scan_frames_record(vapor, world_T_stage)
         record.update(_mist_scores(vapor, truth))
         if truth is not None:
             true_normal = truth.normal_stage()
@@ -122,6 +151,7 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
         wiping = run_wiping(devices, scenario, world_T_stage, wipe_normal, truth)
         outcome.wiping = wiping
         record.update(wiping.record())
+        record["force_trace"] = _force_trace_record(wiping)
     except TrialRefused as exc:
         record["status"] = f"refused: {exc}"
     except Exception as exc:  # a trial that breaks is recorded, never lost; the sweep goes on
