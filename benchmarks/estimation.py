@@ -122,6 +122,8 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="one seed, fewer wide and scan-time points")
     parser.add_argument("--save", default=None, help="also write the JSON (and every run) to this file")
+    parser.add_argument("--groups", default=None,
+                        help="comma-separated subset of paper.mirror,paper.glass,wide,scan_time (default: all)")
     args = parser.parse_args()
 
     seeds = PAPER_SEEDS[:1] if args.quick else PAPER_SEEDS
@@ -147,6 +149,9 @@ def main() -> int:
         jobs["scan_time"].append(["plate.material=mirror", "plate.azimuth_deg=20", f"scan.speed_mm_s={speed:.2f}",
                                   "scan.t_completion_s=60", "seed=0"])
 
+    if args.groups:
+        wanted = set(args.groups.split(","))
+        jobs = {g: (items if g in wanted else []) for g, items in jobs.items()}
     flat = [(group, overrides) for group, items in jobs.items() for overrides in items]
     t0 = time.perf_counter()
     context = multiprocessing.get_context("spawn")

@@ -4,12 +4,15 @@ Two cases of the paper's protocol, each a full Active Vapor phase on the twin (a
 arc scan at 50 mm/s, segmentation, cross measurement, both estimators), ~25-40 s each on one core:
 mirror at azimuth +20 deg and glass at azimuth -20 deg, seed 0.
 
-Bound: the model-based estimator's azimuth error <= 1.0 deg and normal-angle error <= 1.5 deg. Measured on these
-two cases when the bound was set (benchmarks/results/estimation.json has the whole protocol): azimuth errors of
-about 0.1-0.3 deg, normal-angle errors under 0.5 deg, with a fitted 1-sigma of 0.1-0.4 deg. A change that biases the
-fit (a wrong plane, a wrong pose or intrinsics convention, a segmentation that lets the background into the
-texture) moves the azimuth by degrees: 1 mm of plane offset alone gives ~2.5 deg, a 3 % focal-length error ~3 deg.
-The paper's estimator is reported (printed) but not bound: at +20 deg its maximum sits at the scan's edge.
+Bound: the model-based estimator's azimuth error <= 1.0 deg and normal-angle error <= 1.5 deg. Measured by the
+full benchmark (benchmarks/results/estimation.json, 18 paper-protocol runs): azimuth RMSE 0.14 deg (mirror) and
+0.04 deg (glass), the worst single run 0.29 deg (mirror -20, seed 1); these two cases: +0.04 deg (mirror +20) and
+-0.07 deg (glass -20), normal-angle errors under 0.15 deg, fitted 1-sigma 0.05-0.25 deg. So the bound is ~3x the
+worst error seen, yet tight enough that a change that biases the fit fails: without the plane-offset term the
+0.25 mm that the mist sits in front of the plate face gives 0.5-0.9 deg, 1 mm of plane offset ~2.5 deg, a 3 %
+focal-length error ~3 deg, a segmentation that lets the background into the texture degrees more.
+The paper's estimator is reported (printed) but not bound: its azimuth RMSE is ~11 deg on the twin (the L maximum
+is flat and the far arm fades), and its maximum often sits at the scan's edge.
 """
 
 import os

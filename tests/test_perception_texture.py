@@ -111,8 +111,9 @@ def test_scan_too_short_or_too_fast():
     short = obs[10:14]  # 4 views over 6 degrees
     est = estimate_model(short, WORLD_T_STAGE, INTR)
     assert not est.valid and "span only" in est.reason and np.isnan(est.azimuth_rad)
-    # A scan so fast (or frames so sparse) that no two views with a baseline lie within 0.6 s of each other.
-    sparse = [ViewObservation(o.measurement, o.world_T_cam, 1.0 * k, o.texture) for k, o in enumerate(obs[::6])]
+    # Frames so sparse (a camera far too slow for the scan, or a scan too fast for it) that no two views with a
+    # baseline lie within 1.5 s of each other.
+    sparse = [ViewObservation(o.measurement, o.world_T_cam, 2.0 * k, o.texture) for k, o in enumerate(obs[::6])]
     est = estimate_model(sparse, WORLD_T_STAGE, INTR)
     assert not est.valid and "too few frame pairs" in est.reason
 

@@ -306,10 +306,11 @@ def _plane_homography(k: np.ndarray, world_T_src: np.ndarray, world_T_dst: np.nd
     return k @ (dst_T_src[:3, :3] + np.outer(dst_T_src[:3, 3], n) / d) @ np.linalg.inv(k)
 
 
-def select_pairs(observations: list[ViewObservation], min_baseline_deg: float = 8.0, max_gap_s: float = 0.6,
+def select_pairs(observations: list[ViewObservation], min_baseline_deg: float = 8.0, max_gap_s: float = 1.5,
                  min_support_px: int = 150, max_pairs: int = 24) -> list[tuple[int, int]]:
     """Frame pairs (i, j), i earlier, for the texture fit: the first later frame whose optical axis has turned by at
-    least `min_baseline_deg` from frame i's, within `max_gap_s` (so the mist has barely changed), both with at least
+    least `min_baseline_deg` from frame i's, within `max_gap_s` (so the mist has changed little; 8 deg take 0.3 s
+    at 50 mm/s, 1.3 s at 12 mm/s), both with at least
     `min_support_px` textured pixels and a measured cross. At most `max_pairs`, spread evenly over the scan."""
     usable = [i for i, o in enumerate(observations)
               if o.texture is not None and o.measurement.centre_px is not None
