@@ -235,7 +235,8 @@ class SimArm:
         force = k * error - d * twist
         tau = jac.T @ force
         q = data.qpos[self.qpos_adr]
-        null = np.eye(7) - np.linalg.pinv(jac) @ jac
+        # J⁺J through a 6x6 solve (an SVD-based pinv every physics step costs more than the rest of the law).
+        null = np.eye(7) - jac.T @ np.linalg.solve(jac @ jac.T + 1e-6 * np.eye(6), jac)
         tau += null @ (20.0 * (READY_QPOS - q) - 2.0 * qvel)
         limits = self.world.model.actuator_forcerange[self.act_ids, 1]
         data.ctrl[self.act_ids] = np.clip(tau, -limits, limits)
