@@ -133,8 +133,9 @@ def main() -> None:
             "what": "turned_1deg: true normal turned by 1 deg (run_wiping direct); estimated_normal: full trial "
                     "(run_trial) along the twin's own estimate",
             "target_alpha_pct": w.target_alpha_pct, "stroke_budget_extra": w.stroke_budget,
-            "alpha_pct": turned["alpha_pct"], "strokes": turned["strokes"],
-            "sim_time_s": turned["wipe_sim_time_s"],
+            # The headline numbers are the full trial's, along the twin's own estimated normal (the ask).
+            "alpha_pct": full.get("alpha_pct"), "strokes": full.get("strokes"),
+            "sim_time_s": full.get("wipe_sim_time_s"),
             "turned_1deg": turned, "estimated_normal": full},
         "wall_time_s": time.perf_counter() - t0,
     }
