@@ -47,6 +47,14 @@ def _figure():
     return plt
 
 
+def _save_figure(plt, fig, path: Path) -> Path:
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot_cross_lengths(outcome, path: Path) -> Path | None:
     """Measured horizontal and vertical arm lengths (mm on the nominal plane) against the viewpoint azimuth."""
     from wiper_sim.perception.normal import viewpoint_angles
@@ -75,11 +83,7 @@ def plot_cross_lengths(outcome, path: Path) -> Path | None:
     ax.set_ylabel("arm length on the plate (mm)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save_figure(plt, fig, path)
 
 
 def plot_force_trace(outcome, path: Path) -> Path | None:
@@ -100,11 +104,7 @@ def plot_force_trace(outcome, path: Path) -> Path | None:
     ax.set_ylabel("F_n (N)")
     ax.legend(fontsize=8, loc="upper right")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save_figure(plt, fig, path)
 
 
 def overlay_mask(image: np.ndarray, mask: np.ndarray, colour=(255, 220, 0)) -> np.ndarray:
