@@ -1,7 +1,6 @@
 """The tour notebook runs from top to bottom: a trial, its frames, a small sweep and its plots."""
 
 import nbformat
-import pytest
 from nbclient import NotebookClient
 
 from conftest import REPO

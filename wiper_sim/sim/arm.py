@@ -13,7 +13,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from wiper_sim.geometry import invert, pose_error
+from wiper_sim.geometry import pose_error
 from wiper_sim.robot.force import MomentumObserver, WrenchFilter, wrench_from_joint_torques
 from wiper_sim.robot.interfaces import TCP_NAMES, CartesianStiffness, ControlMode
 from wiper_sim.sim.ik import DifferentialIK
@@ -37,7 +37,7 @@ class SimArm:
 
     def __init__(self, world: SimWorld, qpos: np.ndarray | None = None):
         self.world = world
-        model, data = world.model, world.data
+        model = world.model
         self.joint_ids = np.array([model.joint(n).id for n in ARM_JOINTS])
         self.qpos_adr = model.jnt_qposadr[self.joint_ids]
         self.dof_adr = model.jnt_dofadr[self.joint_ids]

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wiper_sim.config import Scenario
-from wiper_sim.geometry import angle_between_deg, angles_from_normal, axis_angle, normal_from_angles
+from wiper_sim.geometry import angle_between_deg, axis_angle
 from wiper_sim.perception.metrics import mask_scores
 from wiper_sim.trial.active_vapor import ActiveVaporResult, TrialRefused, run_active_vapor
 from wiper_sim.trial.devices import Devices
