@@ -299,9 +299,19 @@ def execute_trial(trial_fn: TrialFn | None, scenario: Scenario, tid: str, name: 
     return record
 
 
-def _init_worker() -> None:
-    """Pool worker initializer: EGL before anything imports MuJoCo."""
+def _init_worker(threads: int = 0) -> None:
+    """Pool worker initializer: EGL before anything imports MuJoCo, and each worker's fair share of the cores for
+    the software renderer and OpenCV (else N workers each start a thread per core and fight over them)."""
     os.environ["MUJOCO_GL"] = "egl"
+    if threads > 0:
+        os.environ["LP_NUM_THREADS"] = str(threads)  # Mesa llvmpipe's render threads, read at context creation
+        import cv2
+
+        cv2.setNumThreads(threads)
+
+
+def _threads_per_worker(workers: int) -> int:
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
 
 
 def comparable(record: dict) -> dict:
@@ -600,7 +610,7 @@ def _run_pool(trials: list[Trial], workers: int, trial_fn: TrialFn | None,
     deaths: Counter = Counter()
     while queue:
         with ProcessPoolExecutor(max_workers=max(1, min(workers, len(queue))), mp_context=context,
-                                 initializer=_init_worker) as pool:
+                                 initializer=_init_worker, initargs=(_threads_per_worker(workers),)) as pool:
             in_flight: dict = {}
             broken = False
             try:
