@@ -27,7 +27,7 @@ PAPER_SEEDS = (0, 1, 2)
 WIDE_AZIMUTHS = (-40.0, -20.0, 0.0, 20.0, 40.0)
 WIDE_ELEVATIONS = (-20.0, 0.0, 20.0)
 WIDE_PHOTOS = ("coffee", "rocket", "chelsea")
-SCAN_TIMES_S = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+SCAN_TIMES_S = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0)  # 1.5 s is the fastest the 0.5 m/s² arc profile allows
 GRABCUT_FRAMES_PER_RUN = 6
 
 
@@ -96,6 +96,33 @@ def run_vapor(overrides: list[str], full_grabcut: bool = False) -> dict:
         backend.close()
 
 
+def speed_for_scan_time(target_s: float) -> float:
+    """The scan speed (mm/s) whose planned arcs (trial/active_vapor.plan_scan, from the real start pose) take
+    `target_s` seconds, found by bisection on the plan's duration (the hold at the end not counted)."""
+    from wiper_sim.config import load_scenario
+    from wiper_sim.sim.arm import SimArm
+    from wiper_sim.sim.world import SimWorld
+    from wiper_sim.trial.active_vapor import plan_scan
+    from wiper_sim.trial.poses import spray_start_pose
+
+    base = load_scenario(None, ["plate.material=mirror", "plate.azimuth_deg=20"])
+    world = SimWorld(base)
+    arm = SimArm(world)
+    stage = world.cell.world_T_stage
+    arm.reset_to(arm.solve_ik(spray_start_pose(stage, base.spray.distance_mm / 1000.0), "nozzle"))
+    start = arm.tool_pose("camera")
+
+    def duration(speed: float) -> float:
+        scenario = load_scenario(None, [f"scan.speed_mm_s={speed}", "scan.t_completion_s=60"])
+        return plan_scan(scenario, start, stage).path.duration_s
+
+    lo, hi = 1.0, 500.0  # mm/s: the schema's range
+    for _ in range(40):
+        mid = np.sqrt(lo * hi)
+        lo, hi = (mid, hi) if duration(mid) > target_s else (lo, mid)
+    return float(np.sqrt(lo * hi))
+
+
 def _rmse(errors) -> float | None:
     errors = [e for e in errors if e is not None]
     return float(np.sqrt(np.mean(np.square(errors)))) if errors else None
@@ -141,11 +168,8 @@ def main() -> int:
                              f"seed={i}"])
     from wiper_sim.config import load_scenario
 
-    base = load_scenario()
-    radius_mm = 114.0  # the camera's distance from the cross centre at the start pose
-    total_angle = np.deg2rad(base.scan.arc_deg) * 1.5  # to -β/2, then through β
     for scan_time in (SCAN_TIMES_S[::2] if args.quick else SCAN_TIMES_S):
-        speed = radius_mm * total_angle / scan_time
+        speed = speed_for_scan_time(scan_time)
         jobs["scan_time"].append(["plate.material=mirror", "plate.azimuth_deg=20", f"scan.speed_mm_s={speed:.2f}",
                                   "scan.t_completion_s=60", "seed=0"])
 
