@@ -85,6 +85,7 @@ class Firmware:
         self.pwm = pwm
         self.last_command = time.monotonic()
         self.received = 0
+        self.last_trip_silence_ms = None  # how long the host had been silent when the watchdog last tripped
 
     def handle(self, line: bytes, now: float) -> bytes:
         self.received += 1
@@ -118,12 +119,14 @@ class Firmware:
         if self.on and (now - self.last_command) * 1000.0 > self.wdt_ms:
             self.on, self.intensity = False, 0
             self.trips += 1
+            self.last_trip_silence_ms = (now - self.last_command) * 1000.0
             return b"EVT WATCHDOG OFF\n"
         return b""
 
 
 def _write_state(path: Path, fw: Firmware, hung_up: bool) -> None:
     state = {"disc_on": fw.on, "intensity": fw.intensity, "wdt_ms": fw.wdt_ms, "trips": fw.trips,
+             "last_trip_silence_ms": fw.last_trip_silence_ms,
              "received": fw.received, "host_connected": not hung_up, "pid": os.getpid(), "t": time.monotonic()}
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(state))
