@@ -44,10 +44,6 @@ class Cell:
     decal_textures: dict[str, int] = field(default_factory=dict)
     decal_cells: int = 0
 
-    def home_qpos(self) -> np.ndarray:
-        """Arm joint angles the trial starts from (a keyframe of the model)."""
-        return self.model.key_qpos[self.model.key("home").id][:7].copy()
-
 
 def world_T_stage_for(scenario: Scenario) -> np.ndarray:
     """The stage frame: at the plate centre, x toward the robot (world -x), z up."""

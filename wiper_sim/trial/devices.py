@@ -16,8 +16,6 @@ class Devices:
     clock: Clock
     # Called with (phase, fraction done 0..1) as a trial advances; the CLI draws a progress bar from it.
     progress: Callable[[str, float], None] = field(default=lambda phase, fraction: None)
-    # Called with (phase, device state) at every captured video tick, when a video is being made.
-    observer: Callable[[str], None] | None = None
 
     def report(self, phase: str, fraction: float) -> None:
         self.progress(phase, fraction)
