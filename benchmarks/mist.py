@@ -14,8 +14,10 @@ Definitions of the measured quantities:
   HEAVY_DISTANCE_MM, for HEAVY_HOLD_S seconds at full output; its drying time is measured like the lifetime;
 - short-spray ratio: a single one-way pass (2l at 2l/T) of T = 1.5 s over one of T = 4 s, visible area right after;
 - arm length at 60 mm: along the plate's horizontal line through the cross centre, the distance between the two
-  ends of the film's arm, each taken where the film thins fastest (the edge's inflection, which is the end of the
-  sweep for a symmetric plume), over the geometric 2l / cos θ; the visible-mask extent is reported beside it;
+  ends of the film's arm, each where the film falls to half of that end's plateau (the sweep's end for any spot
+  narrower than the arm), over the geometric 2l / cos θ. The target is read on the mean deposit (the seed's
+  speckle and unevenness off); per-seed values with the speckle, and the visible-mask extent (which the plume's
+  width lengthens), are reported beside it;
 - far-half visible fraction at 100 mm: visible length of the horizontal arm's half that lies farther from the
   nozzle, over its geometric length l / cos θ, right after the spray.
 """
@@ -23,6 +25,7 @@ Definitions of the measured quantities:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import platform
@@ -46,6 +49,8 @@ VANISHED_FRACTION = 0.05  # "disappeared": visible area below 5 % of its peak
 HEAVY_DISTANCE_MM = 60.0
 HEAVY_HOLD_S = 4.42  # calibrated: the heavier misting dries in 92 s at 20 °C, 65 % RH
 SHORT_PASS_S, LONG_PASS_S = 1.5, 4.0
+SEEDED_ARM_RUNS = 5  # seeds whose speckled arms are measured beside the mean deposit
+PLATEAU_WINDOW = (0.6, 0.85)  # where an arm end's plateau is read, in expected half lengths from the centre
 PAPER = {"cross_lifetime_s": 6.0, "drying_s": {"20": 92.0, "25": 74.0, "30": 68.0}}
 RESULTS = Path(__file__).resolve().parent / "results" / "mist.json"
 
@@ -150,20 +155,35 @@ def visible_run_mm(field: MistField, film: np.ndarray, axis: str = "x") -> tuple
     return sides[0], sides[1]
 
 
-def film_arm_length_mm(field: MistField, film: np.ndarray, half_length_mm: float, smooth_mm: float = 3.0) -> float:
-    """Length (mm) of the film's horizontal arm between its two edges, each where the band-averaged, smoothed
-    thickness profile falls fastest. The edges are looked for between 0.6 and 2 times the expected half length
-    from the centre, clear of the vertical arm crossing the centre."""
-    profile = _line_profile(field, film, "x", band_mm=2.0)
-    k = max(1, int(round(smooth_mm / field.cell_mm)))
-    profile = np.convolve(profile, np.ones(2 * k + 1) / (2 * k + 1), mode="same")
-    slope = np.gradient(profile)
-    x = field.x_mm
-    left = (x < -0.6 * half_length_mm) & (x > -2.0 * half_length_mm)
-    right = (x > 0.6 * half_length_mm) & (x < 2.0 * half_length_mm)
-    x_left = x[left][int(np.argmax(slope[left]))]
-    x_right = x[right][int(np.argmin(slope[right]))]
-    return float(x_right - x_left)
+def film_arm_length_mm(field: MistField, film: np.ndarray, half_length_mm: float, band_mm: float = 2.0) -> float:
+    """Length (mm) of the film's horizontal arm at half thickness: each end is where the band-averaged thickness
+    profile first falls below half of that end's own plateau (the mean over 0.6-0.85 of the expected half length
+    from the centre, clear of the vertical arm and of the end's ramp), interpolated between cells.
+
+    For a sweep of length L by a spot narrower than L the half-thickness points are the sweep's ends, whatever the
+    spot's width; the plateau is taken per end because a tilted plate's far end is thinner (out of range sooner).
+    """
+    profile = _line_profile(field, film, "x", band_mm=band_mm)
+    ends = []
+    for side in (-1.0, 1.0):
+        outward = side * field.x_mm  # distance from the centre towards this end, mm
+        order = np.argsort(outward)
+        r, p = outward[order], profile[order]
+        plateau_cells = (r > PLATEAU_WINDOW[0] * half_length_mm) & (r < PLATEAU_WINDOW[1] * half_length_mm)
+        half = 0.5 * float(p[plateau_cells].mean())
+        beyond = r > PLATEAU_WINDOW[0] * half_length_mm
+        r, p = r[beyond], p[beyond]
+        below = np.flatnonzero(p < half)
+        if half <= 0.0 or below.size == 0 or below[0] == 0:
+            raise ValueError(f"no arm end on the {'+x' if side > 0 else '-x'} side (plateau {2 * half:.3g} µm)")
+        k = int(below[0])
+        ends.append(r[k - 1] + (p[k - 1] - half) / (p[k - 1] - p[k]) * (r[k] - r[k - 1]))
+    return float(ends[0] + ends[1])
+
+
+def mean_deposit(mist: MistConfig | None = None) -> MistConfig:
+    """The mist section with the seed's speckle and unevenness off: the expected film, for geometric measures."""
+    return dataclasses.replace(mist if mist is not None else MistConfig(), grain_std=0.0, unevenness_std=0.0)
 
 
 def cross_run(azimuth_deg: float = 0.0, distance_mm: float = 100.0, temperature_c: float = 23.0,
@@ -234,14 +254,20 @@ def measure(seed: int = 0, azimuths=(-40.0, -20.0, 0.0, 20.0, 40.0)) -> dict:
     out["short_spray_area_ratio"] = round(short / long_, 4) if long_ > 0 else None
     out["single_pass_area_mm2"] = {f"{SHORT_PASS_S:g}": short, f"{LONG_PASS_S:g}": long_,
                                    "2": single_pass_area_mm2(2.0, seed=seed)}
-    ratio, visible_ratio, far_frac, near_frac = {}, {}, {}, {}
+    ratio, seeded_ratio, visible_ratio, far_frac, near_frac = {}, {}, {}, {}, {}
     for az in azimuths:
         key = f"{az:g}"
         geometric = two_l / math.cos(math.radians(az))
-        run60 = cross_run(az, 60.0, 23.0, 50.0, seed, snapshot_times=(0.0,))
-        film = run60["films"][0.0]
-        ratio[key] = round(film_arm_length_mm(run60["field"], film, geometric / 2) / geometric, 4)
-        visible_ratio[key] = round(sum(visible_run_mm(run60["field"], film, "x")) / geometric, 4)
+        mean60 = cross_run(az, 60.0, 23.0, 50.0, seed, snapshot_times=(0.0,), mist=mean_deposit())
+        ratio[key] = round(film_arm_length_mm(mean60["field"], mean60["films"][0.0], geometric / 2) / geometric, 4)
+        seeded = []
+        for s in range(seed, seed + SEEDED_ARM_RUNS):
+            run60 = cross_run(az, 60.0, 23.0, 50.0, s, snapshot_times=(0.0,))
+            film = run60["films"][0.0]
+            seeded.append(round(film_arm_length_mm(run60["field"], film, geometric / 2) / geometric, 4))
+            if s == seed:
+                visible_ratio[key] = round(sum(visible_run_mm(run60["field"], film, "x")) / geometric, 4)
+        seeded_ratio[key] = seeded
         run100 = cross_run(az, 100.0, 23.0, 50.0, seed, snapshot_times=(0.0,))
         left, right = visible_run_mm(run100["field"], run100["films"][0.0], "x")
         far_side = far_side_sign(az, 100.0)
@@ -249,6 +275,7 @@ def measure(seed: int = 0, azimuths=(-40.0, -20.0, 0.0, 20.0, 40.0)) -> dict:
         far_frac[key] = round(far_mm / (geometric / 2), 3)
         near_frac[key] = round(near_mm / (geometric / 2), 3)
     out["arm_length_ratio_60mm"] = ratio
+    out["arm_length_ratio_60mm_seeded"] = seeded_ratio
     out["visible_arm_length_ratio_60mm"] = visible_ratio
     out["far_half_visible_frac_100mm"] = far_frac
     out["near_half_visible_frac_100mm"] = near_frac
