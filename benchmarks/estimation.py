@@ -27,7 +27,8 @@ PAPER_SEEDS = (0, 1, 2)
 WIDE_AZIMUTHS = (-40.0, -20.0, 0.0, 20.0, 40.0)
 WIDE_ELEVATIONS = (-20.0, 0.0, 20.0)
 WIDE_PHOTOS = ("coffee", "rocket", "chelsea")
-SCAN_TIMES_S = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0)  # 1.5 s is the fastest the 0.5 m/s² arc profile allows
+SCAN_TIMES_S = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+SCAN_SWEEP_ACCEL_M_S2 = 4.0  # the default 0.5 m/s² makes 1.5 s the fastest scan; the iiwa does far more
 GRABCUT_FRAMES_PER_RUN = 6
 
 
@@ -42,6 +43,7 @@ def run_vapor(overrides: list[str], full_grabcut: bool = False) -> dict:
     from wiper_sim.config import load_scenario
     from wiper_sim.geometry import angle_between_deg
     from wiper_sim.perception.metrics import fscore
+    from wiper_sim.perception.normal import ViewObservation, estimate_endpoints
     from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, segment
     from wiper_sim.sim.backend import SimBackend
     from wiper_sim.trial.active_vapor import TrialRefused, run_active_vapor
@@ -63,8 +65,13 @@ def run_vapor(overrides: list[str], full_grabcut: bool = False) -> dict:
         out["wall_s"] = time.perf_counter() - t0
         out["scan_s"] = result.scan.path.duration_s
         true_normal = backend.truth.normal_stage()
-        for name in ("paper", "model"):
-            est = getattr(result, f"estimate_{name}")
+        # The length-based model beside them: the projective fit of the arms' measured ends (L(viewpoint) with
+        # |a_h| = 1/cos θ, i.e. θ = acos(2l/L)), from the same masks, without the grain.
+        observations = [ViewObservation(a.measurement, a.frame.world_T_cam) for a in result.analyses]
+        estimates = {"paper": result.estimate_paper, "model": result.estimate_model,
+                     "length": estimate_endpoints(observations, stage, result.reference.intrinsics,
+                                                  scenario.spray.arm_length_mm, scenario.spray.distance_mm)}
+        for name, est in estimates.items():
             out[name] = {"valid": bool(est.valid), "reason": est.reason,
                          "azimuth_deg": float(np.rad2deg(est.azimuth_rad)) if est.valid else None,
                          "elevation_deg": float(np.rad2deg(est.elevation_rad)) if est.valid else None,
@@ -96,9 +103,9 @@ def run_vapor(overrides: list[str], full_grabcut: bool = False) -> dict:
         backend.close()
 
 
-def speed_for_scan_time(target_s: float) -> float:
-    """The scan speed (mm/s) whose planned arcs (trial/active_vapor.plan_scan, from the real start pose) take
-    `target_s` seconds, found by bisection on the plan's duration (the hold at the end not counted)."""
+def speed_for_scan_time(target_s: float, accel_m_s2: float = SCAN_SWEEP_ACCEL_M_S2) -> float:
+    """The scan speed (mm/s) whose planned arcs (trial/active_vapor.plan_scan, from the real start pose, at
+    `accel_m_s2`) take `target_s` seconds, found by bisection on the plan's duration (the end hold not counted)."""
     from wiper_sim.config import load_scenario
     from wiper_sim.sim.arm import SimArm
     from wiper_sim.sim.world import SimWorld
@@ -113,7 +120,8 @@ def speed_for_scan_time(target_s: float) -> float:
     start = arm.tool_pose("camera")
 
     def duration(speed: float) -> float:
-        scenario = load_scenario(None, [f"scan.speed_mm_s={speed}", "scan.t_completion_s=60"])
+        scenario = load_scenario(None, [f"scan.speed_mm_s={speed}", "scan.t_completion_s=60",
+                                        f"scan.accel_m_s2={accel_m_s2}"])
         return plan_scan(scenario, start, stage).path.duration_s
 
     lo, hi = 1.0, 500.0  # mm/s: the schema's range
@@ -121,6 +129,24 @@ def speed_for_scan_time(target_s: float) -> float:
         mid = np.sqrt(lo * hi)
         lo, hi = (mid, hi) if duration(mid) > target_s else (lo, mid)
     return float(np.sqrt(lo * hi))
+
+
+def scan_time_limits(sweep: list[dict], max_error_deg: float = 3.0) -> tuple[float | None, float | None]:
+    """(shortest good scan time, shortest too-slow scan time) in s, from sweep points sorted by scan time.
+
+    Good: a valid model estimate within `max_error_deg`. The first is the shortest scan from which every longer
+    one is good up to the longest good one (a scan so slow that the mist is gone fails the other way: the
+    second, or None)."""
+    good = [s["scan_s"] is not None and s["model_error_deg"] is not None and s["model_error_deg"] < max_error_deg
+            for s in sweep]
+    if not any(good):
+        return None, None
+    last = max(k for k, g in enumerate(good) if g)
+    first = last
+    while first > 0 and good[first - 1]:
+        first -= 1
+    too_slow = next((s["scan_s"] for s in sweep[last + 1:] if s["scan_s"] is not None), None)
+    return sweep[first]["scan_s"], too_slow
 
 
 def _rmse(errors) -> float | None:
@@ -171,6 +197,7 @@ def main() -> int:
     for scan_time in (SCAN_TIMES_S[::2] if args.quick else SCAN_TIMES_S):
         speed = speed_for_scan_time(scan_time)
         jobs["scan_time"].append(["plate.material=mirror", "plate.azimuth_deg=20", f"scan.speed_mm_s={speed:.2f}",
+                                  f"scan.accel_m_s2={SCAN_SWEEP_ACCEL_M_S2}",
                                   "scan.t_completion_s=60", "seed=0"])
 
     if args.groups:
@@ -204,6 +231,8 @@ def main() -> int:
     wide = _summary(by_group["wide"], "model")
     result["wide"] = wide
     result["wide_paper_estimator"] = _summary(by_group["wide"], "paper")
+    result["length_model"] = {group: _summary(by_group[group], "length")
+                              for group in ("paper.mirror", "paper.glass", "wide")}
     textureless = [f for r in by_group["paper.glass"] for f in r.get("fscores", [])]
     photo = [f for r in by_group["wide"] for f in r.get("fscores", [])]
     result["fscore"] = {"textureless": float(np.mean(textureless)) if textureless else None,
@@ -228,13 +257,10 @@ def main() -> int:
                       "paper_error_deg": None if _err(run, "paper", "azimuth_deg", "azimuth_true_deg") is None
                       else abs(_err(run, "paper", "azimuth_deg", "azimuth_true_deg")),
                       "reason": (run.get("model") or {}).get("reason") or run.get("refused")})
+    sweep.sort(key=lambda s: s["scan_s"] or float("inf"))
     result["scan_time_sweep"] = sweep
-    ok = [s["scan_s"] for s in sweep if s["model_error_deg"] is not None and s["model_error_deg"] < 3.0]
-    # The shortest scan time (s) whose model error stays under 3 deg (and every longer scan too, up to the first
-    # longer one that fails: a scan so slow that the mist is gone fails the other way).
-    result["scan_time_failure_s"] = min(ok) if ok else None
-    too_slow = [s["scan_s"] for s in sweep if s["scan_s"] and (ok and s["scan_s"] > max(ok))]
-    result["scan_time_too_slow_s"] = min(too_slow) if too_slow else None
+    result["scan_time_sweep_accel_m_s2"] = SCAN_SWEEP_ACCEL_M_S2
+    result["scan_time_failure_s"], result["scan_time_too_slow_s"] = scan_time_limits(sweep)
     result["targets"] = {"paper.*.rmse_model_deg": "<= 1.0", "wide.rmse_azimuth_deg": "<= 2",
                          "wide.rmse_elevation_deg": "<= 2", "fscore.textureless": ">= 0.9",
                          "fscore.photo": ">= 0.85", "perception_ms_per_frame": "<= 100"}

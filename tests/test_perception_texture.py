@@ -15,7 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.perception import WORLD_T_STAGE, SyntheticScene, camera_pose  # noqa: E402
 from wiper_sim.geometry import CameraIntrinsics  # noqa: E402
-from wiper_sim.perception.cross import measure_cross  # noqa: E402
+from wiper_sim.perception.cross import CrossMeasurement, measure_cross  # noqa: E402
 from wiper_sim.perception.normal import ViewObservation, estimate_model, estimate_paper  # noqa: E402
 from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, mist_texture, segment  # noqa: E402
 
@@ -35,7 +35,7 @@ def _observe(scene, psi_deg, t_s, mist=True, mask_override=None):
     cam_T_stage = np.linalg.inv(pose) @ WORLD_T_STAGE
     m = measure_cross(mask, INTR, plane_point_cam=cam_T_stage[:3, 3], plane_normal_cam=cam_T_stage[:3, 0],
                       min_area_px=100)
-    tex = mist_texture(image, ref, mask, ctx) if m.centre_px is not None else None
+    tex = mist_texture(image, ref, mask, ctx) if m.mist_visible else None
     return ViewObservation(m, pose, t_s, tex)
 
 
@@ -92,6 +92,27 @@ def test_a_mask_with_no_cross_shape_is_not_used():
     assert not est.valid and "not a cross" in est.reason
 
 
+def _as_blob(o):
+    """The observation with its cross measurement replaced by a shape failure (mist seen, no cross found)."""
+    blob = CrossMeasurement(valid=False, reason="not a cross: arms 280 x 100 px are not 1.6 times longer than ...")
+    return ViewObservation(blob, o.world_T_cam, o.t_s, o.texture)
+
+
+def test_blob_frames_add_their_grain_when_the_scan_shows_the_cross():
+    """A steep plate's frames may show a mist blob, not a cross: its grain is used once a few frames show the cross;
+    a scan of blobs only is refused, saying how many frames showed a cross."""
+    obs = arc_scan(15.0)
+    mostly_blobs = [o if k % 8 == 0 else _as_blob(o) for k, o in enumerate(obs)]
+    est = estimate_model(mostly_blobs, WORLD_T_STAGE, INTR)
+    assert est.valid, est.reason
+    assert abs(est.azimuth_deg - 15.0) < 0.7
+    assert est.details["frames_blob_only"] == sum(1 for k in range(len(obs)) if k % 8)
+    too_few = [o if k == 0 else _as_blob(o) for k, o in enumerate(obs)]
+    est = estimate_model(too_few, WORLD_T_STAGE, INTR)
+    assert not est.valid and f"only 1 of {len(obs)} frames show a cross" in est.reason
+    assert "not a cross" in est.reason
+
+
 def test_cut_arms_flagged_and_paper_drops_them():
     obs = arc_scan(15.0)
     m = obs[0].measurement
@@ -125,3 +146,19 @@ def test_scan_too_slow_is_refused_before_spraying():
     scenario = load_scenario(None, ["scan.speed_mm_s=10"])
     with pytest.raises(TrialRefused, match="minimum speed"):
         plan_scan(scenario, camera_pose(0.0, 0.0), WORLD_T_STAGE)
+
+
+def test_scan_acceleration_limit_sets_the_fastest_scan():
+    """At the default 0.5 m/s² a 50-degree scan cannot take under ~1.5 s whatever the speed; a higher limit
+    (the scan-time sweep's 4 m/s²) lets it go faster, and the limit is part of the plan."""
+    from wiper_sim.config import load_scenario
+    from wiper_sim.trial.active_vapor import plan_scan
+
+    def duration(*overrides):
+        scenario = load_scenario(None, ["scan.speed_mm_s=500", "scan.t_completion_s=60", *overrides])
+        return plan_scan(scenario, camera_pose(0.0, 0.0), WORLD_T_STAGE).path.duration_s
+
+    assert duration() > 1.4
+    assert duration("scan.accel_m_s2=4") < 0.6 * duration()
+    with pytest.raises(Exception, match="accel_m_s2"):
+        duration("scan.accel_m_s2=0")

@@ -171,6 +171,9 @@ class ScanConfig:
     reference: str = param("scan", choices=("scan", "start"),
                            doc="mist-free references: a dry run of the scan before spraying (one per viewpoint), "
                                "or one frame from the start pose")
+    accel_m_s2: float = param(0.5, unit="m/s²", lo=0.05, hi=10.0,
+                              doc="tangential acceleration limit of the arcs (the iiwa allows far more; 0.5 keeps "
+                                  "the mist-laden camera steady and makes 1.5 s the fastest 50-deg scan)")
     hold_s: float = param(0.5, unit="s", lo=0.0, hi=5.0,
                           doc="the camera holds the arc's end pose this long, still recording (dry run too): "
                               "the arm lags the commanded arc at scan speed and reaches its end only then")

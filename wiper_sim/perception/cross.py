@@ -49,6 +49,14 @@ class CrossMeasurement:
     h_valid: bool = False
     v_valid: bool = False
 
+    @property
+    def mist_visible(self) -> bool:
+        """The mask holds a mist blob large enough to measure, whether or not it is cross-shaped."""
+        return not self.reason.startswith(NO_MIST)
+
+
+NO_MIST = "no mist visible"
+
 
 def _invalid(reason: str) -> CrossMeasurement:
     return CrossMeasurement(valid=False, reason=reason)
@@ -186,11 +194,11 @@ def measure_cross(mask: np.ndarray, intrinsics: CameraIntrinsics | None = None, 
         raise ValueError(f"measure_cross: mask must be 2-D, got shape {mask.shape}")
     m8 = mask.astype(np.uint8)
     if int(np.count_nonzero(m8)) < min_area_px:
-        return _invalid(f"no mist visible (mask area {int(np.count_nonzero(m8))} px < {min_area_px})")
+        return _invalid(f"{NO_MIST} (mask area {int(np.count_nonzero(m8))} px < {min_area_px})")
     n, labels, stats, _ = cv2.connectedComponentsWithStats(m8, connectivity=8)
     k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     if stats[k, cv2.CC_STAT_AREA] < min_area_px:
-        return _invalid(f"no mist visible (largest blob {stats[k, cv2.CC_STAT_AREA]} px < {min_area_px})")
+        return _invalid(f"{NO_MIST} (largest blob {stats[k, cv2.CC_STAT_AREA]} px < {min_area_px})")
     blob = labels == k
     vs, us = np.nonzero(blob)
     pts = np.column_stack([us, vs]).astype(np.float64)

@@ -10,7 +10,9 @@ commanded lengths in mm (2l = `arm_length_mm`, r = `r_mm`).
 - `estimate_model`: a projective model fit to the parallax of the mist's grain: the plane (normal and a small
   offset along it) whose plate-plane homographies, from the known camera poses, carry each frame's band-passed
   mist texture onto a frame a few degrees later (see its docstring). It needs no peak of L in the scan, and the
-  fading of the arms' ends (which moves the mask's edges, not the grain) does not bias it.
+  fading of the arms' ends (which moves the mask's edges, not the grain) does not bias it. Frames whose mist is a
+  blob rather than a cross (a steep plate: far half-arms faded, near ones merged) add their grain once enough
+  frames of the scan show the cross.
 - `estimate_endpoints`: the earlier projective fit on masks only (no images): each half-arm tip is the point
   C + h * a on the plate, with a_h = e_y - (n_y/n_x) e_x and a_v = e_z - (n_z/n_x) e_x (the spray-frame arm
   projected onto the plate of normal n; |a_h| = 1/cos(theta) for phi = 0, the paper's L = 2l / cos(theta)),
@@ -307,14 +309,14 @@ def _plane_homography(k: np.ndarray, world_T_src: np.ndarray, world_T_dst: np.nd
 
 
 def select_pairs(observations: list[ViewObservation], min_baseline_deg: float = 8.0, max_gap_s: float = 1.5,
-                 min_support_px: int = 150, max_pairs: int = 24) -> list[tuple[int, int]]:
+                 min_support_px: int = 150, max_pairs: int = 96) -> list[tuple[int, int]]:
     """Frame pairs (i, j), i earlier, for the texture fit: the first later frame whose optical axis has turned by at
     least `min_baseline_deg` from frame i's, within `max_gap_s` (so the mist has changed little; 8 deg take 0.3 s
-    at 50 mm/s, 1.3 s at 12 mm/s), both with at least
-    `min_support_px` textured pixels and a measured cross. At most `max_pairs`, spread evenly over the scan."""
+    at 50 mm/s, 1.3 s at 12 mm/s), both with at least `min_support_px` textured pixels (cross-shaped or not).
+    At most `max_pairs`, spread evenly over the scan (a scan of ~200 frames has ~180: 96 halve the fit's
+    uncertainty against 24 on steep plates, for ~1 s more)."""
     usable = [i for i, o in enumerate(observations)
-              if o.texture is not None and o.measurement.centre_px is not None
-              and o.texture.support_px >= min_support_px]
+              if o.texture is not None and o.texture.support_px >= min_support_px]
     axes = {i: observations[i].world_T_cam[:3, 2] for i in usable}
     times = {i: observations[i].t_s if np.isfinite(observations[i].t_s) else float(i) for i in usable}
     pairs = []
@@ -333,6 +335,7 @@ def select_pairs(observations: list[ViewObservation], min_baseline_deg: float = 
 
 def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarray, intrinsics: CameraIntrinsics,
                    arm_length_mm: float = 50.0, r_mm: float = 100.0, min_frames: int = 3, min_pairs: int = 4,
+                   min_cross_frames: int = 3,
                    min_span_deg: float = 10.0, max_uncertainty_deg: float = 2.0, max_abs_deg: float = 70.0,
                    fit_offset: bool = True, max_offset_mm: float = 10.0,
                    max_extrapolation_deg: float = 5.0) -> Estimate:
@@ -350,7 +353,12 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
     it is reported in details["plane_offset_mm"]. Observations without textures (masks only) fall back to
     `estimate_endpoints` (`max_extrapolation_deg` applies there only: the texture fit needs no peak in the scan).
 
+    Frames whose mist blob is not cross-shaped (a steep plate's near half-arms merged, the far ones faded) add their
+    grain too, but only in a scan where at least `min_cross_frames` frames show the cross: a blob alone is not
+    known to be the sprayed cross.
+
     Invalid (with the reason) when: no frame shows a cross (with counts of the frames' reasons), fewer than
+    `min_cross_frames` do, fewer than
     `min_pairs` usable pairs, the usable views span under `min_span_deg` (a scan too short or too fast), the fit
     fails or lands beyond `max_abs_deg`, or its 1-sigma uncertainty exceeds `max_uncertainty_deg`.
     """
@@ -366,9 +374,12 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
     if not any(o.texture is not None for o in observations):
         return estimate_endpoints(observations, world_T_stage, intrinsics, arm_length_mm, r_mm, min_frames,
                                   max_extrapolation_deg)
-    textured = [i for i in crosses if observations[i].texture is not None]
+    if len(crosses) < min_cross_frames:
+        return _invalid(method, f"only {len(crosses)} of {len(observations)} frames show a cross "
+                        f"(< {min_cross_frames}; others: {why})", len(crosses), details={"frame_reasons": reasons})
+    textured = [i for i, o in enumerate(observations) if o.texture is not None]
     if len(textured) < min_frames:
-        return _invalid(method, f"too few frames with a cross and mist texture: {len(textured)} < {min_frames}"
+        return _invalid(method, f"too few frames with mist texture: {len(textured)} < {min_frames}"
                         + (f" (others: {why})" if why else ""), len(textured), details={"frame_reasons": reasons})
     psis = np.array([viewpoint_angles(observations[i].world_T_cam, world_T_stage) for i in textured])
     span = float(np.rad2deg(np.hypot(np.ptp(psis[:, 0]), np.ptp(psis[:, 1]))))
@@ -442,6 +453,7 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
         sd_deg = np.array([np.inf, np.inf])
     unc = float(np.hypot(sd_deg[0] * np.cos(phi), sd_deg[1]))
     details = {"pairs": len(pairs), "frames_with_cross": len(crosses), "frames_textured": len(textured),
+               "frames_blob_only": len(set(textured) - set(crosses)),
                "view_span_deg": span, "coarse_deg": [float(np.rad2deg(a0)), float(np.rad2deg(e0))],
                "rms": float(np.sqrt(np.mean(r ** 2))), "frame_reasons": reasons, "nfev": int(sol.nfev),
                "plane_offset_mm": float(sol.x[2]) if len(sol.x) > 2 else 0.0}

@@ -72,15 +72,17 @@ def plan_scan(scenario: Scenario, world_T_cam_start: np.ndarray, world_T_stage: 
     beta = np.deg2rad(scan.arc_deg)
     speed = scan.speed_mm_s / 1000.0
     vertical = world_T_stage[:3, 2]
-    segments = [Arc(world_T_cam_start, centre, vertical, -beta / 2.0, speed, "camera")]
-    segments.append(Arc(segments[-1].pose_at(segments[-1].duration_s), centre, vertical, beta, speed, "camera"))
+    accel = scan.accel_m_s2
+    segments = [Arc(world_T_cam_start, centre, vertical, -beta / 2.0, speed, "camera", accel)]
+    segments.append(Arc(segments[-1].pose_at(segments[-1].duration_s), centre, vertical, beta, speed, "camera",
+                        accel))
     if scan.elevation:
         last = segments[-1].pose_at(segments[-1].duration_s)
         horizontal = last[:3, 0]
         # A positive turn about the camera's x axis raises the camera (its y axis points down).
-        segments.append(Arc(last, centre, horizontal, beta / 2.0, speed, "camera"))
+        segments.append(Arc(last, centre, horizontal, beta / 2.0, speed, "camera", accel))
         last = segments[-1].pose_at(segments[-1].duration_s)
-        segments.append(Arc(last, centre, horizontal, -beta, speed, "camera"))
+        segments.append(Arc(last, centre, horizontal, -beta, speed, "camera", accel))
     radius_mm = segments[0].radius_m * 1000.0
     total = sum(abs(s.angle_rad) for s in segments)
     try:
@@ -108,10 +110,11 @@ def analyse_frame(frame: Frame, reference: Frame, scenario: Scenario, world_T_st
     cam_T_stage = invert(frame.world_T_cam) @ world_T_stage
     measurement = measure_cross(mask, frame.intrinsics, plane_point_cam=cam_T_stage[:3, 3],
                                 plane_normal_cam=cam_T_stage[:3, 0])
-    # The mist's grain for the model estimator, only where a cross was found (a mask with no cross shape is
-    # not trusted to be mist).
+    # The mist's grain for the model estimator wherever a mist blob was segmented, cross-shaped or not: on a
+    # steep plate the far half-arms fade and the near ones merge into a blob whose grain still carries the
+    # plane's parallax. The estimator trusts a scan's blobs only if some of its frames show the cross.
     texture = None
-    if measurement.centre_px is not None:
+    if measurement.mist_visible:
         texture = mist_texture(frame.image, reference.image, mask, context)
     return FrameAnalysis(frame, mask, measurement, (time.perf_counter() - t0) * 1000.0, texture)
 
