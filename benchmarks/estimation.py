@@ -28,6 +28,7 @@ WIDE_AZIMUTHS = (-40.0, -20.0, 0.0, 20.0, 40.0)
 WIDE_ELEVATIONS = (-20.0, 0.0, 20.0)
 WIDE_PHOTOS = ("coffee", "rocket", "chelsea")
 SCAN_TIMES_S = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+SWEEP_POSE_LATENCY_MS = 33.0  # one frame at 30 fps
 SCAN_SWEEP_ACCEL_M_S2 = 4.0  # the default 0.5 m/s² makes 1.5 s the fastest scan; the iiwa does far more
 GRABCUT_FRAMES_PER_RUN = 6
 
@@ -131,6 +132,17 @@ def speed_for_scan_time(target_s: float, accel_m_s2: float = SCAN_SWEEP_ACCEL_M_
     return float(np.sqrt(lo * hi))
 
 
+def _scan_time_sweep(runs: list[dict]) -> list[dict]:
+    """Per scan: its duration (s), both estimators' absolute azimuth errors (deg; None if invalid), the reason."""
+    sweep = []
+    for run in runs:
+        model, paper = (_err(run, name, "azimuth_deg", "azimuth_true_deg") for name in ("model", "paper"))
+        sweep.append({"scan_s": run.get("scan_s"), "model_error_deg": None if model is None else abs(model),
+                      "paper_error_deg": None if paper is None else abs(paper),
+                      "reason": (run.get("model") or {}).get("reason") or run.get("refused")})
+    return sorted(sweep, key=lambda s: s["scan_s"] or float("inf"))
+
+
 def scan_time_limits(sweep: list[dict], max_error_deg: float = 3.0) -> tuple[float | None, float | None]:
     """(shortest good scan time, shortest too-slow scan time) in s, from sweep points sorted by scan time.
 
@@ -176,11 +188,13 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="one seed, fewer wide and scan-time points")
     parser.add_argument("--save", default=None, help="also write the JSON (and every run) to this file")
     parser.add_argument("--groups", default=None,
-                        help="comma-separated subset of paper.mirror,paper.glass,wide,scan_time (default: all)")
+                        help="comma-separated subset of paper.mirror,paper.glass,wide,scan_time,scan_time_latency "
+                             "(default: all)")
     args = parser.parse_args()
 
     seeds = PAPER_SEEDS[:1] if args.quick else PAPER_SEEDS
-    jobs: dict[str, list[list[str]]] = {"paper.mirror": [], "paper.glass": [], "wide": [], "scan_time": []}
+    jobs: dict[str, list[list[str]]] = {"paper.mirror": [], "paper.glass": [], "wide": [], "scan_time": [],
+                                        "scan_time_latency": []}
     for material in ("mirror", "glass"):
         for az in PAPER_AZIMUTHS:
             for seed in seeds:
@@ -196,9 +210,12 @@ def main() -> int:
 
     for scan_time in (SCAN_TIMES_S[::2] if args.quick else SCAN_TIMES_S):
         speed = speed_for_scan_time(scan_time)
-        jobs["scan_time"].append(["plate.material=mirror", "plate.azimuth_deg=20", f"scan.speed_mm_s={speed:.2f}",
-                                  f"scan.accel_m_s2={SCAN_SWEEP_ACCEL_M_S2}",
-                                  "scan.t_completion_s=60", "seed=0"])
+        sweep_run = ["plate.material=mirror", "plate.azimuth_deg=20", f"scan.speed_mm_s={speed:.2f}",
+                     f"scan.accel_m_s2={SCAN_SWEEP_ACCEL_M_S2}", "scan.t_completion_s=60", "seed=0"]
+        jobs["scan_time"].append(sweep_run)
+        # The same scans with the pose paired one frame late (an unsynchronised webcam): the error then grows
+        # with the camera's speed, as the paper's fast scans failed on the robot.
+        jobs["scan_time_latency"].append([*sweep_run, f"camera.pose_latency_ms={SWEEP_POSE_LATENCY_MS}"])
 
     if args.groups:
         wanted = set(args.groups.split(","))
@@ -250,17 +267,11 @@ def main() -> int:
                                          "frames": len(full_plain) + len(full_photo)}
     ms = [m for r in runs for m in r.get("perception_ms", [])]
     result["perception_ms_per_frame"] = float(np.median(ms)) if ms else None
-    sweep = []
-    for run in by_group["scan_time"]:
-        err = _err(run, "model", "azimuth_deg", "azimuth_true_deg")
-        sweep.append({"scan_s": run.get("scan_s"), "model_error_deg": None if err is None else abs(err),
-                      "paper_error_deg": None if _err(run, "paper", "azimuth_deg", "azimuth_true_deg") is None
-                      else abs(_err(run, "paper", "azimuth_deg", "azimuth_true_deg")),
-                      "reason": (run.get("model") or {}).get("reason") or run.get("refused")})
-    sweep.sort(key=lambda s: s["scan_s"] or float("inf"))
-    result["scan_time_sweep"] = sweep
     result["scan_time_sweep_accel_m_s2"] = SCAN_SWEEP_ACCEL_M_S2
-    result["scan_time_failure_s"], result["scan_time_too_slow_s"] = scan_time_limits(sweep)
+    for group, suffix in (("scan_time", ""), ("scan_time_latency", f"_pose_latency_{SWEEP_POSE_LATENCY_MS:g}ms")):
+        sweep = _scan_time_sweep(by_group[group])
+        result[f"scan_time_sweep{suffix}"] = sweep
+        result[f"scan_time_failure{suffix}_s"], result[f"scan_time_too_slow{suffix}_s"] = scan_time_limits(sweep)
     result["targets"] = {"paper.*.rmse_model_deg": "<= 1.0", "wide.rmse_azimuth_deg": "<= 2",
                          "wide.rmse_elevation_deg": "<= 2", "fscore.textureless": ">= 0.9",
                          "fscore.photo": ">= 0.85", "perception_ms_per_frame": "<= 100"}

@@ -77,6 +77,9 @@ class CameraConfig:
     noise_std: float = param(2.0, unit="DN", lo=0.0, hi=50.0, doc="Gaussian read noise per 8-bit channel")
     exposure_ms: float = param(12.0, unit="ms", lo=0.0, hi=100.0, doc="exposure; motion blur spans it")
     motion_blur: bool = param(True, doc="blur along the image-space motion during the exposure")
+    pose_latency_ms: float = param(0.0, unit="ms", lo=0.0, hi=200.0,
+                                   doc="how much older than its image the arm pose paired with a frame is (an "
+                                       "unsynchronised webcam: the image arrives late); 0 = synchronised")
 
 
 @dataclass

@@ -141,13 +141,25 @@ class SimCamera:
         out[:3, 3] = pose[:3, 3] + velocity[3:] * dt
         return out
 
+    def _site_velocity(self) -> np.ndarray:
+        velocity = np.zeros(6)  # world frame: angular then linear, at the site
+        mujoco.mj_objectVelocity(self.world.model, self.world.data, mujoco.mjtObj.mjOBJ_SITE, self.site_id,
+                                 velocity, 0)
+        return velocity
+
+    def _paired_pose(self, world_T_cam: np.ndarray) -> np.ndarray:
+        """The pose the frame is stamped with: the exposure's pose, or with `pose_latency_ms` the pose that long
+        before (constant-velocity backward extrapolation: tens of ms on a smooth arc)."""
+        latency = self.config.pose_latency_ms / 1000.0
+        if latency <= 0.0:
+            return world_T_cam
+        return self._pose_offset(world_T_cam, self._site_velocity(), -latency)
+
     def _blur(self, image: np.ndarray, world_T_cam: np.ndarray) -> np.ndarray:
         exposure = self.config.exposure_ms / 1000.0
         if not self.config.motion_blur or exposure <= 0.0:
             return image
-        velocity = np.zeros(6)  # world frame: angular then linear, at the site
-        mujoco.mj_objectVelocity(self.world.model, self.world.data, mujoco.mjtObj.mjOBJ_SITE, self.site_id,
-                                 velocity, 0)
+        velocity = self._site_velocity()
         start = self._pose_offset(world_T_cam, velocity, -exposure / 2.0)
         end = self._pose_offset(world_T_cam, velocity, exposure / 2.0)
         depth = self._depth_to_plate(world_T_cam)
@@ -185,7 +197,8 @@ class SimCamera:
         image = self.renderer.render(self.camera_id)
         image = self._blur(image, world_T_cam)
         image = add_sensor_noise(image, self.config.noise_std, self.rng)
-        frame = Frame(image=image, stamp_s=self.world.time, world_T_cam=world_T_cam, intrinsics=self._intrinsics,
+        frame = Frame(image=image, stamp_s=self.world.time, world_T_cam=self._paired_pose(world_T_cam),
+                      intrinsics=self._intrinsics,
                       exposure_s=self.config.exposure_ms / 1000.0, meta={"index": self._index})
         if self.truth_mask_fn is not None:
             if self.truth_needed():
