@@ -1,6 +1,6 @@
 """Regression of normal-estimation accuracy on the twin's rendered frames (default test run, not slow).
 
-Two cases of the paper's protocol, each a full Active Vapor phase on the twin (approach, dry reference scan, spray,
+Two cases of the paper's protocol (and one steep plate beyond it), each a full Active Vapor phase on the twin (approach, dry reference scan, spray,
 arc scan at 50 mm/s, segmentation, cross measurement, both estimators), ~25-40 s each on one core:
 mirror at azimuth +20 deg and glass at azimuth -20 deg, seed 0.
 
@@ -28,7 +28,7 @@ NORMAL_BOUND_DEG = 1.5
 CASES = [("mirror", 20.0, 0), ("glass", -20.0, 0)]
 
 
-def _run(material: str, azimuth: float, seed: int):
+def _run(material: str, azimuth: float, seed: int, *extra: str):
     import cv2
 
     cv2.setNumThreads(1)
@@ -38,7 +38,8 @@ def _run(material: str, azimuth: float, seed: int):
     from wiper_sim.trial.active_vapor import run_active_vapor
     from wiper_sim.trial.devices import Devices
 
-    scenario = load_scenario(None, [f"plate.material={material}", f"plate.azimuth_deg={azimuth}", f"seed={seed}"])
+    scenario = load_scenario(None, [f"plate.material={material}", f"plate.azimuth_deg={azimuth}", f"seed={seed}",
+                                    *extra])
     backend = SimBackend(scenario, with_ink=False)
     try:
         devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
@@ -66,3 +67,18 @@ def test_model_estimator_accuracy_on_rendered_scan(material, azimuth, seed):
     assert np.isfinite(model.details["plane_offset_mm"]) and abs(model.details["plane_offset_mm"]) < 2.0
     # Most frames of a 50 mm/s scan see the cross.
     assert sum(a.measurement.centre_px is not None for a in result.analyses) >= 0.6 * len(result.analyses)
+
+
+def test_steep_plate_whose_mist_is_mostly_a_blob():
+    """Glass at +40 deg over a photo, sprayed from the paper's 100 mm: the far half-arms are out of range and
+    most frames show a blob, not a cross (measured: 103 blobs and 5 crosses in 108 frames). The blobs' grain still
+    gives the normal (measured +0.12 deg azimuth, 0.13 deg normal; the wide sweep's run with the elevation scan
+    +0.02 deg); before they were used the estimator refused such scans for want of frame pairs."""
+    result, model, _, normal_err = _run("glass", 40.0, 13, "background=rocket")
+    blobs = sum(a.measurement.centre_px is None and a.measurement.mist_visible for a in result.analyses)
+    print(f"\nglass az +40 seed 13: model az error {model.azimuth_deg - 40.0:+.2f} deg, normal {normal_err:.2f} deg, "
+          f"{blobs} blob frames of {len(result.analyses)}, {model.details.get('frames_with_cross')} with a cross")
+    assert blobs >= 0.3 * len(result.analyses)
+    assert model.valid, model.reason
+    assert abs(model.azimuth_deg - 40.0) <= AZ_BOUND_DEG
+    assert normal_err <= NORMAL_BOUND_DEG
