@@ -74,8 +74,8 @@ def test_replay_gives_exactly_the_live_record(twin_log, tmp_path):
     # the estimates, F-scores and α themselves, not only "no differences found"
     live_json = json.loads(json.dumps(live, default=float))
     assert _without_timings(replayed) == _without_timings(live_json)
-    for key in ("azimuth_est_deg", "mist_fscore", "frame_fscores", "normal_error_deg", "alpha_pct", "alpha_true_pct",
-                "force_max_n", "force_in_band_frac"):
+    for key in ("azimuth_est_deg", "mist_fscore", "frame_fscores", "frame_ious", "normal_error_deg", "alpha_pct",
+                "alpha_true_pct", "force_max_n", "force_in_band_frac"):
         assert replayed[key] == live_json[key], key
     assert live["mist_fscore"] is not None and live["estimates"]["model"]["azimuth_deg"] is not None
     assert rc == (0 if live["status"] == "ok" else 1)

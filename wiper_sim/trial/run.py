@@ -58,10 +58,11 @@ def _mist_scores(vapor: ActiveVaporResult, truth) -> dict:
     scores = [mask_scores(a.mask, truth.mist_mask(a.frame)) for a in vapor.analyses if
               truth.mist_mask(a.frame) is not None and truth.mist_mask(a.frame).any()]
     if not scores:
-        return {"mist_fscore": None, "mist_iou": None, "frame_fscores": []}
+        return {"mist_fscore": None, "mist_iou": None, "frame_fscores": [], "frame_ious": []}
     return {"mist_fscore": float(np.mean([s.fscore for s in scores])),
             "mist_iou": float(np.mean([s.iou for s in scores])),
-            "frame_fscores": [round(s.fscore, 4) for s in scores]}
+            "frame_fscores": [round(s.fscore, 4) for s in scores],
+            "frame_ious": [round(s.iou, 4) for s in scores]}
 
 
 def _estimate_record(vapor: ActiveVaporResult) -> dict:
