@@ -139,7 +139,8 @@ def _scan_time_sweep(runs: list[dict]) -> list[dict]:
         model, paper = (_err(run, name, "azimuth_deg", "azimuth_true_deg") for name in ("model", "paper"))
         sweep.append({"scan_s": run.get("scan_s"), "model_error_deg": None if model is None else abs(model),
                       "paper_error_deg": None if paper is None else abs(paper),
-                      "reason": (run.get("model") or {}).get("reason") or run.get("refused")})
+                      "reason": (run.get("model") or {}).get("reason") or run.get("refused"),
+                      "pose_latency_fitted_ms": (run.get("model_details") or {}).get("pose_latency_ms")})
     return sorted(sweep, key=lambda s: s["scan_s"] or float("inf"))
 
 
@@ -188,13 +189,13 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="one seed, fewer wide and scan-time points")
     parser.add_argument("--save", default=None, help="also write the JSON (and every run) to this file")
     parser.add_argument("--groups", default=None,
-                        help="comma-separated subset of paper.mirror,paper.glass,wide,scan_time,scan_time_latency "
-                             "(default: all)")
+                        help="comma-separated subset of paper.mirror,paper.glass,wide,scan_time,scan_time_latency,"
+                             "scan_time_latency_fit (default: all)")
     args = parser.parse_args()
 
     seeds = PAPER_SEEDS[:1] if args.quick else PAPER_SEEDS
     jobs: dict[str, list[list[str]]] = {"paper.mirror": [], "paper.glass": [], "wide": [], "scan_time": [],
-                                        "scan_time_latency": []}
+                                        "scan_time_latency": [], "scan_time_latency_fit": []}
     for material in ("mirror", "glass"):
         for az in PAPER_AZIMUTHS:
             for seed in seeds:
@@ -216,6 +217,9 @@ def main() -> int:
         # The same scans with the pose paired one frame late (an unsynchronised webcam): the error then grows
         # with the camera's speed, as the paper's fast scans failed on the robot.
         jobs["scan_time_latency"].append([*sweep_run, f"camera.pose_latency_ms={SWEEP_POSE_LATENCY_MS}"])
+        # ... and with the estimator fitting the latency (scan.fit_pose_latency).
+        jobs["scan_time_latency_fit"].append([*sweep_run, f"camera.pose_latency_ms={SWEEP_POSE_LATENCY_MS}",
+                                              "scan.fit_pose_latency=true"])
 
     if args.groups:
         wanted = set(args.groups.split(","))
@@ -268,7 +272,9 @@ def main() -> int:
     ms = [m for r in runs for m in r.get("perception_ms", [])]
     result["perception_ms_per_frame"] = float(np.median(ms)) if ms else None
     result["scan_time_sweep_accel_m_s2"] = SCAN_SWEEP_ACCEL_M_S2
-    for group, suffix in (("scan_time", ""), ("scan_time_latency", f"_pose_latency_{SWEEP_POSE_LATENCY_MS:g}ms")):
+    latency = f"_pose_latency_{SWEEP_POSE_LATENCY_MS:g}ms"
+    for group, suffix in (("scan_time", ""), ("scan_time_latency", latency),
+                          ("scan_time_latency_fit", f"{latency}_fitted")):
         sweep = _scan_time_sweep(by_group[group])
         result[f"scan_time_sweep{suffix}"] = sweep
         result[f"scan_time_failure{suffix}_s"], result[f"scan_time_too_slow{suffix}_s"] = scan_time_limits(sweep)

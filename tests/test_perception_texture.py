@@ -162,3 +162,25 @@ def test_scan_acceleration_limit_sets_the_fastest_scan():
     assert duration("scan.accel_m_s2=4") < 0.6 * duration()
     with pytest.raises(Exception, match="accel_m_s2"):
         duration("scan.accel_m_s2=0")
+
+
+def test_pose_latency_is_fitted_on_an_out_and_back_scan():
+    """Poses 80 ms older than their images bias the fit on a fast scan; with `fit_pose_latency` the latency is
+    fitted (the scan's out-and-back path tells it from a turn of the plate) and the bias mostly removed."""
+    az, latency_s, dt_s = 15.0, 0.08, 0.04  # 2 deg per frame at 50 deg/s: the poses lag 4 deg
+    path = np.concatenate([np.arange(0.0, -24.1, -2.0), np.arange(-22.0, 24.1, 2.0)])  # out, then across
+    times = dt_s * np.arange(len(path))
+    scene = SyntheticScene(azimuth_deg=az, background="plain", seed=3)
+    obs = []
+    for psi, t in zip(path, times):
+        seen = _observe(scene, psi, t)
+        lagged = camera_pose(np.deg2rad(np.interp(t - latency_s, times, path)), 0.0)
+        obs.append(ViewObservation(seen.measurement, lagged, t, seen.texture))
+    naive = estimate_model(obs, WORLD_T_STAGE, INTR)
+    fitted = estimate_model(obs, WORLD_T_STAGE, INTR, fit_pose_latency=True)
+    # measured: naive 14.13 deg, fitted 15.37 deg with 79.8 ms
+    assert naive.valid and fitted.valid, (naive.reason, fitted.reason)
+    assert fitted.details["pose_latency_ms"] == pytest.approx(1000 * latency_s, abs=10.0)
+    assert naive.details["pose_latency_ms"] == 0.0
+    assert abs(fitted.azimuth_deg - az) < 0.5
+    assert abs(fitted.azimuth_deg - az) < 0.6 * abs(naive.azimuth_deg - az)

@@ -174,6 +174,8 @@ class ScanConfig:
     reference: str = param("scan", choices=("scan", "start"),
                            doc="mist-free references: a dry run of the scan before spraying (one per viewpoint), "
                                "or one frame from the start pose")
+    fit_pose_latency: bool = param(False, doc="the model estimator also fits how much older than its image each "
+                                              "frame's pose is (for a camera not synchronised with the arm)")
     accel_m_s2: float = param(0.5, unit="m/s²", lo=0.05, hi=10.0,
                               doc="tangential acceleration limit of the arcs (the iiwa allows far more; 0.5 keeps "
                                   "the mist-laden camera steady and makes 1.5 s the fastest 50-deg scan)")

@@ -32,6 +32,10 @@ from scipy.optimize import least_squares
 
 from wiper_sim.geometry import CameraIntrinsics, angles_from_normal, invert, normal_from_angles
 from wiper_sim.perception.cross import HALVES, CrossMeasurement
+from wiper_sim.perception.pose_track import PoseTrack
+
+
+LATENCY_UNIT_MS = 10.0  # the latency is fitted in units of 10 ms: finite-difference steps that move the poses
 
 
 class ScanTimingError(ValueError):
@@ -338,7 +342,8 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
                    min_cross_frames: int = 3,
                    min_span_deg: float = 10.0, max_uncertainty_deg: float = 2.0, max_abs_deg: float = 70.0,
                    fit_offset: bool = True, max_offset_mm: float = 10.0,
-                   max_extrapolation_deg: float = 5.0) -> Estimate:
+                   max_extrapolation_deg: float = 5.0, fit_pose_latency: bool = False,
+                   max_latency_ms: float = 100.0) -> Estimate:
     """The plate normal from the parallax of the mist's grain across the scan (a projective model fit).
 
     The mist lies on the plate; the plate passes through the cross centre, which the robot sprayed at the stage
@@ -350,7 +355,10 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
     mask counts, so a faded or cut half-arm only removes its own pixels; the grain does not move as the mist dries,
     unlike the mask's edges. The plane's offset along its normal is fitted too (`fit_offset`; the mist sits a
     fraction of a millimetre in front of the calibrated face, and 0.4 mm of offset would bias the tilt by ~1 deg);
-    it is reported in details["plane_offset_mm"]. Observations without textures (masks only) fall back to
+    it is reported in details["plane_offset_mm"]. With `fit_pose_latency` the time by which each frame's pose is
+    older than its image is fitted too (within ±`max_latency_ms`; the frames' poses re-read at t + latency from
+    the scan's recorded track, `pose_track.PoseTrack`), for a camera not synchronised with the arm; it is reported
+    in details["pose_latency_ms"]. Observations without textures (masks only) fall back to
     `estimate_endpoints` (`max_extrapolation_deg` applies there only: the texture fit needs no peak in the scan).
 
     Frames whose mist blob is not cross-shaped (a steep plate's near half-arms merged, the far ones faded) add their
@@ -400,18 +408,38 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
     def shift(x, y):
         return np.array([[1.0, 0.0, x], [0.0, 1.0, y], [0.0, 0.0, 1.0]])
 
+    track = None
+    if fit_pose_latency:
+        timed = [(o.t_s, o.world_T_cam) for o in observations if np.isfinite(o.t_s)]
+        if len(timed) < 2:
+            return _invalid(method, "pose latency fit needs frame times (t_s): the observations carry none",
+                            len(textured), details={"frame_reasons": reasons})
+        track = PoseTrack([t for t, _ in timed], [pose for _, pose in timed])
+
     data = []
     for i, j in pairs:
         ti, tj = observations[i].texture, observations[j].texture
         mj = tj.values != 0.0
         data.append((observations[i].world_T_cam, observations[j].world_T_cam, ti.values, tj.values[mj],
-                     shift(*ti.origin_px), shift(-tj.origin_px[0], -tj.origin_px[1]), mj, tj.values.shape))
+                     shift(*ti.origin_px), shift(-tj.origin_px[0], -tj.origin_px[1]), mj, tj.values.shape,
+                     observations[i].t_s, observations[j].t_s))
+
+    # The fitted vector: (theta, phi) rad, then the plane offset (mm) if fit_offset, then the latency (ms) if asked.
+    n_free = 2 + int(fit_offset) + int(fit_pose_latency)
+
+    def unpack(x):
+        offset_mm = x[2] if fit_offset and len(x) > 2 else 0.0
+        latency_ms = x[n_free - 1] * LATENCY_UNIT_MS if fit_pose_latency and len(x) == n_free else 0.0
+        return x[0], x[1], offset_mm, latency_ms
 
     def residuals(x, subset=None):
-        n_w = stage_r @ normal_from_angles(x[0], x[1])
-        point_w = centre_w + (x[2] / 1000.0 if len(x) > 2 else 0.0) * n_w
+        theta_x, phi_x, offset_mm, latency_ms = unpack(x)
+        n_w = stage_r @ normal_from_angles(theta_x, phi_x)
+        point_w = centre_w + (offset_mm / 1000.0) * n_w
         out = []
-        for w_T_i, w_T_j, vi, vj, to_i, from_j, mj, shape in (data if subset is None else subset):
+        for w_T_i, w_T_j, vi, vj, to_i, from_j, mj, shape, t_i, t_j in (data if subset is None else subset):
+            if latency_ms != 0.0:
+                w_T_i, w_T_j = track.at(t_i + latency_ms / 1000.0), track.at(t_j + latency_ms / 1000.0)
             h = from_j @ _plane_homography(k, w_T_i, w_T_j, point_w, n_w) @ to_i
             warped = cv2.warpPerspective(vi, h, (shape[1], shape[0]), flags=cv2.INTER_LINEAR)[mj]
             den = float(warped @ warped)
@@ -427,17 +455,31 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
     _, a0, e0 = min((float(np.sum(residuals(np.deg2rad([a, e]), few) ** 2)), a, e) for a, e in grid)
     grid = [(a0 + da, e0 + de) for da in (-5.0, 0.0, 5.0) for de in (-10.0, -5.0, 0.0, 5.0, 10.0)]
     _, a0, e0 = min((float(np.sum(residuals(np.deg2rad([a, e]), few) ** 2)), a, e) for a, e in grid)
+    latency0 = 0.0
+    if fit_pose_latency:
+        # The latency trades against the angles (a late pose turns every viewpoint along the arc): a joint coarse
+        # search over latencies, each with its own 5-deg angle grid about the latency-free basin.
+        best = None
+        for lat_ms in np.arange(-max_latency_ms, max_latency_ms + 1e-9, max_latency_ms / 4.0):
+            for da in (-10.0, -5.0, 0.0, 5.0, 10.0):
+                for de in ((-5.0, 0.0, 5.0) if np.ptp(psis[:, 1]) > np.deg2rad(2.0) else (0.0,)):
+                    x = [*np.deg2rad([a0 + da, e0 + de]), *([0.0] if fit_offset else []), lat_ms / LATENCY_UNIT_MS]
+                    cost = float(np.sum(residuals(np.array(x), few) ** 2))
+                    if best is None or cost < best[0]:
+                        best = (cost, a0 + da, e0 + de, lat_ms)
+        _, a0, e0, latency0 = best
     a0, e0 = np.deg2rad([a0, e0])
     scale_px = float(np.median(np.abs(np.concatenate([d[3] for d in data])))) + 1e-6
     try:
         lim = np.deg2rad(80.0)
+        x0, x_scale, lo, hi = [a0, e0], [0.05, 0.05], [-lim, -lim], [lim, lim]
         if fit_offset:
-            sol = least_squares(residuals, [a0, e0, 0.0], diff_step=2e-3, x_scale=[0.05, 0.05, 1.0], loss="soft_l1",
-                                f_scale=scale_px, bounds=([-lim, -lim, -max_offset_mm], [lim, lim, max_offset_mm]),
-                                max_nfev=60)
-        else:
-            sol = least_squares(residuals, [a0, e0], diff_step=2e-3, x_scale=0.05, loss="soft_l1", f_scale=scale_px,
-                                bounds=([-lim] * 2, [lim] * 2), max_nfev=40)
+            x0, x_scale, lo, hi = x0 + [0.0], x_scale + [1.0], lo + [-max_offset_mm], hi + [max_offset_mm]
+        if fit_pose_latency:
+            bound = max_latency_ms / LATENCY_UNIT_MS
+            x0, x_scale, lo, hi = x0 + [latency0 / LATENCY_UNIT_MS], x_scale + [1.0], lo + [-bound], hi + [bound]
+        sol = least_squares(residuals, x0, diff_step=2e-3, x_scale=x_scale, loss="soft_l1", f_scale=scale_px,
+                            bounds=(lo, hi), max_nfev=40 + 20 * (n_free - 2))
     except (ValueError, np.linalg.LinAlgError) as exc:
         return _invalid(method, f"texture fit failed: {exc}", len(textured))
     theta, phi = float(sol.x[0]), float(sol.x[1])
@@ -456,7 +498,7 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
                "frames_blob_only": len(set(textured) - set(crosses)),
                "view_span_deg": span, "coarse_deg": [float(np.rad2deg(a0)), float(np.rad2deg(e0))],
                "rms": float(np.sqrt(np.mean(r ** 2))), "frame_reasons": reasons, "nfev": int(sol.nfev),
-               "plane_offset_mm": float(sol.x[2]) if len(sol.x) > 2 else 0.0}
+               "plane_offset_mm": float(unpack(sol.x)[2]), "pose_latency_ms": float(unpack(sol.x)[3])}
     est = Estimate(theta, phi, normal_from_angles(theta, phi), unc, len(textured), method, True, "", (),
                    float(sd_deg[0]), float(sd_deg[1]), details)
     if abs(np.rad2deg(theta)) > max_abs_deg or abs(np.rad2deg(phi)) > max_abs_deg:

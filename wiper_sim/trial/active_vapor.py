@@ -208,5 +208,6 @@ def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame
     # Viewpoint angles from the stage's x axis (the nominal normal): the camera is toed in 15 deg in elevation at the
     # start pose, so "the turn from the initial direction" would offset the paper's elevation by that toe-in.
     paper = estimate_paper(observations, world_T_stage, arm_length_mm=two_l, r_mm=r)
-    model = estimate_model(observations, world_T_stage, reference.intrinsics, arm_length_mm=two_l, r_mm=r)
+    model = estimate_model(observations, world_T_stage, reference.intrinsics, arm_length_mm=two_l, r_mm=r,
+                           fit_pose_latency=scenario.scan.fit_pose_latency)
     return analyses, paper, model
