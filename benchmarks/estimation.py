@@ -1,7 +1,7 @@
 """Normal-estimation accuracy on rendered frames: the paper's protocol, a wider sweep, segmentation F-scores,
 perception speed, and how the estimate degrades as the scan gets faster.
 
-    python benchmarks/estimation.py --json [--workers 2] [--quick]
+    python benchmarks/estimation.py --json [--workers 2] [--quick] [--groups paper.mirror,wide] [--set KEY=VALUE]
 
 Each run is the Active Vapor phase of a trial on the twin (approach, dry reference scan, spray, arc scan,
 segmentation, cross lengths, both estimators); errors are scored against the stage's true angles.
@@ -185,6 +185,8 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="one seed, fewer wide and scan-time points")
     parser.add_argument("--save", default=None, help="also write the JSON (and every run) to this file")
+    parser.add_argument("--set", dest="extra", action="append", default=[], metavar="KEY=VALUE",
+                        help="a scenario override added to every run (repeatable), e.g. scan.fit_pose_latency=true")
     parser.add_argument("--groups", default=None,
                         help="comma-separated subset of paper.mirror,paper.glass,wide,scan_time,scan_time_latency,"
                              "scan_time_latency_fit (default: all)")
@@ -221,7 +223,7 @@ def main() -> int:
     if args.groups:
         wanted = set(args.groups.split(","))
         jobs = {g: (items if g in wanted else []) for g, items in jobs.items()}
-    flat = [(group, overrides) for group, items in jobs.items() for overrides in items]
+    flat = [(group, [*overrides, *args.extra]) for group, items in jobs.items() for overrides in items]
     t0 = time.perf_counter()
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
