@@ -44,6 +44,7 @@ def run_vapor(overrides: list[str], full_grabcut: bool = False) -> dict:
     from wiper_sim.config import load_scenario
     from wiper_sim.geometry import angle_between_deg
     from wiper_sim.perception.metrics import fscore
+    from wiper_sim.perception.normal import ViewObservation, estimate_endpoints
     from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, segment
     from wiper_sim.sim.backend import SimBackend
     from wiper_sim.trial.active_vapor import TrialRefused, run_active_vapor
@@ -67,8 +68,10 @@ def run_vapor(overrides: list[str], full_grabcut: bool = False) -> dict:
         true_normal = backend.truth.normal_stage()
         # The length-based model beside them: the projective fit of the arms' measured ends (L(viewpoint) with
         # |a_h| = 1/cos θ, i.e. θ = acos(2l/L)), from the same masks, without the grain.
+        observations = [ViewObservation(a.measurement, a.frame.world_T_cam) for a in result.analyses]
         estimates = {"paper": result.estimate_paper, "model": result.estimate_model,
-                     "length": result.estimate_length}
+                     "length": estimate_endpoints(observations, stage, result.reference.intrinsics,
+                                                  scenario.spray.arm_length_mm, scenario.spray.distance_mm)}
         for name, est in estimates.items():
             out[name] = {"valid": bool(est.valid), "reason": est.reason,
                          "azimuth_deg": float(np.rad2deg(est.azimuth_rad)) if est.valid else None,

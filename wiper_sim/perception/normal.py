@@ -317,8 +317,8 @@ def select_pairs(observations: list[ViewObservation], min_baseline_deg: float = 
     """Frame pairs (i, j), i earlier, for the texture fit: the first later frame whose optical axis has turned by at
     least `min_baseline_deg` from frame i's, within `max_gap_s` (so the mist has changed little; 8 deg take 0.3 s
     at 50 mm/s, 1.3 s at 12 mm/s), both with at least `min_support_px` textured pixels (cross-shaped or not).
-    At most `max_pairs`, spread evenly over the scan (a scan of ~200 frames has ~180: 96 halve the fit's
-    uncertainty against 24 on steep plates, for ~1 s more)."""
+    At most `max_pairs`, spread evenly over the scan (a 50 mm/s scan of ~100 frames has ~80, one with the
+    elevation arcs ~180)."""
     usable = [i for i, o in enumerate(observations)
               if o.texture is not None and o.texture.support_px >= min_support_px]
     axes = {i: observations[i].world_T_cam[:3, 2] for i in usable}
@@ -343,7 +343,7 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
                    min_span_deg: float = 10.0, max_uncertainty_deg: float = 2.0, max_abs_deg: float = 70.0,
                    fit_offset: bool = True, max_offset_mm: float = 10.0,
                    max_extrapolation_deg: float = 5.0, fit_pose_latency: bool = False,
-                   max_latency_ms: float = 100.0) -> Estimate:
+                   max_latency_ms: float = 100.0, max_pairs: int = 32, max_pairs_uncertain: int = 96) -> Estimate:
     """The plate normal from the parallax of the mist's grain across the scan (a projective model fit).
 
     The mist lies on the plate; the plate passes through the cross centre, which the robot sprayed at the stage
@@ -364,6 +364,9 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
     Frames whose mist blob is not cross-shaped (a steep plate's near half-arms merged, the far ones faded) add their
     grain too, but only in a scan where at least `min_cross_frames` frames show the cross: a blob alone is not
     known to be the sprayed cross.
+
+    At most `max_pairs` frame pairs are fitted; a fit whose 1-sigma exceeds half of `max_uncertainty_deg` is
+    redone with up to `max_pairs_uncertain` (steep plates, thin blobs: the 1-sigma roughly halves for ~1 s more).
 
     Invalid (with the reason) when: no frame shows a cross (with counts of the frames' reasons), fewer than
     `min_cross_frames` do, fewer than
@@ -395,7 +398,7 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
         return _invalid(method, f"the views with mist span only {span:.1f} deg < {min_span_deg} deg: no parallax "
                         "(scan too short, too fast for the camera, or the mist gone early)", len(textured),
                         details={"frame_reasons": reasons})
-    pairs = select_pairs(observations)
+    pairs = select_pairs(observations, max_pairs=max_pairs)
     if len(pairs) < min_pairs:
         return _invalid(method, f"too few frame pairs with a baseline and mist texture: {len(pairs)} < {min_pairs} "
                         f"(a scan too fast gives too few frames, one too slow loses the mist)", len(textured),
@@ -499,6 +502,17 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
                "view_span_deg": span, "coarse_deg": [float(np.rad2deg(a0)), float(np.rad2deg(e0))],
                "rms": float(np.sqrt(np.mean(r ** 2))), "frame_reasons": reasons, "nfev": int(sol.nfev),
                "plane_offset_mm": float(unpack(sol.x)[2]), "pose_latency_ms": float(unpack(sol.x)[3])}
+    if (not np.isfinite(unc) or unc > 0.5 * max_uncertainty_deg) and max_pairs < max_pairs_uncertain \
+            and len(pairs) == max_pairs:
+        # An uncertain fit (a steep plate, much of the mist a thin blob) gets every pair the scan offers, up to
+        # max_pairs_uncertain: ~1 s more, and the 1-sigma roughly halves; easy scans keep the faster fit.
+        return estimate_model(
+            observations, world_T_stage, intrinsics, arm_length_mm=arm_length_mm, r_mm=r_mm, min_frames=min_frames,
+            min_pairs=min_pairs, min_cross_frames=min_cross_frames, min_span_deg=min_span_deg,
+            max_uncertainty_deg=max_uncertainty_deg, max_abs_deg=max_abs_deg, fit_offset=fit_offset,
+            max_offset_mm=max_offset_mm, max_extrapolation_deg=max_extrapolation_deg,
+            fit_pose_latency=fit_pose_latency, max_latency_ms=max_latency_ms, max_pairs=max_pairs_uncertain,
+            max_pairs_uncertain=max_pairs_uncertain)
     est = Estimate(theta, phi, normal_from_angles(theta, phi), unc, len(textured), method, True, "", (),
                    float(sd_deg[0]), float(sd_deg[1]), details)
     if abs(np.rad2deg(theta)) > max_abs_deg or abs(np.rad2deg(phi)) > max_abs_deg:

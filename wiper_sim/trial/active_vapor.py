@@ -59,7 +59,7 @@ class ActiveVaporResult:
     scan: ScanPlan
     timings_s: dict = field(default_factory=dict)
     references: list[Frame] = field(default_factory=list)
-    estimate_length: Estimate | None = None  # the length-based fit, reported beside the others (never wiped along)
+    estimate_length: Estimate | None = None  # the length-based fit, when asked (estimate_scan(with_length=True))
 
 
 def plan_scan(scenario: Scenario, world_T_cam_start: np.ndarray, world_T_stage: np.ndarray) -> ScanPlan:
@@ -189,10 +189,11 @@ def matching_reference(frame: Frame, frames_start_s: float, references: list[Fra
 
 
 def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame, scenario: Scenario,
-                  world_T_stage: np.ndarray, progress=None
-                  ) -> tuple[list[FrameAnalysis], Estimate, Estimate, Estimate]:
+                  world_T_stage: np.ndarray, progress=None, with_length: bool = False
+                  ) -> tuple[list[FrameAnalysis], Estimate, Estimate, Estimate | None]:
     """Perception over a recorded scan: every frame segmented and measured, then the estimators: (analyses, the
-    paper's, the grain-parallax model, the length-based fit of the arms' ends).
+    paper's, the grain-parallax model, and with `with_length` the length-based fit of the arms' ends, else None:
+    it is a comparison for benchmarks, ~0.5-1 s a scan that a trial does not need).
 
     `frames` are the scan's frames, `references` the dry scan's (may be empty: then `reference`, the start-pose
     frame, is the background for all). Pure perception on images, poses and commanded geometry, so a recorded
@@ -213,5 +214,6 @@ def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame
     paper = estimate_paper(observations, world_T_stage, arm_length_mm=two_l, r_mm=r)
     model = estimate_model(observations, world_T_stage, reference.intrinsics, arm_length_mm=two_l, r_mm=r,
                            fit_pose_latency=scenario.scan.fit_pose_latency)
-    length = estimate_endpoints(observations, world_T_stage, reference.intrinsics, arm_length_mm=two_l, r_mm=r)
+    length = (estimate_endpoints(observations, world_T_stage, reference.intrinsics, arm_length_mm=two_l, r_mm=r)
+              if with_length else None)
     return analyses, paper, model, length
