@@ -76,9 +76,8 @@ def plot_cross_lengths(outcome, path: Path) -> Path | None:
     fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
     ax.plot(rows[:, 0], rows[:, 2], ".", label="L horizontal arm")
     ax.plot(rows[:, 0], rows[:, 3], ".", label="L vertical arm")
-    for name, est, style in (("paper", vapor.estimate_paper, "--"), ("model", vapor.estimate_model, "-"),
-                             ("length", vapor.estimate_length, ":")):
-        if est is not None and est.valid:
+    for name, est, style in (("paper", vapor.estimate_paper, "--"), ("model", vapor.estimate_model, "-")):
+        if est.valid:
             ax.axvline(np.rad2deg(est.azimuth_rad), ls=style, color="k", lw=1, label=f"{name} estimate")
     ax.set_xlabel("viewpoint azimuth (deg)")
     ax.set_ylabel("arm length on the plate (mm)")

@@ -16,7 +16,7 @@ from wiper_sim.config import Scenario
 from wiper_sim.geometry import invert
 from wiper_sim.perception.cross import CrossMeasurement, measure_cross
 from wiper_sim.perception.normal import (Estimate, ScanTimingError, ViewObservation, check_scan_timing,
-                                         estimate_endpoints, estimate_model, estimate_paper)
+                                         estimate_model, estimate_paper)
 from wiper_sim.perception.segment import MistTexture, SegmentContext, expected_cross_rect, mist_texture, segment
 from wiper_sim.robot.interfaces import Frame
 from wiper_sim.robot.motion import Arc, Chain, Line, cross_spray_path, follow
@@ -59,7 +59,6 @@ class ActiveVaporResult:
     scan: ScanPlan
     timings_s: dict = field(default_factory=dict)
     references: list[Frame] = field(default_factory=list)
-    estimate_length: Estimate | None = None  # the length-based fit, when asked (estimate_scan(with_length=True))
 
 
 def plan_scan(scenario: Scenario, world_T_cam_start: np.ndarray, world_T_stage: np.ndarray) -> ScanPlan:
@@ -174,9 +173,9 @@ def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.nda
     timings["scan"] = clock.now() - t
 
     devices.report("estimate", 0.0)
-    analyses, paper, model, length = estimate_scan(frames, references, reference, scenario, world_T_stage,
-                                                   progress=lambda f: devices.report("estimate", f))
-    return ActiveVaporResult(reference, analyses, paper, model, scan, timings, references, length)
+    analyses, paper, model = estimate_scan(frames, references, reference, scenario, world_T_stage,
+                                           progress=lambda f: devices.report("estimate", f))
+    return ActiveVaporResult(reference, analyses, paper, model, scan, timings, references)
 
 
 def matching_reference(frame: Frame, frames_start_s: float, references: list[Frame], fallback: Frame) -> Frame:
@@ -189,11 +188,9 @@ def matching_reference(frame: Frame, frames_start_s: float, references: list[Fra
 
 
 def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame, scenario: Scenario,
-                  world_T_stage: np.ndarray, progress=None, with_length: bool = False
-                  ) -> tuple[list[FrameAnalysis], Estimate, Estimate, Estimate | None]:
-    """Perception over a recorded scan: every frame segmented and measured, then the estimators: (analyses, the
-    paper's, the grain-parallax model, and with `with_length` the length-based fit of the arms' ends, else None:
-    it is a comparison for benchmarks, ~0.5-1 s a scan that a trial does not need).
+                  world_T_stage: np.ndarray, progress=None) -> tuple[list[FrameAnalysis], Estimate, Estimate]:
+    """Perception over a recorded scan: every frame segmented and measured, then both estimators (the paper's and
+    the grain-parallax model; the length-based fit, `estimate_endpoints`, is a benchmark comparison only).
 
     `frames` are the scan's frames, `references` the dry scan's (may be empty: then `reference`, the start-pose
     frame, is the background for all). Pure perception on images, poses and commanded geometry, so a recorded
@@ -214,6 +211,4 @@ def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame
     paper = estimate_paper(observations, world_T_stage, arm_length_mm=two_l, r_mm=r)
     model = estimate_model(observations, world_T_stage, reference.intrinsics, arm_length_mm=two_l, r_mm=r,
                            fit_pose_latency=scenario.scan.fit_pose_latency)
-    length = (estimate_endpoints(observations, world_T_stage, reference.intrinsics, arm_length_mm=two_l, r_mm=r)
-              if with_length else None)
-    return analyses, paper, model, length
+    return analyses, paper, model

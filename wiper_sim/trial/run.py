@@ -67,10 +67,7 @@ def _mist_scores(vapor: ActiveVaporResult, truth) -> dict:
 
 def _estimate_record(vapor: ActiveVaporResult) -> dict:
     out = {}
-    for name, est in (("paper", vapor.estimate_paper), ("model", vapor.estimate_model),
-                      ("length", vapor.estimate_length)):
-        if est is None:
-            continue
+    for name, est in (("paper", vapor.estimate_paper), ("model", vapor.estimate_model)):
         out[name] = {"valid": bool(est.valid), "reason": est.reason, "azimuth_deg": _deg(est.azimuth_rad),
                      "elevation_deg": _deg(est.elevation_rad), "uncertainty_deg": est.uncertainty_deg
                      if est.uncertainty_deg is None or math.isfinite(est.uncertainty_deg) else None,
