@@ -1,21 +1,46 @@
 #!/usr/bin/env bash
-# Install wiper_sim and what it needs on a fresh Debian/Ubuntu machine (or a CI runner).
-# System: the EGL/Mesa libraries for offscreen rendering. Python: the package with its dev and hardware extras.
+# Install wiper_sim on a fresh Debian/Ubuntu machine (or a CI runner) into the project's virtual environment .venv.
+#
+# Debian 12 and Ubuntu 23.04+ mark the system Python as externally managed (PEP 668) and a minimal image has neither
+# pip nor venv, so the package always goes into .venv/ beside this checkout: run it as .venv/bin/wiper-sim and test it
+# with .venv/bin/python -m pytest. System packages (with apt, as root): the EGL/Mesa libraries for offscreen rendering
+# and python3-venv when the interpreter cannot make a venv. PYTHON=/path/to/python3 picks another interpreter.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-need_apt=0
+python="${PYTHON:-python3}"
+venv="${here}/.venv"
+
+say() { echo "install.sh: $*" >&2; }
+
+command -v "$python" >/dev/null || { say "no '$python' on PATH: install Python >= 3.11 (Debian: apt-get install python3)"; exit 1; }
+"$python" -c 'import sys; sys.exit(sys.version_info < (3, 11))' ||
+  { say "$("$python" --version 2>&1) is too old: wiper_sim needs Python >= 3.11"; exit 1; }
+
+apt_packages=()
 for lib in libEGL.so.1 libEGL_mesa.so.0 libGL.so.1; do
-  ldconfig -p 2>/dev/null | grep -q "$lib" || need_apt=1
+  ldconfig -p 2>/dev/null | grep -q "$lib" || { apt_packages+=(libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgles2); break; }
 done
-if [ "$need_apt" = 1 ]; then
+# A venv with pip needs the venv module and ensurepip (Debian ships both in python3.X-venv).
+if [ ! -x "${venv}/bin/python" ] && ! "$python" -c 'import venv, ensurepip' >/dev/null 2>&1; then
+  apt_packages+=("python$("$python" -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')-venv")
+fi
+if [ ${#apt_packages[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    say "apt-get install ${apt_packages[*]}"
     export DEBIAN_FRONTEND=noninteractive
     apt-get update -qq
-    apt-get install -y -qq --no-install-recommends libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgles2 >/dev/null
+    apt-get install -y -qq --no-install-recommends "${apt_packages[@]}" >/dev/null
   else
-    echo "install.sh: offscreen rendering needs EGL and Mesa (Debian: libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri);" \
-         "run as root or install them, then run this again" >&2
+    say "needs the system packages ${apt_packages[*]}: run this as root, or install them, then run it again"
     exit 1
   fi
 fi
-python3 -m pip install --quiet --disable-pip-version-check -e "${here}[dev,hardware,cluster]"
+
+if [ ! -x "${venv}/bin/python" ]; then
+  say "creating the virtual environment ${venv}"
+  "$python" -m venv "$venv"
+fi
+say "installing wiper_sim with its dev, hardware and cluster extras into ${venv}"
+"${venv}/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
+"${venv}/bin/python" -m pip install --quiet --disable-pip-version-check -e "${here}[dev,hardware,cluster]"
+say "done: ${venv}/bin/wiper-sim run scenarios/paper_mirror.yaml --out runs/first"
