@@ -48,7 +48,7 @@ def run_vapor(overrides: list[str], full_grabcut: bool = False) -> dict:
     from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, segment
     from wiper_sim.sim.backend import SimBackend
     from wiper_sim.trial.active_vapor import TrialRefused, run_active_vapor
-    from wiper_sim.trial.devices import Devices
+    from wiper_sim.robot.devices import Devices
 
     scenario = load_scenario(None, overrides)
     backend = SimBackend(scenario, with_ink=False)

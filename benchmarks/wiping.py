@@ -48,7 +48,7 @@ def wipe_direct(mode: str, seed: int, error_deg: float, overrides=()) -> dict:
     """run_wiping on a fresh backend with the true normal turned by error_deg; the record's main keys."""
     from wiper_sim.config import load_scenario
     from wiper_sim.sim.backend import SimBackend
-    from wiper_sim.trial.devices import Devices
+    from wiper_sim.robot.devices import Devices
     from wiper_sim.trial.run import turned_normal
     from wiper_sim.trial.wiping import run_wiping
 
@@ -91,7 +91,7 @@ def paper(seeds=(0, 1, 2)) -> dict:
 
 def closed_loop_full_trial(seed: int = 0) -> dict:
     from wiper_sim.config import load_scenario
-    from wiper_sim.trial.run import run_trial
+    from wiper_sim.app.twin import run_trial
 
     scenario = load_scenario(_scenario_path(), [f"seed={seed}", "wipe.mode=closed_loop"])
     t0 = time.perf_counter()

@@ -36,7 +36,7 @@ def _run(material: str, azimuth: float, seed: int, *extra: str):
     from wiper_sim.geometry import angle_between_deg
     from wiper_sim.sim.backend import SimBackend
     from wiper_sim.trial.active_vapor import run_active_vapor
-    from wiper_sim.trial.devices import Devices
+    from wiper_sim.robot.devices import Devices
 
     scenario = load_scenario(None, [f"plate.material={material}", f"plate.azimuth_deg={azimuth}", f"seed={seed}",
                                     *extra])

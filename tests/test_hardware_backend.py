@@ -3,7 +3,6 @@ the dry run (a plan JSON and PNG, nothing moved)."""
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import numpy as np
@@ -18,16 +17,9 @@ from fakes.fake_humidifier_mcu import FakeMcu  # noqa: E402
 from fakes.fake_rosbridge import FakeIiwaRosbridge  # noqa: E402
 from wiper_sim import cli  # noqa: E402
 from wiper_sim.config import load_scenario  # noqa: E402
-from wiper_sim.hardware.backend import (  # noqa: E402
-    FALLBACK_TOOLS,
-    CellConfig,
-    CellConfigError,
-    HardwareBackend,
-    add_hardware_options,
-    dry_run_plan,
-    flange_T_tcp_from_mjcf,
-    hardware_devices,
-)
+from wiper_sim.app.dry_run import dry_run_plan  # noqa: E402
+from wiper_sim.hardware.backend import HardwareBackend, hardware_devices  # noqa: E402
+from wiper_sim.hardware.cell import CellConfig, CellConfigError, nominal_flange_T_tcp  # noqa: E402
 from wiper_sim.hardware.safety import HardwareNotEnabledError, SafeArm, SafetyError  # noqa: E402
 from wiper_sim.robot.interfaces import Arm, Camera, Humidifier  # noqa: E402
 
@@ -65,11 +57,20 @@ safety: {{workspace_min_m: [0.2, -0.6, 0.05], workspace_max_m: [1.0, 0.6, 1.2], 
     return str(path)
 
 
-def test_default_tools_are_the_gripper_models_sites():
-    tools = flange_T_tcp_from_mjcf()
-    for name, pose in FALLBACK_TOOLS.items():
-        np.testing.assert_allclose(tools[name], pose, atol=1e-5)
-    np.testing.assert_allclose(tools["wiper"][:3, 3], [0.0, 0.0, 0.210], atol=1e-9)
+def test_default_tools_are_the_gripper_models_sites(scenarios_dir):
+    """The hardware's nominal flange_T_tcp (the mount drawing) equals the twin's gripper model, tool by tool."""
+    from wiper_sim.geometry import invert
+    from wiper_sim.sim.arm import SimArm
+    from wiper_sim.sim.world import SimWorld
+
+    arm = SimArm(SimWorld(load_scenario(scenarios_dir / "paper_mirror.yaml")))
+    world_T_flange = arm.tool_pose("flange")
+    nominal = nominal_flange_T_tcp()
+    assert set(nominal) == {"nozzle", "camera", "wiper"}
+    for name, flange_T_tcp in nominal.items():
+        np.testing.assert_allclose(invert(world_T_flange) @ arm.tool_pose(name), flange_T_tcp, atol=1e-5,
+                                   err_msg=name)
+    np.testing.assert_allclose(nominal["wiper"][:3, 3], [0.0, 0.0, 0.210], atol=1e-9)
 
 
 def test_refused_without_the_explicit_flag(tmp_path, bridge, mcu, images):
@@ -157,17 +158,7 @@ def test_dry_run_plans_and_moves_nothing(tmp_path, bridge, mcu, images, scenario
 
 
 def _run_parser():
-    parser = argparse.ArgumentParser(prog="wiper-sim")
-    sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("run")
-    cli._scenario_args(p)
-    p.add_argument("--out", default=None)
-    p.add_argument("--video", default=None)
-    p.add_argument("--record", default=None)
-    p.add_argument("--quiet", action="store_true")
-    p.set_defaults(func=cli.cmd_run)
-    add_hardware_options(p, cli._load)
-    return parser
+    return cli.build_parser()
 
 
 def test_cli_dry_run_and_refusal(tmp_path, bridge, mcu, images, scenarios_dir, capsys):

@@ -5,7 +5,7 @@ import pytest
 
 from wiper_sim.cli import main
 from wiper_sim.config import ScenarioError, load_scenario
-from wiper_sim.scene import build_cell
+from wiper_sim.sim.scene import build_cell
 from wiper_sim.sim.backend import SimBackend
 from wiper_sim.trial.poses import spray_start_pose
 

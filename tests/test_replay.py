@@ -3,7 +3,6 @@ bad logs and existing outputs give one clear line and exit 2, writing nothing.""
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import shutil
@@ -15,11 +14,10 @@ import pytest
 pytest.importorskip("mcap")
 
 from wiper_sim import cli  # noqa: E402
-from wiper_sim.cli_replay import add_replay_command  # noqa: E402
 from wiper_sim.config import load_scenario  # noqa: E402
 from wiper_sim.geometry import CameraIntrinsics  # noqa: E402
 from wiper_sim.record import RecordedTruth, RunLog, RunLogReader  # noqa: E402
-from wiper_sim.replay import TIMING_KEYS, compare_records, replay_log, scenario_from_dict  # noqa: E402
+from wiper_sim.app.replay import TIMING_KEYS, compare_records, replay_log, scenario_from_dict  # noqa: E402
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 # A twin trial at reduced cost: a 640x360 camera and one wiping round trip (about 40 s here).
@@ -27,17 +25,14 @@ CHEAP = ["camera.width=640", "camera.height=360", "wipe.round_trips=1"]
 
 
 def _replay_cli(*argv: str) -> int:
-    parser = argparse.ArgumentParser(prog="wiper-sim")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_replay_command(sub, cli._scenario_args, cli._load)
-    args = parser.parse_args(["replay", *argv])
+    args = cli.build_parser().parse_args(["replay", *argv])
     return args.func(args)
 
 
 @pytest.fixture(scope="module")
 def twin_log(tmp_path_factory):
     """A recorded twin trial: (log path, the live record)."""
-    from wiper_sim.trial.run import run_trial
+    from wiper_sim.app.twin import run_trial
 
     folder = tmp_path_factory.mktemp("twin_log")
     scenario = load_scenario(SCENARIOS / "paper_mirror.yaml", CHEAP)

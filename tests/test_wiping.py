@@ -11,7 +11,7 @@ import pytest
 from wiper_sim.config import ScenarioError, load_scenario
 from wiper_sim.sim.backend import SimBackend
 from wiper_sim.sim.ink_layer import winkler_forces
-from wiper_sim.trial.devices import Devices
+from wiper_sim.robot.devices import Devices
 from wiper_sim.trial.run import turned_normal
 from wiper_sim.trial.wiping import EstimatedPlane, median_filter, plan_lines, run_wiping
 

@@ -40,7 +40,7 @@ def dump(path: str, overrides: list[str]) -> dict:
     from wiper_sim.config import load_scenario
     from wiper_sim.sim.backend import SimBackend
     from wiper_sim.trial.active_vapor import run_active_vapor
-    from wiper_sim.trial.devices import Devices
+    from wiper_sim.robot.devices import Devices
 
     scenario = load_scenario(None, overrides)
     backend = SimBackend(scenario, with_ink=False)

@@ -10,7 +10,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 
 from wiper_sim.config import load_scenario
-from wiper_sim.report import save_png
+from wiper_sim.report.pictures import save_png
 from wiper_sim.robot.motion import cross_spray_path
 from wiper_sim.sim.backend import SimBackend
 from wiper_sim.sim.mist import spray_path

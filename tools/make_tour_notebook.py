@@ -28,7 +28,7 @@ OUT = Path(tempfile.mkdtemp(prefix="wiper_tour_"))"""),
 
 The scenario is the paper's mirror set-up, turned 20° in azimuth, with a smaller camera and one wiping round trip to
 keep the tour quick. `run_trial` returns the result record and the objects behind it."""),
-    ("code", """from wiper_sim.trial.run import run_trial
+    ("code", """from wiper_sim.app.twin import run_trial
 
 scenario = load_scenario(REPO / "scenarios/paper_mirror.yaml",
                          ["plate.azimuth_deg=20", "camera.width=640", "camera.height=360", "wipe.round_trips=1"])
@@ -42,7 +42,7 @@ assert record["status"] == "ok", record["status"]"""),
 
 The mist-free reference, a scan frame with the segmented misted area outlined, and the measured arm lengths
 against the viewpoint: the horizontal arm looks longest where the camera is square to the plate."""),
-    ("code", """from wiper_sim.report import overlay_mask, plot_cross_lengths, plot_force_trace
+    ("code", """from wiper_sim.report.pictures import overlay_mask, plot_cross_lengths, plot_force_trace
 
 vapor = outcome.vapor
 best = max(vapor.analyses, key=lambda a: int(a.mask.sum()))

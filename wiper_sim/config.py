@@ -9,6 +9,7 @@ allowed. Every constant of the paper lives here, once, as a default.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import types
 import typing
@@ -417,6 +418,23 @@ def parse_override(text: str, source: str = "--set") -> tuple[str, Any]:
     except yaml.YAMLError as exc:
         raise ScenarioError(source, key, raw, f"not a YAML value ({exc.__class__.__name__})") from None
     return key, value
+
+
+def flatten(data: dict, prefix: str = "", *, lists_as_json: bool = False) -> dict:
+    """Nested dicts to dotted keys ({'plate': {'azimuth_deg': 20}} -> {'plate.azimuth_deg': 20}); the inverse of
+    `nest`. With `lists_as_json` (for flat tables), lists and tuples become JSON text and an empty dict "{}"."""
+    out: dict = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and (value or not lists_as_json):
+            out.update(flatten(value, name + ".", lists_as_json=lists_as_json))
+        elif isinstance(value, dict):
+            out[name] = "{}"
+        elif lists_as_json and isinstance(value, (list, tuple)):
+            out[name] = json.dumps(value, allow_nan=False)
+        else:
+            out[name] = value
+    return out
 
 
 def nest(dotted: dict[str, Any]) -> dict:

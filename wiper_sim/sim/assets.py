@@ -1,6 +1,6 @@
 """The MJCF assets of the cell and their assembly with MjSpec.
 
-`load_cell_spec()` loads assets/mjcf/scene.xml (floor, lights, options) and attaches, with no name prefix:
+`load_cell_spec()` loads assets/scene.xml (floor, lights, options) and attaches, with no name prefix:
 - iiwa14.xml at the world origin (the iiwa's base frame is the world frame);
 - ezgripper.xml at the iiwa's `flange` site (the gripper's root body `ezgripper` frame = the flange frame);
 - stage.xml at `world_T_stage`: by default position (0.75, 0, 0.55) and the stage frame of docs/CONTRACTS.md
@@ -43,7 +43,9 @@ def _without_empty_prefix_warning():
     finally:
         mujoco.set_mju_user_warning(previous)
 
-ASSET_DIR = Path(__file__).resolve().parents[2] / "assets" / "mjcf"
+# One folder per model (assets/iiwa14/iiwa14.xml, assets/ezgripper/ezgripper.xml, assets/stage/stage.xml), each with
+# its README and generated meshes; assets/scene.xml is the base world they are attached to.
+ASSET_DIR = Path(__file__).resolve().parents[2] / "assets"
 
 # Default stage placement: the plate's front-face centre 0.75 m in front of the robot base, 0.55 m above the floor.
 DEFAULT_STAGE_POS = (0.75, 0.0, 0.55)
@@ -52,8 +54,11 @@ STAGE_QUAT = (0.0, 0.0, 0.0, 1.0)
 
 
 def asset_path(name: str) -> Path:
-    """The path of an asset under assets/mjcf (e.g. 'iiwa14.xml', 'meshes/x.stl'); raises if missing."""
+    """The path of an asset under assets/ (e.g. 'scene.xml', 'iiwa14/meshes/link_1.obj'); a model file may be
+    named alone ('iiwa14.xml' is assets/iiwa14/iiwa14.xml). Raises FileNotFoundError if missing."""
     path = ASSET_DIR / name
+    if not path.is_file() and "/" not in name:
+        path = ASSET_DIR / Path(name).stem / name
     if not path.is_file():
         raise FileNotFoundError(f"no asset {name!r} under {ASSET_DIR}")
     return path

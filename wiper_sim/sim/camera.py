@@ -8,10 +8,6 @@ silently — FACTS.md).
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 from typing import Callable
 
 import mujoco

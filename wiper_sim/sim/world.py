@@ -14,7 +14,7 @@ import numpy as np
 
 from wiper_sim.config import Scenario
 from wiper_sim.geometry import invert
-from wiper_sim.scene import Cell, build_cell, stage_targets_rad
+from wiper_sim.sim.scene import Cell, build_cell, stage_targets_rad
 
 TickHook = Callable[["SimWorld", float], None]
 

@@ -20,7 +20,7 @@ from wiper_sim.perception.normal import (Estimate, ScanTimingError, ViewObservat
 from wiper_sim.perception.segment import MistTexture, SegmentContext, expected_cross_rect, mist_texture, segment
 from wiper_sim.robot.interfaces import Frame
 from wiper_sim.robot.motion import Arc, Chain, Line, cross_spray_path, follow
-from wiper_sim.trial.devices import Devices
+from wiper_sim.robot.devices import Devices
 from wiper_sim.trial.poses import spray_start_pose
 
 APPROACH_SPEED_M_S = 0.10

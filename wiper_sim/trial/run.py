@@ -1,7 +1,7 @@
 """One trial end to end — approach, spray, scan, estimate, align, wipe, score — and its result record.
 
-`run_trial(scenario)` runs on the twin. `run_on_devices(devices, scenario, world_T_stage, truth)` is the same
-procedure over any devices (the physical cell, a recorded log); `truth` is the simulator's ground truth or None,
+`run_on_devices(devices, scenario, world_T_stage, truth)` is the procedure over any devices (the twin, the
+physical cell, a recorded log; app/ wires each); `truth` is the twin's ground truth (robot.devices.Truth) or None,
 and it flows only into scoring (and into the experimental condition `wipe.normal_error_deg`, which turns the
 true normal by a set error as the paper did).
 """
@@ -19,7 +19,7 @@ from wiper_sim.config import Scenario
 from wiper_sim.geometry import angle_between_deg, axis_angle
 from wiper_sim.perception.metrics import mask_scores
 from wiper_sim.trial.active_vapor import ActiveVaporResult, TrialRefused, run_active_vapor
-from wiper_sim.trial.devices import Devices
+from wiper_sim.robot.devices import Devices, Truth
 
 RESULT_KEYS = ("scenario", "seed", "status", "material", "background", "azimuth_true_deg", "elevation_true_deg",
                "azimuth_est_deg", "elevation_est_deg", "normal_error_deg", "mist_fscore", "alpha_pct",
@@ -103,7 +103,8 @@ def _force_trace_record(wiping, rate_hz: float = 20.0) -> dict | None:
             "fn_true_n": [round(float(trace.fn_true_n[i]), 3) for i in keep]}
 
 
-def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, truth=None) -> TrialOutcome:
+def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray,
+                   truth: Truth | None = None) -> TrialOutcome:
     from wiper_sim.trial.wiping import run_wiping
 
     wall0 = time.perf_counter()
@@ -163,46 +164,3 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
     for key in RESULT_KEYS:
         record.setdefault(key, None)
     return outcome
-
-
-def run_trial(scenario: Scenario, progress=None, record_path=None, video_path=None) -> TrialOutcome:
-    """One full trial on the twin; optionally recorded to an MCAP log and filmed to an mp4."""
-    from wiper_sim.sim.backend import SimBackend
-
-    backend = SimBackend(scenario)
-    devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
-    if progress is not None:
-        devices.progress = progress
-    log = None
-    video = None
-    truth = backend.truth
-    try:
-        if record_path is not None:
-            from wiper_sim.record import (RecordingArm, RecordingCamera, RecordingClock, RecordingHumidifier,
-                                          RecordingTruth, RunLog)
-
-            log = RunLog(record_path, backend.clock)
-            log.scenario(scenario.to_dict())
-            log.event("world_T_stage", world_T_stage=backend.world.cell.world_T_stage)
-            devices = Devices(RecordingArm(devices.arm, log), RecordingHumidifier(devices.humidifier, log),
-                              RecordingCamera(devices.camera, log), RecordingClock(devices.clock, log),
-                              progress=devices.progress)
-            truth = RecordingTruth(backend.truth)  # remembers the per-call truth for a replay's scoring
-        if video_path is not None:
-            from wiper_sim.video import TrialFilm
-
-            video = TrialFilm(backend, video_path)
-            devices.progress = video.wrap_progress(devices.progress)
-        outcome = run_on_devices(devices, scenario, backend.world.cell.world_T_stage, truth)
-        if log is not None:
-            from wiper_sim.record import write_truth
-
-            write_truth(log, truth, backend.camera.truth_masks)
-            log.result(outcome.record)
-        if video is not None:
-            outcome.extras["video"] = video.finish(outcome)
-        return outcome
-    finally:
-        if log is not None:
-            log.close()
-        backend.close()

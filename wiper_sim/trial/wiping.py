@@ -39,7 +39,7 @@ from wiper_sim.perception.ink import coverage_blueness, ink_scores, segment_ink
 from wiper_sim.robot.force import BandRegulator
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
 from wiper_sim.robot.motion import Line, trapezoid_duration, trapezoid_progress
-from wiper_sim.trial.devices import Devices
+from wiper_sim.robot.devices import Devices
 
 TRAVEL_SPEED_M_S = 0.10   # free-space moves between views and strokes
 RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal

@@ -18,17 +18,18 @@ Every problem with the log raises `LogError` naming the file and the byte offset
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-from wiper_sim.config import Scenario, ScenarioError, load_scenario, schema_keys  # noqa: E402
-from wiper_sim.record import LogError, RecordedTruth, RunLogReader, open_replay  # noqa: E402
-from wiper_sim.record.mcap_log import from_json, to_json  # noqa: E402
+from wiper_sim.config import Scenario, ScenarioError, flatten, load_scenario, schema_keys
+from wiper_sim.record import LogError, RecordedTruth, RunLogReader, from_json, open_replay, to_json
+from wiper_sim.robot.devices import Devices
+from wiper_sim.robot.layout import world_T_stage_for
+from wiper_sim.sim.backend import SimBackend
+from wiper_sim.sim.joint_replay import JointReplayer
+from wiper_sim.trial.run import run_on_devices
 
 # Fields of a result record that measure the computer, not the trial: they differ between any two runs.
 TIMING_KEYS = ("wall_time_s", "perception_ms_per_frame")
@@ -39,21 +40,10 @@ REPLAY_TOPICS = ("/run/scenario", "/clock", "/arm/tool_pose", "/arm/command")
 # --------------------------------------------------------------------------------------------- the log's scenario
 
 
-def _flatten(data: dict, prefix: str = "") -> dict:
-    """{'plate': {'azimuth_deg': 20}} -> {'plate.azimuth_deg': 20}."""
-    out = {}
-    for key, value in data.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
 def scenario_from_dict(data: dict, source: str = "/run/scenario") -> Scenario:
     """The Scenario of a logged `Scenario.to_dict()`; every value validated by the schema. Keys the current
     schema lacks raise LogError naming `source`; keys the log lacks keep their defaults (see missing_keys)."""
-    flat = _flatten(data)
+    flat = flatten(data)
     known = schema_keys()
     unknown = sorted(k for k in flat if k not in known)
     if unknown:
@@ -69,14 +59,12 @@ def scenario_from_dict(data: dict, source: str = "/run/scenario") -> Scenario:
 
 def missing_keys(data: dict) -> list[str]:
     """Schema keys a logged scenario does not set (their defaults are used)."""
-    flat = _flatten(data)
+    flat = flatten(data)
     return sorted(k for k in schema_keys() if k not in flat)
 
 
 def _world_T_stage(reader: RunLogReader, scenario: Scenario) -> np.ndarray:
     """The stage frame the recorded trial used: the logged "world_T_stage" event, else the scenario's."""
-    from wiper_sim.scene import world_T_stage_for
-
     for event in reader.events():
         if event.name == "world_T_stage":
             pose = np.array(event.data.get("world_T_stage"), dtype=float)
@@ -112,9 +100,6 @@ def replay_log(path, reader: RunLogReader | None = None):
     """The recorded trial run again over its log: a TrialOutcome whose record equals the recorded one (but for
     TIMING_KEYS). `outcome.extras` holds "recorded" (the log's /run/result or None), "differences" (see
     compare_records), "truth" (whether the log had ground truth), "unused_calls" and "defaulted_keys"."""
-    from wiper_sim.trial.devices import Devices
-    from wiper_sim.trial.run import run_on_devices
-
     reader = reader or open_log(path)
     scenario = log_scenario(reader)
     world_T_stage = _world_T_stage(reader, scenario)
@@ -189,56 +174,6 @@ def _arm_states(reader: RunLogReader) -> list[_ArmState]:
     if not states or states[0].q is None:
         raise LogError(f"{reader.path}: /arm/state has no starting joint angles to put the twin's arm at")
     return states
-
-
-class JointReplayer:
-    """Drives a SimArm through recorded joint angles, through its public joint set-point (`q_set`, the position
-    actuators `act_ids`) with a velocity feed-forward, one control tick (`world.tick()`) at a time.
-
-    The twin's arm stays in joint position control all along (the recorded run's Cartesian impedance is not
-    re-enacted: its effect is in the recorded joint angles)."""
-
-    def __init__(self, arm, q_start: np.ndarray):
-        from wiper_sim.robot.interfaces import ControlMode
-
-        self.arm = arm
-        self.world = arm.world
-        arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
-        arm.reset_to(np.asarray(q_start, float))
-        self.q = np.asarray(q_start, float).copy()
-        self.qd = np.zeros_like(self.q)
-        self._mass = np.zeros((self.world.model.nv, self.world.model.nv))
-
-    def _arm_mass(self) -> np.ndarray:
-        import mujoco
-
-        mujoco.mj_fullM(self.world.model, self.world.data, self._mass)
-        dof = self.arm.dof_adr
-        return self._mass[np.ix_(dof, dof)]
-
-    def _command(self, q_set: np.ndarray, dt: float) -> None:
-        """One tick toward `q_set`: τ = kp (q_d − q) + kv (q̇_d − q̇) + M q̈_d through the position actuators."""
-        qd = (q_set - self.arm.q_set) / dt
-        qdd = (qd - self.qd) / dt
-        self.qd = qd
-        feed_forward = self.arm.joint_kv * qd + self._arm_mass() @ qdd
-        self.arm.q_set = q_set
-        self.world.data.ctrl[self.arm.act_ids] = q_set + feed_forward / self.arm.joint_kp
-        self.world.tick()
-
-    def go(self, q_target: np.ndarray, duration_s: float) -> None:
-        """From the last set-point to `q_target` (rad), linearly over `duration_s` (at least one tick)."""
-        dt = self.world.control_dt
-        ticks = max(1, int(round(duration_s / dt)))
-        start = self.q
-        for k in range(1, ticks + 1):
-            self._command(start + (q_target - start) * (k / ticks), dt)
-        self.q = np.asarray(q_target, float).copy()
-
-    def hold(self, duration_s: float) -> None:
-        """Hold the last set-point for `duration_s`."""
-        for _ in range(max(0, int(round(duration_s / self.world.control_dt)))):
-            self._command(self.q.copy(), self.world.control_dt)
 
 
 def image_difference(recorded: np.ndarray, twin: np.ndarray) -> dict:
@@ -357,8 +292,6 @@ def replay_twin(path, reader: RunLogReader | None = None) -> dict:
     recorded wrench sample after a servo), "images" (per recorded frame at its recorded time: mean absolute
     difference in DN and PSNR in dB against the twin's frame, with summaries; PSNR inf for identical images),
     "log", "scenario", "sim_time_s" and "notes"."""
-    from wiper_sim.sim.backend import SimBackend
-
     reader = reader or open_log(path)
     scenario = log_scenario(reader)
     states = _arm_states(reader)

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from wiper_sim.geometry import angles_from_normal
-from wiper_sim.scene import RENDER_PROFILES
+from wiper_sim.sim.scene import RENDER_PROFILES
 
 VIEW_SIZE = (640, 360)  # each of the two views, px
 FPS = 30.0

@@ -1,8 +1,8 @@
-"""The replay command of the wiper-sim CLI, added to its parser by `add_replay_command` (see wiper_sim/cli.py).
+"""`wiper-sim replay LOG`: a recorded run back through perception and scoring, or on the twin.
 
     wiper-sim replay LOG [--out DIR] [--twin] [--force]
 
-Without --twin: the recorded run goes through perception and scoring again (wiper_sim.replay.replay_log) and
+Without --twin: the recorded run goes through perception and scoring again (wiper_sim.app.replay.replay_log) and
 DIR/result.json is written as the live run wrote it; the command says whether the record equals the recorded one
 (timings aside). With --twin: the twin follows the recorded joint trajectory (replay_twin) and DIR/twin_report.json
 says how its forces and images differ from the recorded ones.
@@ -14,19 +14,13 @@ topic and exits 2 without writing anything.
 
 from __future__ import annotations
 
-import json
-import os
-import sys
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-EXIT_BAD_INPUT = 2
+from wiper_sim.cli.common import EXIT_FAILED, EXIT_OK, fail, write_json
 
 
-def add_replay_command(sub, scenario_args=None, load=None) -> None:
-    """Add `wiper-sim replay` to the CLI's subparsers (`scenario_args` and `load` are not needed: the scenario
-    comes from the log)."""
+def add_command(sub) -> None:
+    """`wiper-sim replay` (the scenario comes from the log)."""
     p = sub.add_parser("replay", help="replay a recorded run (MCAP log) through the pipeline, or on the twin",
                        description="Run perception and scoring again on a recorded run's frames and poses and write "
                                    "the result.json the live run wrote; with --twin, drive the twin's arm through "
@@ -44,21 +38,13 @@ def default_out(log: Path) -> Path:
 
 
 def _fail(message: str) -> int:
-    print(f"wiper-sim replay: {message}", file=sys.stderr)
-    return EXIT_BAD_INPUT
-
-
-def _write_json(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps(data, indent=2, default=float) + "\n")
-    os.replace(tmp, path)
+    return fail("replay", message)
 
 
 def cmd_replay(args) -> int:
     """Check the output path and the log first (exit 2, nothing written), then replay and write."""
     from wiper_sim.record import LogError
-    from wiper_sim.replay import open_log
+    from wiper_sim.app.replay import open_log
 
     log = Path(args.log)
     out = Path(args.out) if args.out else default_out(log)
@@ -73,12 +59,12 @@ def cmd_replay(args) -> int:
 
 
 def _replay(reader, target: Path) -> int:
-    from wiper_sim.replay import log_scenario, replay_log
+    from wiper_sim.app.replay import log_scenario, replay_log
 
     log_scenario(reader)  # a scenario that does not rebuild fails here, before anything runs
     outcome = replay_log(reader.path, reader)
     record = outcome.record
-    _write_json(target, record)
+    write_json(target, record)
     diffs = outcome.extras["differences"]
     if diffs is None:
         verdict = "the log has no /run/result to compare with"
@@ -91,15 +77,15 @@ def _replay(reader, target: Path) -> int:
           f"{record['normal_error_deg']} deg, mist F {record.get('mist_fscore')}, alpha {record['alpha_pct']} % "
           f"(camera), {record['alpha_true_pct']} % (true); replayed {truth}; {verdict}")
     print(target)
-    return 0 if record["status"] == "ok" and not diffs else 1
+    return EXIT_OK if record["status"] == "ok" and not diffs else EXIT_FAILED
 
 
 def _replay_twin(reader, target: Path) -> int:
-    from wiper_sim.replay import log_scenario, replay_twin
+    from wiper_sim.app.replay import log_scenario, replay_twin
 
     log_scenario(reader)
     report = replay_twin(reader.path, reader)
-    _write_json(target, report)
+    write_json(target, report)
     f, im = report["forces"], report["images"]
     print(f"twin vs log: force RMS difference {f['rms_force_diff_n']} N (max {f['max_force_diff_n']} N) over "
           f"{f['n_samples']} samples; images: mean |diff| {im['mean_abs_diff_dn']['mean']} DN, PSNR "
@@ -107,8 +93,3 @@ def _replay_twin(reader, target: Path) -> int:
     print(target)
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    from wiper_sim.cli import main
-
-    sys.exit(main())

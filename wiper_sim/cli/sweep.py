@@ -1,4 +1,4 @@
-"""`wiper-sim sweep`, added to the CLI's parser by `add_sweep_command` (see wiper_sim/cli.py).
+"""`wiper-sim sweep`: a scenario's sweep on a process pool or on Ray, resumable.
 
     wiper-sim sweep SCENARIO [--set KEY=VALUE ...] [--workers N] [--ray [ADDRESS]] --out DIR [--retry-failed]
 """
@@ -6,12 +6,8 @@
 from __future__ import annotations
 
 import argparse
-import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-
-# --------------------------------------------------------------------------------------------- sweep
+from wiper_sim.cli.common import EXIT_FAILED, EXIT_OK, load, overrides, scenario_args
 
 
 def _positive_workers(text: str) -> int:
@@ -24,15 +20,7 @@ def _positive_workers(text: str) -> int:
     return n
 
 
-def _overrides(args) -> list[str]:
-    """The --set overrides as the CLI's `load` applies them (with --seed as `seed=N`)."""
-    out = list(args.overrides)
-    if getattr(args, "seed", None) is not None:
-        out.append(f"seed={args.seed}")
-    return out
-
-
-def add_sweep_command(sub, scenario_args, load) -> None:
+def add_command(sub) -> None:
     """`wiper-sim sweep`: expand the scenario's sweep, validate every trial, run the ones not yet in DIR."""
     p = sub.add_parser("sweep", help="run a scenario's sweep (grid/list) on a process pool or on Ray; resumable",
                        description="Expand the scenario's `sweep:` block into trials, validate all of them, then run "
@@ -46,15 +34,15 @@ def add_sweep_command(sub, scenario_args, load) -> None:
                    help="run on Ray: alone, a local Ray; with ADDRESS (e.g. ray://head:10001 or auto), that cluster")
     p.add_argument("--retry-failed", action="store_true", help="run again the trials recorded with a failed status")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=lambda args: cmd_sweep(args, load))
+    p.set_defaults(func=cmd_sweep)
 
 
-def cmd_sweep(args, load) -> int:
+def cmd_sweep(args) -> int:
     """Plan (validating everything), check DIR, run; exit 0 when every trial is ok, 1 when some failed."""
     from wiper_sim.sweep import plan_sweep, run_sweep
 
     load(args)  # the base scenario with its overrides: the CLI's own checks first
-    plan = plan_sweep(args.scenario, _overrides(args))
+    plan = plan_sweep(args.scenario, overrides(args))
     ray_init = {"num_cpus": args.workers} if args.ray == "local" and args.workers > 1 else {}
     result = run_sweep(plan, args.out, workers=args.workers, use_ray=args.ray is not None,
                        ray_address=None if args.ray in (None, "local") else args.ray, ray_init=ray_init,
@@ -64,7 +52,7 @@ def cmd_sweep(args, load) -> int:
           f"{overall['n_ok']} ok, {overall['n_failed']} failed; azimuth RMSE {_deg(overall['rmse_azimuth_deg'])}, "
           f"normal RMSE {_deg(overall['rmse_normal_deg'])}")
     print(result.out)
-    return 0 if overall["n_failed"] == 0 and not result.summary["missing"] else 1
+    return EXIT_OK if overall["n_failed"] == 0 and not result.summary["missing"] else EXIT_FAILED
 
 
 def _deg(x) -> str:

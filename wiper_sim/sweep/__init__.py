@@ -18,7 +18,7 @@ Files in the output folder (the JSON, CSV and Parquet formats only):
                     rebuilt from results.jsonl on start and whenever a record brings new columns
     results.parquet the flattened table, written at the end
     summary.json    RMSE of azimuth, elevation and normal angle and mean alpha per material, background and mode
-    *.png           plots (see wiper_sim.sweep_plots)
+    *.png           plots (see wiper_sim.sweep.plots)
 
 Re-running the same sweep into the same folder resumes: trials whose id is in results.jsonl are not run again.
 A trial that fails (an error status, an exception, even a worker process that dies) is recorded and the sweep goes
@@ -49,9 +49,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 from wiper_sim.config import Scenario, ScenarioError, load_scenario, parse_override
+from wiper_sim.config import flatten as flatten_keys
 
 MANIFEST_FORMAT = "wiper_sim.sweep/1"
 MANIFEST, RESULTS_JSONL, RESULTS_CSV, RESULTS_PARQUET, SUMMARY = (
@@ -215,20 +214,8 @@ def plan_sweep(path: str | Path, overrides: Iterable[str] = ()) -> SweepPlan:
 
 
 def flatten(data: dict, prefix: str = "") -> dict:
-    """Nested dicts to dotted keys; lists and tuples JSON-encoded; scalars as they are."""
-    out: dict = {}
-    for key, value in data.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            if value:
-                out.update(flatten(value, name + "."))
-            else:
-                out[name] = "{}"
-        elif isinstance(value, (list, tuple)):
-            out[name] = json.dumps(value, allow_nan=False)
-        else:
-            out[name] = value
-    return out
+    """Nested dicts to dotted keys; lists and tuples JSON-encoded; scalars as they are (a table's columns)."""
+    return flatten_keys(data, prefix, lists_as_json=True)
 
 
 def json_safe(value: Any) -> Any:
@@ -264,7 +251,7 @@ def failure_record(scenario: Scenario, status: str, detail: str = "") -> dict:
 
 def real_trial(scenario: Scenario) -> dict:
     """The twin's trial (wiper_sim.trial.run.run_trial); returns its JSON-ready record."""
-    from wiper_sim.trial.run import run_trial
+    from wiper_sim.app.twin import run_trial
 
     return run_trial(scenario).record
 
@@ -285,7 +272,6 @@ def execute_trial(trial_fn: TrialFn | None, scenario: Scenario, tid: str, name: 
 
     Never raises for a failing trial: an exception becomes an `error: ...` record with its traceback.
     """
-    os.environ.setdefault("MUJOCO_GL", "egl")
     fn = trial_fn or real_trial
     _seed_globals(scenario.seed)
     started = time.time()
@@ -300,9 +286,8 @@ def execute_trial(trial_fn: TrialFn | None, scenario: Scenario, tid: str, name: 
 
 
 def _init_worker(threads: int = 0) -> None:
-    """Pool worker initializer: EGL before anything imports MuJoCo, and each worker's fair share of the cores for
-    the software renderer and OpenCV (else N workers each start a thread per core and fight over them)."""
-    os.environ["MUJOCO_GL"] = "egl"
+    """Pool worker initializer: each worker's fair share of the cores for the software renderer and OpenCV (else N
+    workers each start a thread per core and fight over them). The GL back end is chosen by wiper_sim.sim."""
     if threads > 0:
         os.environ["LP_NUM_THREADS"] = str(threads)  # Mesa llvmpipe's render threads, read at context creation
         import cv2
@@ -668,9 +653,6 @@ def _run_ray(trials: list[Trial], address: str | None, init_kwargs: dict, trial_
     started_here = not ray.is_initialized()
     if started_here:
         kwargs = {"log_to_driver": False, **init_kwargs}
-        runtime_env = dict(kwargs.get("runtime_env") or {})
-        runtime_env["env_vars"] = {"MUJOCO_GL": "egl", **(runtime_env.get("env_vars") or {})}
-        kwargs["runtime_env"] = runtime_env
         if address in (None, "", "local"):
             kwargs.setdefault("include_dashboard", False)
         else:
@@ -737,7 +719,7 @@ def run_sweep(plan: SweepPlan, out: str | Path, *, workers: int = 1, ray_address
         summary = summarize(plan, records)
         made: list[str] = []
         if plots and records:
-            from wiper_sim.sweep_plots import write_plots
+            from wiper_sim.sweep.plots import write_plots
 
             made, notes = write_plots(plan, records, out)
             summary.update(plots=[Path(p).name for p in made], plot_notes=notes)

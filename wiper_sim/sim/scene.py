@@ -1,6 +1,6 @@
 """Build the MuJoCo cell for a scenario: arm, gripper, stage, plate material, decals, background and cameras.
 
-`build_cell(scenario)` assembles the MJCF of assets/mjcf with MjSpec, then applies the scenario:
+`build_cell(scenario)` assembles the models of assets/ with MjSpec, then applies the scenario:
 - the stage stands where `plate.distance_mm` / `plate.height_mm` say, turned to azimuth θ and elevation φ;
 - the plate is a mirror (the scene's one reflective geom) or transparent glass (showing the wall behind);
 - two decals lie on the plate's front face, each a textured quad whose texture the simulator rewrites at run
@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from wiper_sim.config import Scenario, ScenarioError
-from wiper_sim.geometry import make_pose, rot_z
+from wiper_sim.robot.layout import world_T_stage_for
 from wiper_sim.sim.assets import load_cell_spec
 
 DECAL_GAP_M = {"ink": 0.0001, "mist": 0.0003}  # in front of the plate face; ink under the mist
@@ -43,12 +43,6 @@ class Cell:
     ids: dict[str, int] = field(default_factory=dict)
     decal_textures: dict[str, int] = field(default_factory=dict)
     decal_cells: int = 0
-
-
-def world_T_stage_for(scenario: Scenario) -> np.ndarray:
-    """The stage frame: at the plate centre, x toward the robot (world -x), z up."""
-    p = scenario.plate
-    return make_pose(rot_z(np.pi), (p.distance_mm / 1000.0, 0.0, p.height_mm / 1000.0))
 
 
 def _add_quad_mesh(spec: mujoco.MjSpec, name: str, half_x: float, half_y: float) -> None:

@@ -1,0 +1,1 @@
+"""Pictures of a trial (report.pictures) and videos of it (report.video)."""
