@@ -63,7 +63,11 @@ def ink_scores(n_initial_px: int, n_final_px: int, a_initial_mm2: float) -> InkS
     return InkScores(a_unwiped, (a_initial_mm2 - a_unwiped) / a_initial_mm2 * 100.0)
 
 
-def segment_ink(image: np.ndarray, method: str = "color", roi=None, *, min_blueness: float = 18.0,
+# The blueness (DN) above which a pixel can be ink: clear of the greys (about 0) and of the photos' blues.
+MIN_BLUENESS_DN = 18.0
+
+
+def segment_ink(image: np.ndarray, method: str = "color", roi=None, *, min_blueness: float = MIN_BLUENESS_DN,
                 min_chroma: float = 0.34, min_area_px: int = 12, grabcut_iterations: int = 2) -> np.ndarray:
     """Mask of the blue-ink pixels of an RGB image.
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from wiper_sim.config import Scenario
 from wiper_sim.geometry import invert, make_pose
-from wiper_sim.perception.ink import coverage_blueness, ink_scores, segment_ink
+from wiper_sim.perception.ink import MIN_BLUENESS_DN, coverage_blueness, ink_scores, segment_ink
 from wiper_sim.robot.force import BandRegulator
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
 from wiper_sim.robot.motion import Line, trapezoid_duration, trapezoid_progress
@@ -46,7 +46,6 @@ RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
 SETTLE_S = 0.3            # hold before a scoring photo
 STROKE_ACCEL_M_S2 = 0.5   # stroke speed ramps (as motion.DEFAULT_ACCEL_M_S2)
 MIN_NORMAL_X = 0.1        # a normal whose stage-x component is at most this does not face the robot
-DEFAULT_MIN_BLUENESS = 18.0  # segment_ink's own threshold (DN): the floor of the half-coverage threshold
 CONTACT_LOST_N = 0.2      # true F_n below this (median over CONTACT_FILTER_TICKS ticks) is no contact
 CONTACT_FILTER_TICKS = 5  # MuJoCo's box contact drops out for single ticks; a lost contact lasts longer
 
@@ -303,7 +302,7 @@ class _Wiper:
             found = segment_ink(frame.image, "color", roi)
             if not found.any():
                 raise WipingError(f"the scoring view finds no ink in the stain's ROI {roi} (px) before wiping")
-            self.min_blueness = max(DEFAULT_MIN_BLUENESS, coverage_blueness(frame.image, found))
+            self.min_blueness = max(MIN_BLUENESS_DN, coverage_blueness(frame.image, found))
         mask = segment_ink(frame.image, "color", roi, min_blueness=self.min_blueness)
         return Look(frame, mask, roi, int(np.count_nonzero(mask)))
 
