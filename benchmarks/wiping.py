@@ -11,7 +11,7 @@ paper: 3 mm glass, the wiping normal = the true normal turned by 5.8° (run.py's
 closed_loop: wipe.mode = closed_loop (regulated round trips, then look, plan strokes over what the camera still
   sees, repeat until α >= wipe.target_alpha_pct or wipe.stroke_budget extra strokes):
   - "turned_1deg": run_wiping with the true normal turned by 1° (seed 0);
-  - "estimated_normal": the full trial (wiper_sim.trial.run.run_trial, seed 0) wiping along the twin's own
+  - "estimated_normal": the full trial (wiper_sim.app.twin.run_trial, seed 0) wiping along the twin's own
     estimated normal from the Active Vapor phase (its error is reported; that phase is still being tuned).
 """
 

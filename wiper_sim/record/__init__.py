@@ -40,6 +40,8 @@ from wiper_sim.record.mcap_log import (
     WrenchSample,
     decode_image,
     encode_image,
+    from_json,
+    to_json,
     read_run_log,
 )
 from wiper_sim.record.replay_devices import (
