@@ -20,6 +20,8 @@ from typing import Any
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from wiper_sim.sweep.summary import trial_value
+
 MATERIAL_COLOURS = {"mirror": "tab:blue", "glass": "tab:orange"}
 
 
@@ -155,8 +157,6 @@ def plot_force(records: list[dict], bands: list[tuple[float, float]], path: Path
 
 def write_plots(plan, records: list[dict], out: Path) -> tuple[list[str], dict[str, str]]:
     """Every plot the records allow, into `out`; returns (the files written, {plot: why skipped or partial})."""
-    from wiper_sim.sweep import trial_value
-
     out = Path(out)
     modes = [str(trial_value(plan, r, "wipe.mode")) for r in records]
     bands = [(trial_value(plan, r, "wipe.band_min_n"), trial_value(plan, r, "wipe.band_max_n")) for r in records]

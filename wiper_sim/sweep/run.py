@@ -1,0 +1,94 @@
+"""Running a sweep: plan's trials not yet in the output folder, on the chosen runner, each record stored as it
+comes, then summary.json, the plots and results.parquet."""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from wiper_sim.config import ScenarioError
+from wiper_sim.sweep.executors import TrialFn, ray_available, run_local, run_pool, run_ray
+from wiper_sim.sweep.plan import SweepPlan
+from wiper_sim.sweep.records import json_safe
+from wiper_sim.sweep.store import SUMMARY, ResultStore, atomic_write, check_out_dir
+from wiper_sim.sweep.summary import summarize
+
+
+@dataclass
+class SweepResult:
+    """What a sweep did: the folder, the planned trials, how many ran now, how many were already done."""
+
+    out: Path
+    n_planned: int
+    n_skipped: int
+    n_ran: int
+    summary: dict
+    plots: list[str] = field(default_factory=list)
+
+
+def run_sweep(plan: SweepPlan, out: str | Path, *, workers: int = 1, ray_address: str | None = None,
+              use_ray: bool = False, ray_init: dict | None = None, trial_fn: TrialFn | None = None,
+              progress: bool = True, retry_failed: bool = False, plots: bool = True,
+              warn: Callable[[str], None] | None = None) -> SweepResult:
+    """Run the trials of `plan` not yet recorded in `out`, appending each record as it finishes.
+
+    workers: processes of the local spawn pool; 0 runs in this process. use_ray (or a ray_address) runs on Ray
+    instead (ray_init: extra ray.init arguments, e.g. {"num_cpus": 2}). trial_fn(scenario) -> record replaces the
+    twin's trial (a module-level function, so workers can import it). Writes results.jsonl/.csv as trials finish,
+    then results.parquet, summary.json and the plots.
+    """
+    out = Path(out)
+    if (use_ray or ray_address) and not ray_available():
+        raise ScenarioError("--ray", "ray", ray_address or "local",
+                            "Ray is not installed: pip install 'ray[default]' (the `cluster` extra)")
+    warn = warn or (lambda text: print(f"wiper-sim: {text}", file=sys.stderr))
+    check_out_dir(out, plan)
+    store = ResultStore(out, plan, warn)
+    try:
+        done = store.open(retry_failed=retry_failed)
+        todo = [t for t in plan.trials if t.id not in done]
+        bar = _progress_bar(len(plan.trials), len(plan.trials) - len(todo), progress)
+        failed = [0]
+
+        def on_record(record: dict) -> None:
+            store.append(record)
+            failed[0] += record.get("status") != "ok"
+            if bar is not None:
+                bar.set_postfix_str(f"failed {failed[0]}", refresh=False)
+                bar.update(1)
+
+        try:
+            if use_ray or ray_address:
+                run_ray(todo, ray_address, dict(ray_init or {}), trial_fn, on_record)
+            elif workers <= 0:
+                run_local(todo, trial_fn, on_record)
+            else:
+                run_pool(todo, workers, trial_fn, on_record)
+        finally:
+            if bar is not None:
+                bar.close()
+        records = store.ordered_records()
+        summary = summarize(plan, records)
+        made: list[str] = []
+        if plots and records:
+            from wiper_sim.sweep.plots import write_plots
+
+            made, notes = write_plots(plan, records, out)
+            summary.update(plots=[Path(p).name for p in made], plot_notes=notes)
+        atomic_write(out / SUMMARY, (json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n").encode())
+        store.write_parquet()
+        return SweepResult(out, len(plan.trials), len(plan.trials) - len(todo), len(todo), summary, made)
+    finally:
+        store.close()
+
+
+def _progress_bar(total: int, initial: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc="sweep", unit="trial", file=sys.stderr, dynamic_ncols=True,
+                smoothing=0.1)
