@@ -117,7 +117,8 @@ def test_ids_are_stable_distinct_and_depend_on_parameters_only(tmp_path):
     ids = [t.id for t in plan_sweep(path).trials]
     assert ids == [t.id for t in plan_sweep(path).trials]
     assert len(set(ids)) == len(ids) == 6
-    assert all(len(i) == 12 and int(i, 16) >= 0 for i in ids)
+    # 12 lowercase hex digits (int(i, 16) would also take '0x12', '-1', 'AB_CD', ' 12 ')
+    assert all(len(i) == 12 and set(i) <= set("0123456789abcdef") for i in ids), ids
     # an override changes every id; a name or description does not; 20 and 20.0 are the same value
     assert not set(ids) & {t.id for t in plan_sweep(path, ["camera.width=320"]).trials}
     renamed = write_scenario(tmp_path, GRID, name="other", description="same trials")

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import os
+import socket
 
 import pytest
 
@@ -12,7 +13,7 @@ ray = pytest.importorskip("ray")
 from test_sweep import SMALL, TESTS, fake_trial, records_by_id, write_scenario  # noqa: E402
 
 from wiper_sim.cli import main  # noqa: E402
-from wiper_sim.sweep import comparable, plan_sweep, run_sweep  # noqa: E402
+from wiper_sim.sweep import RESULTS_JSONL, comparable, plan_sweep, read_jsonl, run_sweep  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -33,9 +34,12 @@ def test_ray_records_equal_the_pool_records(tmp_path, local_ray):
     a, b = records_by_id(tmp_path / "ray"), records_by_id(tmp_path / "pool")
     assert on_ray.n_ran == 6 and a.keys() == b.keys()
     assert {k: comparable(v) for k, v in a.items()} == {k: comparable(v) for k, v in b.items()}
-    assert len({r["worker"] for r in a.values()}) >= 1
+    # each trial recorded exactly once, and run in Ray's worker processes, not in this (the driver's) process
+    assert len(read_jsonl(tmp_path / "ray" / RESULTS_JSONL)) == len(plan.trials) == 6
+    here = f"{socket.gethostname()}:{os.getpid()}"
+    assert all(r["worker"].startswith(f"{socket.gethostname()}:") and r["worker"] != here for r in a.values())
     again = run_sweep(plan, tmp_path / "ray", use_ray=True, trial_fn=fake_trial, progress=False, plots=False)
-    assert again.n_ran == 0  # resume works the same on Ray
+    assert again.n_ran == 0 and len(read_jsonl(tmp_path / "ray" / RESULTS_JSONL)) == 6  # resume works the same on Ray
 
 
 @pytest.mark.slow
