@@ -42,7 +42,7 @@ def failure_record(scenario: Scenario, status: str, detail: str = "") -> dict:
 
 
 def real_trial(scenario: Scenario) -> dict:
-    """The twin's trial (wiper_sim.trial.run.run_trial); returns its JSON-ready record."""
+    """The twin's trial (wiper_sim.app.twin.run_trial); returns its JSON-ready record."""
     from wiper_sim.app.twin import run_trial
 
     return run_trial(scenario).record
