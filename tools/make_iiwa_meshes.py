@@ -126,7 +126,7 @@ def _signed_power(value, exponent):
 
 
 def housing(height: float, drum_radius: float, drum_width: float, roll_radius: float, *, overlap: float = 0.0,
-            waist: float = 0.05, squareness: float = 5.0, column_rings: int = 26, drum_rings: int = 18,
+            lean_end: float | None = None, waist: float = 0.05, squareness: float = 5.0, column_rings: int = 26, drum_rings: int = 18,
             segments: int = SEGMENTS) -> Part:
     """One link's housing in its own frame (x', y', z'): the roll joint's round face (radius `roll_radius`, centred
     on the z' axis) at z' = 0, the pitch joint's axis along y' at z' = `height`. The housing ends in the link's part
@@ -136,11 +136,14 @@ def housing(height: float, drum_radius: float, drum_width: float, roll_radius: f
     Sections at constant z' are superellipses |x/a|^p + |(y - c)/b|^p = 1: a circle (p = 2) at the roll face,
     squarer (p = `squareness`) towards the drum, whose flat faces are then the joint face and the outer cover.
     Seen along y' the housing is a column with a round top (the drum); seen along x' it leans from the roll axis
-    to its side of the joint; it is `waist` (a fraction) slimmer halfway up."""
-    lean_end = height - drum_radius  # the section has moved to its side where the drum begins
+    to its side of the joint, up to z' = `lean_end` (by default where the drum begins); it is `waist` (a fraction)
+    slimmer halfway up."""
+    if lean_end is None:
+        lean_end = height - drum_radius
     lean_rings = max(10, int(round(column_rings * lean_end / height)))
-    z_column = np.concatenate([np.linspace(0.0, lean_end, lean_rings + 1),
-                               np.linspace(lean_end, height, max(2, column_rings - lean_rings) + 1)[1:]])
+    z_column = np.linspace(0.0, lean_end, lean_rings + 1)
+    if lean_end < height:
+        z_column = np.concatenate([z_column, np.linspace(lean_end, height, max(2, column_rings - lean_rings) + 1)[1:]])
     t_max = np.arccos(0.003 / drum_radius)  # the last section is 6 mm wide, closed by a flat fan
     t = np.linspace(0.0, t_max, drum_rings + 1)[1:]
     z = np.concatenate([z_column, height + drum_radius * np.sin(t)])
@@ -243,7 +246,9 @@ def link_5() -> list[Part]:
 
 
 def link_6() -> list[Part]:
-    return _even(link_housing(0.081, A6_DRUM, A7_RADIUS, child=True, roll_band=True, waist=0.0), 0.081)
+    # The wrist: a short neck from A7 to the A6 drum, leaning all the way to the axis; no band at A7 (the flange
+    # below is grey).
+    return _even(link_housing(0.081, A6_DRUM, A7_RADIUS, child=True, waist=0.0, lean_end=0.081), 0.081)
 
 
 def link_7() -> list[Part]:
