@@ -145,4 +145,15 @@ def test_generator_is_deterministic(tmp_path):
     names = sorted(path.name for path, _ in written)
     assert names == sorted(path.name for path in MESH_DIR.iterdir())
     for name in names:
-        assert (tmp_path / name).read_bytes() == (MESH_DIR / name).read_bytes(), name
+        if not name.endswith(".obj"):
+            assert (tmp_path / name).read_bytes() == (MESH_DIR / name).read_bytes(), name
+            continue
+        # The shipped meshes are what the generator makes: the same faces and vertices (to 1 µm), whatever the
+        # installed trimesh's number formatting; and a rerun writes the very same bytes.
+        made, shipped = (trimesh.load(folder / name, process=False) for folder in (tmp_path, MESH_DIR))
+        np.testing.assert_array_equal(made.faces, shipped.faces, err_msg=name)
+        np.testing.assert_allclose(made.vertices, shipped.vertices, atol=1e-6, err_msg=name)
+    again = tmp_path / "again"
+    tool.generate(again)
+    for name in names:
+        assert (again / name).read_bytes() == (tmp_path / name).read_bytes(), name
