@@ -15,6 +15,8 @@ from wiper_sim.robot.interfaces import Frame
 from wiper_sim.sim.arm import SimArm
 from wiper_sim.sim.camera import SimCamera, SimRenderer, decal_board
 from wiper_sim.sim.humidifier import SimHumidifier
+from wiper_sim.sim.mist_decal import MistDecal
+from wiper_sim.sim.mist_truth import TrueMask
 from wiper_sim.sim.world import SimWorld
 
 
@@ -59,13 +61,15 @@ class GroundTruth:
 
 
 class MistLayer:
-    """Glue between the mist field and the world: evaporation every tick, and the decal's texture."""
+    """Glue between the mist field and the world: evaporation every tick, the decal's texture and the true mask."""
 
     def __init__(self, world: SimWorld, mist):
         self.world = world
         self.mist = mist
+        self.decal = MistDecal(mist)
+        self.truth_mask = TrueMask(mist)
         self.board = decal_board(world)
-        self.board.register("mist_decal", lambda: self.mist.rgba_texture(double_draw_correction=True))
+        self.board.register("mist_decal", lambda: self.decal.rgba(double_draw_correction=True))
         self._wet = False
         self._ticks = 0
         world.add_hook("mist", self._tick)
@@ -88,7 +92,7 @@ class MistLayer:
         return self._wet and self.mist.visible_area_mm2() > 0.0
 
     def true_mask(self, plate_T_cam: np.ndarray, intrinsics: CameraIntrinsics, occluded: np.ndarray) -> np.ndarray:
-        return self.mist.true_mask(plate_T_cam, intrinsics, occluded)
+        return self.truth_mask.project(plate_T_cam, intrinsics, occluded)
 
 
 class SimBackend:

@@ -1,8 +1,9 @@
-"""The mist on the plate: deposition from the humidifier's plume, drying in the room air, texture and true mask.
+"""The mist on the plate: deposition from the humidifier's plume, drying in the room air, visibility.
 
 Pure numpy (no MuJoCo): the simulated backend calls `MistField.deposit` with the nozzle pose every physics tick
-while the humidifier is on, `MistField.evaporate` every tick, uploads `rgba_texture()` to the decal in front of
-the plate, and scores perception against `true_mask()`.
+while the humidifier is on and `MistField.evaporate` every tick. What the field looks like lives beside it: the
+decal texture the renderer uploads in mist_decal.py (`MistDecal`), the true mask perception is scored against in
+mist_truth.py (`TrueMask`); `MistField.rgba_texture` and `MistField.true_mask` call them.
 
 Frames and grid (docs/CONTRACTS.md): poses are 4x4 `plate_T_<frame>` in metres; the plate frame has its origin at
 the front-face centre, z = outward normal (toward the robot), x right, y up as seen from the robot. The film is an
@@ -37,7 +38,6 @@ The model (constants in `HumidifierConfig` and `MistConfig`, calibrated once by 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -45,57 +45,13 @@ import numpy as np
 from wiper_sim.config import HumidifierConfig, MistConfig, RoomConfig
 from wiper_sim.geometry import CameraIntrinsics
 from wiper_sim.sim import psychrometrics
+from wiper_sim.sim.mist_checks import MistError, check_grid, check_pose, check_section
+from wiper_sim.sim.mist_decal import MistDecal
+from wiper_sim.sim.mist_truth import TrueMask
 
-MAX_CELLS = 16_000_000  # film + speckle + texture buffers: ~20 bytes a cell, so ~0.3 GB at most
 PLUME_CUTOFF_SIGMAS = 3.5  # the plume's profile is cut (smoothly, to 0) at 3.5 σ from its ring (0.2 % of it)
 PLUME_FIELD_CELL_MM = 5.0  # cell of the coarse plume-humidity field
 ENVELOPE_RAYS = 16  # rays that bound the footprint window on the plate
-MIST_RGB = (235, 240, 245)  # diffuse mist, slightly bluish white
-MIST_SHADE = 0.06  # relative brightness variation of the mist with the speckle
-ALPHA_LUT_SIZE = 4096
-
-
-class MistError(ValueError):
-    """A mist model that cannot be built or driven as asked: names the field, the value and what is allowed."""
-
-
-# --------------------------------------------------------------------------------------------- checks
-
-
-def _check_section(cfg, section: str) -> None:
-    """Check every number of a config section against the range its schema declares (when built directly)."""
-    for f in dataclasses.fields(cfg):
-        meta, value = f.metadata, getattr(cfg, f.name)
-        if not isinstance(value, (int, float)) or isinstance(value, bool):
-            continue
-        lo, hi, unit = meta.get("lo"), meta.get("hi"), meta.get("unit", "")
-        bounds = f"{'(' if meta.get('lo_open') else '['}{lo:g}, {hi:g}] {unit}".rstrip()
-        bad = not math.isfinite(value)
-        bad = bad or (lo is not None and (value <= lo if meta.get("lo_open") else value < lo))
-        bad = bad or (hi is not None and value > hi)
-        if bad:
-            raise MistError(f"{section}.{f.name} = {value!r}: allowed: {bounds}")
-
-
-def _check_grid(plate_size_mm: float, grid_mm: float) -> int:
-    """Cells along an edge; raise MistError naming mist.grid_mm if the grid would not fit in memory."""
-    if not isinstance(plate_size_mm, (int, float)) or not math.isfinite(plate_size_mm) or plate_size_mm <= 0:
-        raise MistError(f"plate.size_mm = {plate_size_mm!r}: allowed: a positive number of mm")
-    if not isinstance(grid_mm, (int, float)) or not math.isfinite(grid_mm) or grid_mm <= 0:
-        raise MistError(f"mist.grid_mm = {grid_mm!r}: allowed: a positive number of mm")
-    n = int(round(plate_size_mm / grid_mm))
-    if n * n > MAX_CELLS:
-        raise MistError(f"mist.grid_mm = {grid_mm!r}: a {plate_size_mm:g} mm plate gives {n}x{n} = {n * n:.3g} "
-                        f"cells; at most {MAX_CELLS:.3g} fit in memory: allowed: grid_mm >= "
-                        f"{plate_size_mm / math.isqrt(MAX_CELLS):g} mm")
-    return max(n, 1)
-
-
-def _check_pose(name: str, pose) -> np.ndarray:
-    pose = np.asarray(pose, dtype=float)
-    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-        raise MistError(f"{name}: a finite 4x4 pose in metres is required, got shape {pose.shape}")
-    return pose
 
 
 # --------------------------------------------------------------------------------------------- helpers
@@ -153,7 +109,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 class MistField:
-    """Film thickness (µm) of mist on the plate's front face, with deposition, drying, texture and true mask.
+    """Film thickness (µm) of mist on the plate's front face, with deposition, drying and visibility.
 
     Build with `MistField(plate_size_mm, rng, mist=MistConfig(), humidifier=HumidifierConfig(), room=RoomConfig())`
     or `MistField.from_scenario(scenario, rng)`. `rng` (np.random.Generator, from the trial's seed) draws the
@@ -165,11 +121,11 @@ class MistField:
         self.mist = mist if mist is not None else MistConfig()
         self.humidifier = humidifier if humidifier is not None else HumidifierConfig()
         room = room if room is not None else RoomConfig()
-        _check_section(self.mist, "mist")
-        _check_section(self.humidifier, "humidifier")
+        check_section(self.mist, "mist")
+        check_section(self.humidifier, "humidifier")
         if not isinstance(rng, np.random.Generator):
             raise MistError(f"rng = {rng!r}: allowed: a numpy.random.Generator from the trial's seed")
-        self.n = _check_grid(plate_size_mm, self.mist.grid_mm)
+        self.n = check_grid(plate_size_mm, self.mist.grid_mm)
         self.cell_mm = float(plate_size_mm) / self.n
         self.size_mm = float(plate_size_mm)
         self.set_room(room.temperature_c, room.humidity_pct)
@@ -180,7 +136,8 @@ class MistField:
         self.grain = speckle_field(self.n, self.cell_mm, self.mist, rng)
         self._wet = None  # (i0, i1, j0, j1): the window holding every wet cell
         self._init_plume_field()
-        self._init_texture()
+        self._decal: MistDecal | None = None  # for rgba_texture(), made on its first call
+        self._truth: TrueMask | None = None  # for true_mask(), likewise
         self.time_s = 0.0
 
     @classmethod
@@ -230,7 +187,7 @@ class MistField:
             raise MistError(f"dt_s = {dt_s!r}: allowed: a finite number of seconds >= 0")
         if not (isinstance(intensity, (int, float)) and 0.0 <= intensity <= 1.0):
             raise MistError(f"intensity = {intensity!r}: allowed: [0, 1] (0 = off, 1 = full output)")
-        pose = _check_pose("plate_T_nozzle", plate_T_nozzle)
+        pose = check_pose("plate_T_nozzle", plate_T_nozzle)
         if occluded or intensity == 0.0 or dt_s == 0.0:
             return 0.0
         nozzle = pose[:3, 3] * 1e3  # mm
@@ -360,6 +317,11 @@ class MistField:
             return None
         return i0, i1, j0, j1
 
+    @property
+    def wet_window(self) -> tuple[int, int, int, int] | None:
+        """Rows and columns (i0, i1, j0, j1) that hold every wet cell, or None for a dry plate."""
+        return self._wet
+
     def _grow_wet(self, window) -> None:
         if self._wet is None:
             self._wet = tuple(window)
@@ -458,14 +420,6 @@ class MistField:
         excess = np.maximum(self.film_um - m.opacity_onset_um, 0.0)
         return (1.0 - np.exp(-excess / m.opacity_scale_um)).astype(np.float32)
 
-    def _padded_visible(self) -> np.ndarray:
-        """The visible mask with a one-cell False border (n + 2, n + 2): indices off the plate land on it."""
-        padded = self.__dict__.get("_padded")
-        if padded is None:
-            padded = self._padded = np.zeros((self.n + 2, self.n + 2), bool)
-        np.greater_equal(self.film_um, self.visible_thickness_um, out=padded[1:-1, 1:-1])
-        return padded
-
     def visible_mask(self) -> np.ndarray:
         """Cells (n, n) bool whose opacity is at least `MistConfig.visible_opacity`."""
         return self.film_um >= self.visible_thickness_um
@@ -482,101 +436,22 @@ class MistField:
         """Water on the plate (µL = mm³)."""
         return float(self.film_um.sum(dtype=np.float64)) * self.cell_mm**2 * 1e-3
 
-    # ----------------------------------------------------------------------------------------- texture
-
-    def _init_texture(self) -> None:
-        m = self.mist
-        shade = np.clip(1.0 + MIST_SHADE * (self.grain - 1.0) / max(m.grain_std, 1e-6), 0.0, None)
-        self._rgba = np.zeros((self.n, self.n, 4), np.uint8)
-        for k, value in enumerate(MIST_RGB):
-            self._rgba[..., k] = np.clip(value * shade, 0, 255).astype(np.uint8)
-        self._lut_step = (m.opacity_onset_um + 8.0 * m.opacity_scale_um) / (ALPHA_LUT_SIZE - 1)
-        h = np.arange(ALPHA_LUT_SIZE) * self._lut_step
-        a = 1.0 - np.exp(-np.maximum(h - m.opacity_onset_um, 0.0) / m.opacity_scale_um)
-        self._alpha_lut = {False: np.round(255 * a).astype(np.uint8),
-                           True: np.round(255 * (1.0 - np.sqrt(1.0 - a))).astype(np.uint8)}
-        self._alpha_window = None  # the window whose alpha the internal buffer holds
+    # ----------------------------------------------------------------------------------------- texture, true mask
 
     def rgba_texture(self, out: np.ndarray | None = None, double_draw_correction: bool = False) -> np.ndarray:
-        """The decal texture (n, n, 4) uint8, row 0 = the plate's top edge: mist colour with the grain, alpha =
-        opacity. `double_draw_correction`: MuJoCo draws transparent geoms twice (a shows as 1 - (1 - a)²), so
-        write a' = 1 - sqrt(1 - a). Without `out` the internal buffer is returned (reused between calls)."""
-        lut = self._alpha_lut[bool(double_draw_correction)]
-        if out is None:
-            buf, full = self._rgba, False
-        else:
-            if out.shape != (self.n, self.n, 4) or out.dtype != np.uint8:
-                raise MistError(f"out: a ({self.n}, {self.n}, 4) uint8 array is required, got {out.shape} {out.dtype}")
-            out[..., :3] = self._rgba[..., :3]
-            buf, full = out, True
-        window = self._wet
-        if full or window is None:
-            buf[..., 3] = 0
-        elif self._alpha_window is not None and self._alpha_window != window:
-            a = self._alpha_window
-            buf[a[0]:a[1], a[2]:a[3], 3] = 0
-        if window is not None:
-            i0, i1, j0, j1 = window
-            index = np.minimum(self.film_um[i0:i1, j0:j1] * (1.0 / self._lut_step), ALPHA_LUT_SIZE - 1)
-            buf[i0:i1, j0:j1, 3] = lut[index.astype(np.intp)]
-        if out is None:
-            self._alpha_window = window
-        return buf
-
-    # ----------------------------------------------------------------------------------------- true mask
+        """The decal texture (n, n, 4) uint8 of this field: `mist_decal.MistDecal.rgba` (see there), with one
+        decal per field whose internal buffer is returned without `out`."""
+        if self._decal is None:
+            self._decal = MistDecal(self)
+        return self._decal.rgba(out, double_draw_correction)
 
     def true_mask(self, plate_T_cam: np.ndarray, intrinsics: CameraIntrinsics, occluded: np.ndarray | None = None,
                   step: int = 1) -> np.ndarray:
-        """Which pixels see visible mist: bool (H/step, W/step), row-major like the image.
-
-        `plate_T_cam`: the camera pose in the plate frame (metres, CV convention: x right, y down, z forward).
-        Each pixel centre's ray is cut with the plate's plane z = 0 (the decal's fraction of a mm is ignored) and
-        the visible mask is sampled at the nearest cell. Pixels whose ray misses the plate, reaches it from
-        behind, or is `occluded` (bool, the image's shape or the output's) are False.
-        """
-        pose = _check_pose("plate_T_cam", plate_T_cam)
-        if not isinstance(step, int) or step < 1:
-            raise MistError(f"step = {step!r}: allowed: an integer >= 1")
-        xn = ((np.arange(0, intrinsics.width, step) - intrinsics.cx) / intrinsics.fx).astype(np.float32)
-        yn = ((np.arange(0, intrinsics.height, step) - intrinsics.cy) / intrinsics.fy).astype(np.float32)
-        shape = (yn.size, xn.size)
-        origin = pose[:3, 3] * 1e3  # mm
-        if origin[2] <= 0.0:
-            return np.zeros(shape, bool)  # the camera is behind the plate's plane: it sees the back face
-        f32 = np.float32
-        r = pose[:3, :3]
-        # Unnormalised ray directions d = R (xn, yn, 1): each component is a row term plus a column term.
-        dz = (f32(r[2, 1]) * yn + f32(r[2, 2]))[:, None] + (f32(r[2, 0]) * xn)[None, :]
-        front = dz < 0.0
-        t = np.zeros(shape, f32)
-        np.divide(f32(-origin[2]), dz, out=t, where=front)  # ray length to z = 0, in units of d
-        padded = self._padded_visible()
-        index = None
-        # Column and row in cells, +1 for the False border of the padded mask: x -> j + 1, y -> i + 1.
-        for k, sign, offset in ((0, 1.0, origin[0] + self.size_mm / 2), (1, -1.0, self.size_mm / 2 - origin[1])):
-            scale = sign / self.cell_mm
-            c = (f32(scale * r[k, 1]) * yn + f32(scale * r[k, 2]))[:, None] + (f32(scale * r[k, 0]) * xn)[None, :]
-            c *= t
-            c += f32(offset / self.cell_mm + 1.0)
-            np.clip(c, 0.0, self.n + 1.0, out=c)
-            cell = c.astype(np.int32)
-            np.minimum(cell, self.n + 1, out=cell)
-            if index is None:
-                index = cell
-            else:
-                cell *= self.n + 2
-                index += cell
-        mask = np.take(padded.ravel(), index)
-        mask &= front
-        if occluded is not None:
-            occluded = np.asarray(occluded, bool)
-            if occluded.shape == (intrinsics.height, intrinsics.width) and step > 1:
-                occluded = occluded[::step, ::step]
-            if occluded.shape != shape:
-                raise MistError(f"occluded: a bool array of shape {(intrinsics.height, intrinsics.width)} or "
-                                f"{shape} is required, got {occluded.shape}")
-            mask &= ~occluded
-        return mask
+        """Which pixels of a camera at `plate_T_cam` (metres, CV convention) see visible mist, bool (H/step, W/step):
+        `mist_truth.TrueMask.project` (see there)."""
+        if self._truth is None:
+            self._truth = TrueMask(self)
+        return self._truth.project(plate_T_cam, intrinsics, occluded, step)
 
 
 # --------------------------------------------------------------------------------------------- kinematic spraying
@@ -587,7 +462,7 @@ def spray_path(field: MistField, path, world_T_plate: np.ndarray, dt_s: float = 
     """Move the nozzle kinematically along `path` (`pose_at(t)` -> world_T_nozzle, metres) with the humidifier on,
     depositing and drying every `dt_s` s; returns the time simulated (s). For calibration, tests and benchmarks
     without the physics: the backend does the same from the simulated arm's poses."""
-    plate_T_world = np.linalg.inv(_check_pose("world_T_plate", world_T_plate))
+    plate_T_world = np.linalg.inv(check_pose("world_T_plate", world_T_plate))
     steps = max(1, int(round(path.duration_s / dt_s)))
     for k in range(1, steps + 1):
         field.deposit(plate_T_world @ path.pose_at(min(k * dt_s, path.duration_s)), dt_s, intensity)
