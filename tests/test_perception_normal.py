@@ -12,8 +12,8 @@ from benchmarks.perception import INTRINSICS, WORLD_T_STAGE, SyntheticScene, cam
 from wiper_sim.geometry import CameraIntrinsics  # noqa: E402
 from wiper_sim.perception.cross import CrossMeasurement, measure_cross  # noqa: E402
 from wiper_sim.perception.normal import (  # noqa: E402
-    ScanTimingError, ViewObservation, check_scan_timing, estimate_model, estimate_paper, tilt_from_length,
-    viewpoint_angles)
+    ModelFitSettings, ScanTimingError, ViewObservation, check_scan_timing, estimate_model, estimate_paper,
+    tilt_from_length, viewpoint_angles)
 
 INTR = CameraIntrinsics.from_fovy(640, 360, 43.3)  # most scans at half resolution: 4x faster
 # The paper's argmax needs the full 1280x720: near the peak L changes by < 1 px between 4-degree viewpoints.
@@ -88,7 +88,7 @@ def test_maximum_at_scan_edge_is_invalid():
            if viewpoint_angles(o.world_T_cam, WORLD_T_STAGE)[0] < np.deg2rad(10.0)]
     p = estimate_paper(obs, WORLD_T_STAGE)
     assert not p.valid and "edge" in p.reason
-    m = estimate_model(obs, WORLD_T_STAGE, INTR, max_extrapolation_deg=5.0)
+    m = estimate_model(obs, WORLD_T_STAGE, INTR, ModelFitSettings(max_extrapolation_deg=5.0))
     assert not m.valid and "outside the scanned range" in m.reason
 
 

@@ -16,7 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.perception import WORLD_T_STAGE, SyntheticScene, camera_pose  # noqa: E402
 from wiper_sim.geometry import CameraIntrinsics  # noqa: E402
 from wiper_sim.perception.cross import CrossMeasurement, measure_cross  # noqa: E402
-from wiper_sim.perception.normal import ViewObservation, estimate_model, estimate_paper  # noqa: E402
+from wiper_sim.perception.normal import ModelFitSettings, ViewObservation, estimate_model, estimate_paper  # noqa: E402
 from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, mist_texture, segment  # noqa: E402
 
 INTR = CameraIntrinsics.from_fovy(640, 360, 43.3)
@@ -65,9 +65,9 @@ def test_a_wrong_plane_is_not_hidden():
     obs = arc_scan(15.0)
     shifted = WORLD_T_STAGE.copy()
     shifted[:3, 3] += 0.003 * WORLD_T_STAGE[:3, 0]
-    est = estimate_model(obs, shifted, INTR, fit_offset=False)
+    est = estimate_model(obs, shifted, INTR, ModelFitSettings(fit_offset=False))
     assert not est.valid or abs(est.azimuth_deg - 15.0) > 1.0
-    est = estimate_model(obs, shifted, INTR, fit_offset=True)
+    est = estimate_model(obs, shifted, INTR, ModelFitSettings(fit_offset=True))
     assert est.valid and abs(est.azimuth_deg - 15.0) < 0.7 and est.details["plane_offset_mm"] == pytest.approx(-3.0,
                                                                                                             abs=0.5)
 
@@ -177,7 +177,7 @@ def test_pose_latency_is_fitted_on_an_out_and_back_scan():
         lagged = camera_pose(np.deg2rad(np.interp(t - latency_s, times, path)), 0.0)
         obs.append(ViewObservation(seen.measurement, lagged, t, seen.texture))
     naive = estimate_model(obs, WORLD_T_STAGE, INTR)
-    fitted = estimate_model(obs, WORLD_T_STAGE, INTR, fit_pose_latency=True)
+    fitted = estimate_model(obs, WORLD_T_STAGE, INTR, ModelFitSettings(fit_pose_latency=True))
     # measured: naive 14.13 deg, fitted 15.37 deg with 79.8 ms
     assert naive.valid and fitted.valid, (naive.reason, fitted.reason)
     assert fitted.details["pose_latency_ms"] == pytest.approx(1000 * latency_s, abs=10.0)

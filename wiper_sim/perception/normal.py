@@ -9,7 +9,8 @@ commanded lengths in mm (2l = `arm_length_mm`, r = `r_mm`).
   the elevation (only if the scan covers elevation; else elevation 0 with the flag "elevation_not_scanned").
 - `estimate_model`: a projective model fit to the parallax of the mist's grain: the plane (normal and a small
   offset along it) whose plate-plane homographies, from the known camera poses, carry each frame's band-passed
-  mist texture onto a frame a few degrees later (see its docstring). It needs no peak of L in the scan, and the
+  mist texture onto a frame a few degrees later (see its docstring; the fit itself, its frame pairs and its
+  settings, `ModelFitSettings`, are in parallax.py). It needs no peak of L in the scan, and the
   fading of the arms' ends (which moves the mask's edges, not the grain) does not bias it. Frames whose mist is a
   blob rather than a cross (a steep plate: far half-arms faded, near ones merged) add their grain once enough
   frames of the scan show the cross.
@@ -26,16 +27,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
 from wiper_sim.geometry import CameraIntrinsics, angles_from_normal, invert, normal_from_angles
 from wiper_sim.perception.cross import HALVES, CrossMeasurement
+from wiper_sim.perception.parallax import (ModelFitSettings, PairResiduals, angle_sigmas_deg, coarse_search, refine,
+                                           select_pairs)
 from wiper_sim.perception.pose_track import PoseTrack
-
-
-LATENCY_UNIT_MS = 10.0  # the latency is fitted in units of 10 ms: finite-difference steps that move the poses
 
 
 class ScanTimingError(ValueError):
@@ -296,54 +295,21 @@ def _frame_reason_summary(observations: list[ViewObservation]) -> dict:
     return counts
 
 
-def _scaled_intrinsics(k: CameraIntrinsics, s: float) -> CameraIntrinsics:
-    """Intrinsics of the image resized by `s` (pixel centres: u_s = (u + 0.5) s - 0.5)."""
-    return CameraIntrinsics(int(round(k.width * s)), int(round(k.height * s)), k.fx * s, k.fy * s,
-                            (k.cx + 0.5) * s - 0.5, (k.cy + 0.5) * s - 0.5)
+@dataclass
+class _Screened:
+    """What screening a scan found: the frames with a cross and with mist texture (indices), the frames' reasons
+    (counts), the textured views' directions (N, 2) rad and their span (deg)."""
 
-
-def _plane_homography(k: np.ndarray, world_T_src: np.ndarray, world_T_dst: np.ndarray, point_w: np.ndarray,
-                      normal_w: np.ndarray) -> np.ndarray:
-    """Pixels of src -> pixels of dst for the plane through `point_w` with normal `normal_w` (world, m)."""
-    src_T_world = invert(world_T_src)
-    n = src_T_world[:3, :3] @ normal_w
-    d = float(n @ (src_T_world[:3, :3] @ point_w + src_T_world[:3, 3]))
-    dst_T_src = invert(world_T_dst) @ world_T_src
-    return k @ (dst_T_src[:3, :3] + np.outer(dst_T_src[:3, 3], n) / d) @ np.linalg.inv(k)
-
-
-def select_pairs(observations: list[ViewObservation], min_baseline_deg: float = 8.0, max_gap_s: float = 1.5,
-                 min_support_px: int = 150, max_pairs: int = 96) -> list[tuple[int, int]]:
-    """Frame pairs (i, j), i earlier, for the texture fit: the first later frame whose optical axis has turned by at
-    least `min_baseline_deg` from frame i's, within `max_gap_s` (so the mist has changed little; 8 deg take 0.3 s
-    at 50 mm/s, 1.3 s at 12 mm/s), both with at least `min_support_px` textured pixels (cross-shaped or not).
-    At most `max_pairs`, spread evenly over the scan (a 50 mm/s scan of ~100 frames has ~80, one with the
-    elevation arcs ~180)."""
-    usable = [i for i, o in enumerate(observations)
-              if o.texture is not None and o.texture.support_px >= min_support_px]
-    axes = {i: observations[i].world_T_cam[:3, 2] for i in usable}
-    times = {i: observations[i].t_s if np.isfinite(observations[i].t_s) else float(i) for i in usable}
-    pairs = []
-    for a, i in enumerate(usable):
-        for j in usable[a + 1:]:
-            if times[j] - times[i] > max_gap_s:
-                break
-            turn = np.rad2deg(np.arccos(np.clip(axes[i] @ axes[j], -1.0, 1.0)))
-            if turn >= min_baseline_deg:
-                pairs.append((i, j))
-                break
-    if len(pairs) > max_pairs:
-        pairs = [pairs[k] for k in np.linspace(0, len(pairs) - 1, max_pairs).round().astype(int)]
-    return pairs
+    crosses: list
+    textured: list
+    reasons: dict
+    psis: np.ndarray
+    span_deg: float
 
 
 def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarray, intrinsics: CameraIntrinsics,
-                   arm_length_mm: float = 50.0, r_mm: float = 100.0, min_frames: int = 3, min_pairs: int = 4,
-                   min_cross_frames: int = 3,
-                   min_span_deg: float = 10.0, max_uncertainty_deg: float = 2.0, max_abs_deg: float = 70.0,
-                   fit_offset: bool = True, max_offset_mm: float = 10.0,
-                   max_extrapolation_deg: float = 5.0, fit_pose_latency: bool = False,
-                   max_latency_ms: float = 100.0, max_pairs: int = 32, max_pairs_uncertain: int = 96) -> Estimate:
+                   settings: ModelFitSettings = ModelFitSettings(), *, arm_length_mm: float = 50.0,
+                   r_mm: float = 100.0) -> Estimate:
     """The plate normal from the parallax of the mist's grain across the scan (a projective model fit).
 
     The mist lies on the plate; the plate passes through the cross centre, which the robot sprayed at the stage
@@ -351,28 +317,51 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
     from (theta, phi)), two views i, j of the plate are related by the plane homography
     H_ij(n) = K (R_ij + t_ij n_i^T / d_i) K^-1 from the known camera poses. The fit finds the (theta, phi) whose
     homographies best carry each frame's band-passed mist grain (`segment.MistTexture`) onto a frame a few degrees
-    later along the scan (per-pair gain for the drying mist; robust loss). Only texture inside each frame's mist
-    mask counts, so a faded or cut half-arm only removes its own pixels; the grain does not move as the mist dries,
-    unlike the mask's edges. The plane's offset along its normal is fitted too (`fit_offset`; the mist sits a
-    fraction of a millimetre in front of the calibrated face, and 0.4 mm of offset would bias the tilt by ~1 deg);
-    it is reported in details["plane_offset_mm"]. With `fit_pose_latency` the time by which each frame's pose is
-    older than its image is fitted too (within ±`max_latency_ms`; the frames' poses re-read at t + latency from
-    the scan's recorded track, `pose_track.PoseTrack`), for a camera not synchronised with the arm; it is reported
-    in details["pose_latency_ms"]. Observations without textures (masks only) fall back to
-    `estimate_endpoints` (`max_extrapolation_deg` applies there only: the texture fit needs no peak in the scan).
+    later along the scan (per-pair gain for the drying mist; robust loss; see parallax.py). Only texture inside
+    each frame's mist mask counts, so a faded or cut half-arm only removes its own pixels; the grain does not move
+    as the mist dries, unlike the mask's edges. The plane's offset along its normal is fitted too
+    (`settings.fit_offset`; the mist sits a fraction of a millimetre in front of the calibrated face, and 0.4 mm of
+    offset would bias the tilt by ~1 deg); it is reported in details["plane_offset_mm"]. With
+    `settings.fit_pose_latency` the time by which each frame's pose is older than its image is fitted too (within
+    ±`max_latency_ms`; the frames' poses re-read at t + latency from the scan's recorded track,
+    `pose_track.PoseTrack`), for a camera not synchronised with the arm; it is reported in
+    details["pose_latency_ms"]. Observations without textures (masks only) fall back to `estimate_endpoints`
+    with the commanded `arm_length_mm` (2l) and `r_mm` (`max_extrapolation_deg` applies there only: the texture
+    fit needs no peak in the scan).
 
     Frames whose mist blob is not cross-shaped (a steep plate's near half-arms merged, the far ones faded) add their
     grain too, but only in a scan where at least `min_cross_frames` frames show the cross: a blob alone is not
     known to be the sprayed cross.
 
-    At most `max_pairs` frame pairs are fitted; a fit whose 1-sigma exceeds half of `max_uncertainty_deg` is
-    redone with up to `max_pairs_uncertain` (steep plates, thin blobs: the 1-sigma roughly halves for ~1 s more).
+    The steps: screen the frames, choose the pairs (at most `max_pairs`), fit them; a fit whose 1-sigma exceeds half
+    of `max_uncertainty_deg` is redone with up to `max_pairs_uncertain` pairs (steep plates, thin blobs: the
+    1-sigma roughly halves for ~1 s more); then judge the fit. The settings are `ModelFitSettings`' (units there).
 
     Invalid (with the reason) when: no frame shows a cross (with counts of the frames' reasons), fewer than
-    `min_cross_frames` do, fewer than
-    `min_pairs` usable pairs, the usable views span under `min_span_deg` (a scan too short or too fast), the fit
-    fails or lands beyond `max_abs_deg`, or its 1-sigma uncertainty exceeds `max_uncertainty_deg`.
+    `min_cross_frames` do, fewer than `min_pairs` usable pairs, the usable views span under `min_span_deg` (a scan
+    too short or too fast), the fit fails or lands beyond `max_abs_deg`, or its 1-sigma uncertainty exceeds
+    `max_uncertainty_deg`.
     """
+    screened = _screen_frames(observations, world_T_stage, intrinsics, settings, arm_length_mm, r_mm)
+    if isinstance(screened, Estimate):
+        return screened
+    pairs = _choose_pairs(observations, screened, settings, settings.max_pairs)
+    if isinstance(pairs, Estimate):
+        return pairs
+    track = _pose_track(observations, screened) if settings.fit_pose_latency else None
+    if isinstance(track, Estimate):
+        return track
+    est = _fit_pairs(observations, world_T_stage, intrinsics, screened, pairs, track, settings)
+    if est.valid and _needs_more_pairs(est, len(pairs), settings):
+        est = _refit_with_more_pairs(observations, world_T_stage, intrinsics, screened, track, settings)
+    return _judge_fit(est, settings) if est.valid else est
+
+
+def _screen_frames(observations, world_T_stage, intrinsics, settings: ModelFitSettings, arm_length_mm: float,
+                   r_mm: float) -> _Screened | Estimate:
+    """The scan's frames checked in order (frames, crosses, textures, cross frames, textured frames, span): an
+    invalid Estimate naming the first check that fails, `estimate_endpoints`' result for a scan without textures,
+    else what the fit needs of the frames."""
     method = "model"
     if not observations:
         return _invalid(method, "no frames: the scan recorded nothing")
@@ -383,142 +372,98 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
         return _invalid(method, f"no cross in any of the {len(observations)} frames ({why})",
                         details={"frame_reasons": reasons})
     if not any(o.texture is not None for o in observations):
-        return estimate_endpoints(observations, world_T_stage, intrinsics, arm_length_mm, r_mm, min_frames,
-                                  max_extrapolation_deg)
-    if len(crosses) < min_cross_frames:
+        return estimate_endpoints(observations, world_T_stage, intrinsics, arm_length_mm, r_mm, settings.min_frames,
+                                  settings.max_extrapolation_deg)
+    if len(crosses) < settings.min_cross_frames:
         return _invalid(method, f"only {len(crosses)} of {len(observations)} frames show a cross "
-                        f"(< {min_cross_frames}; others: {why})", len(crosses), details={"frame_reasons": reasons})
+                        f"(< {settings.min_cross_frames}; others: {why})", len(crosses),
+                        details={"frame_reasons": reasons})
     textured = [i for i, o in enumerate(observations) if o.texture is not None]
-    if len(textured) < min_frames:
-        return _invalid(method, f"too few frames with mist texture: {len(textured)} < {min_frames}"
+    if len(textured) < settings.min_frames:
+        return _invalid(method, f"too few frames with mist texture: {len(textured)} < {settings.min_frames}"
                         + (f" (others: {why})" if why else ""), len(textured), details={"frame_reasons": reasons})
     psis = np.array([viewpoint_angles(observations[i].world_T_cam, world_T_stage) for i in textured])
     span = float(np.rad2deg(np.hypot(np.ptp(psis[:, 0]), np.ptp(psis[:, 1]))))
-    if span < min_span_deg:
-        return _invalid(method, f"the views with mist span only {span:.1f} deg < {min_span_deg} deg: no parallax "
-                        "(scan too short, too fast for the camera, or the mist gone early)", len(textured),
+    if span < settings.min_span_deg:
+        return _invalid(method, f"the views with mist span only {span:.1f} deg < {settings.min_span_deg} deg: no "
+                        "parallax (scan too short, too fast for the camera, or the mist gone early)", len(textured),
                         details={"frame_reasons": reasons})
+    return _Screened(crosses, textured, reasons, psis, span)
+
+
+def _choose_pairs(observations, screened: _Screened, settings: ModelFitSettings,
+                  max_pairs: int) -> list[tuple[int, int]] | Estimate:
+    """At most `max_pairs` frame pairs (`parallax.select_pairs`), or an invalid Estimate when under min_pairs."""
     pairs = select_pairs(observations, max_pairs=max_pairs)
-    if len(pairs) < min_pairs:
-        return _invalid(method, f"too few frame pairs with a baseline and mist texture: {len(pairs)} < {min_pairs} "
-                        f"(a scan too fast gives too few frames, one too slow loses the mist)", len(textured),
-                        details={"frame_reasons": reasons})
-    scale = observations[pairs[0][0]].texture.scale
-    k = _scaled_intrinsics(intrinsics, scale).matrix
-    centre_w = world_T_stage[:3, 3]
-    stage_r = world_T_stage[:3, :3]
+    if len(pairs) < settings.min_pairs:
+        return _invalid("model", f"too few frame pairs with a baseline and mist texture: {len(pairs)} < "
+                        f"{settings.min_pairs} (a scan too fast gives too few frames, one too slow loses the mist)",
+                        len(screened.textured), details={"frame_reasons": screened.reasons})
+    return pairs
 
-    def shift(x, y):
-        return np.array([[1.0, 0.0, x], [0.0, 1.0, y], [0.0, 0.0, 1.0]])
 
-    track = None
-    if fit_pose_latency:
-        timed = [(o.t_s, o.world_T_cam) for o in observations if np.isfinite(o.t_s)]
-        if len(timed) < 2:
-            return _invalid(method, "pose latency fit needs frame times (t_s): the observations carry none",
-                            len(textured), details={"frame_reasons": reasons})
-        track = PoseTrack([t for t, _ in timed], [pose for _, pose in timed])
+def _pose_track(observations, screened: _Screened) -> PoseTrack | Estimate:
+    """The scan's recorded camera track for the pose-latency fit, or an invalid Estimate when the frames carry no
+    times."""
+    timed = [(o.t_s, o.world_T_cam) for o in observations if np.isfinite(o.t_s)]
+    if len(timed) < 2:
+        return _invalid("model", "pose latency fit needs frame times (t_s): the observations carry none",
+                        len(screened.textured), details={"frame_reasons": screened.reasons})
+    return PoseTrack([t for t, _ in timed], [pose for _, pose in timed])
 
-    data = []
-    for i, j in pairs:
-        ti, tj = observations[i].texture, observations[j].texture
-        mj = tj.values != 0.0
-        data.append((observations[i].world_T_cam, observations[j].world_T_cam, ti.values, tj.values[mj],
-                     shift(*ti.origin_px), shift(-tj.origin_px[0], -tj.origin_px[1]), mj, tj.values.shape,
-                     observations[i].t_s, observations[j].t_s))
 
-    # The fitted vector: (theta, phi) rad, then the plane offset (mm) if fit_offset, then the latency (ms) if asked.
-    n_free = 2 + int(fit_offset) + int(fit_pose_latency)
-
-    def unpack(x):
-        offset_mm = x[2] if fit_offset and len(x) > 2 else 0.0
-        latency_ms = x[n_free - 1] * LATENCY_UNIT_MS if fit_pose_latency and len(x) == n_free else 0.0
-        return x[0], x[1], offset_mm, latency_ms
-
-    def residuals(x, subset=None):
-        theta_x, phi_x, offset_mm, latency_ms = unpack(x)
-        n_w = stage_r @ normal_from_angles(theta_x, phi_x)
-        point_w = centre_w + (offset_mm / 1000.0) * n_w
-        out = []
-        for w_T_i, w_T_j, vi, vj, to_i, from_j, mj, shape, t_i, t_j in (data if subset is None else subset):
-            if latency_ms != 0.0:
-                w_T_i, w_T_j = track.at(t_i + latency_ms / 1000.0), track.at(t_j + latency_ms / 1000.0)
-            h = from_j @ _plane_homography(k, w_T_i, w_T_j, point_w, n_w) @ to_i
-            warped = cv2.warpPerspective(vi, h, (shape[1], shape[0]), flags=cv2.INTER_LINEAR)[mj]
-            den = float(warped @ warped)
-            g = float(warped @ vj) / den if den > 0 else 0.0
-            out.append(g * warped - vj)  # where frame i has no texture, warped = 0: the residual is -vj
-        return np.concatenate(out)
-
-    # Coarse search (azimuth, and elevation when the scan has elevation parallax), then a robust refinement.
-    # The grain is band-passed at ~2 px, and 10 deg of tilt moves it by ~1.5 px over a pair's baseline: a 10-deg
-    # grid on a third of the pairs finds the basin; a 5-deg grid around its best point narrows it.
-    few = data[::3]
-    grid = [(a, e) for a in np.arange(-60.0, 60.1, 10.0) for e in (-20.0, 0.0, 20.0)]
-    _, a0, e0 = min((float(np.sum(residuals(np.deg2rad([a, e]), few) ** 2)), a, e) for a, e in grid)
-    grid = [(a0 + da, e0 + de) for da in (-5.0, 0.0, 5.0) for de in (-10.0, -5.0, 0.0, 5.0, 10.0)]
-    _, a0, e0 = min((float(np.sum(residuals(np.deg2rad([a, e]), few) ** 2)), a, e) for a, e in grid)
-    latency0 = 0.0
-    if fit_pose_latency:
-        # The latency trades against the angles (a late pose turns every viewpoint along the arc): a joint coarse
-        # search over latencies, each with its own 5-deg angle grid about the latency-free basin.
-        best = None
-        for lat_ms in np.arange(-max_latency_ms, max_latency_ms + 1e-9, max_latency_ms / 4.0):
-            for da in (-10.0, -5.0, 0.0, 5.0, 10.0):
-                for de in ((-5.0, 0.0, 5.0) if np.ptp(psis[:, 1]) > np.deg2rad(2.0) else (0.0,)):
-                    x = [*np.deg2rad([a0 + da, e0 + de]), *([0.0] if fit_offset else []), lat_ms / LATENCY_UNIT_MS]
-                    cost = float(np.sum(residuals(np.array(x), few) ** 2))
-                    if best is None or cost < best[0]:
-                        best = (cost, a0 + da, e0 + de, lat_ms)
-        _, a0, e0, latency0 = best
+def _fit_pairs(observations, world_T_stage, intrinsics, screened: _Screened, pairs, track,
+               settings: ModelFitSettings) -> Estimate:
+    """The texture fit of `pairs`: coarse search, then the robust refinement; a valid Estimate not yet judged
+    (`_judge_fit`), or an invalid one when the refinement fails."""
+    residuals = PairResiduals(observations, pairs, intrinsics, world_T_stage, settings.fit_offset,
+                              settings.fit_pose_latency, track)
+    a0, e0, latency0 = coarse_search(residuals, screened.psis, settings)
     a0, e0 = np.deg2rad([a0, e0])
-    scale_px = float(np.median(np.abs(np.concatenate([d[3] for d in data])))) + 1e-6
+    scale_px = residuals.scale_px()
     try:
-        lim = np.deg2rad(80.0)
-        x0, x_scale, lo, hi = [a0, e0], [0.05, 0.05], [-lim, -lim], [lim, lim]
-        if fit_offset:
-            x0, x_scale, lo, hi = x0 + [0.0], x_scale + [1.0], lo + [-max_offset_mm], hi + [max_offset_mm]
-        if fit_pose_latency:
-            bound = max_latency_ms / LATENCY_UNIT_MS
-            x0, x_scale, lo, hi = x0 + [latency0 / LATENCY_UNIT_MS], x_scale + [1.0], lo + [-bound], hi + [bound]
-        sol = least_squares(residuals, x0, diff_step=2e-3, x_scale=x_scale, loss="soft_l1", f_scale=scale_px,
-                            bounds=(lo, hi), max_nfev=40 + 20 * (n_free - 2))
+        sol = refine(residuals, a0, e0, latency0, scale_px, settings)
     except (ValueError, np.linalg.LinAlgError) as exc:
-        return _invalid(method, f"texture fit failed: {exc}", len(textured))
+        return _invalid("model", f"texture fit failed: {exc}", len(screened.textured))
     theta, phi = float(sol.x[0]), float(sol.x[1])
     r = sol.fun
-    dof = max(len(r) - len(sol.x), 1)
-    s2 = float(r @ r) / dof
-    # Pixels of the band-passed grain are correlated over about (2 sigma)^2 px: inflate the naive covariance.
-    corr_px = 4.0 * 2.0**2
-    try:
-        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2 * corr_px
-        sd_deg = np.rad2deg(np.sqrt(np.clip(np.diag(cov)[:2], 0.0, None)))
-    except np.linalg.LinAlgError:
-        sd_deg = np.array([np.inf, np.inf])
-    unc = float(np.hypot(sd_deg[0] * np.cos(phi), sd_deg[1]))
+    sd_deg, unc = angle_sigmas_deg(sol)
+    textured, crosses = screened.textured, screened.crosses
     details = {"pairs": len(pairs), "frames_with_cross": len(crosses), "frames_textured": len(textured),
                "frames_blob_only": len(set(textured) - set(crosses)),
-               "view_span_deg": span, "coarse_deg": [float(np.rad2deg(a0)), float(np.rad2deg(e0))],
-               "rms": float(np.sqrt(np.mean(r ** 2))), "frame_reasons": reasons, "nfev": int(sol.nfev),
-               "plane_offset_mm": float(unpack(sol.x)[2]), "pose_latency_ms": float(unpack(sol.x)[3])}
-    if (not np.isfinite(unc) or unc > 0.5 * max_uncertainty_deg) and max_pairs < max_pairs_uncertain \
-            and len(pairs) == max_pairs:
-        # An uncertain fit (a steep plate, much of the mist a thin blob) gets every pair the scan offers, up to
-        # max_pairs_uncertain: ~1 s more, and the 1-sigma roughly halves; easy scans keep the faster fit.
-        return estimate_model(
-            observations, world_T_stage, intrinsics, arm_length_mm=arm_length_mm, r_mm=r_mm, min_frames=min_frames,
-            min_pairs=min_pairs, min_cross_frames=min_cross_frames, min_span_deg=min_span_deg,
-            max_uncertainty_deg=max_uncertainty_deg, max_abs_deg=max_abs_deg, fit_offset=fit_offset,
-            max_offset_mm=max_offset_mm, max_extrapolation_deg=max_extrapolation_deg,
-            fit_pose_latency=fit_pose_latency, max_latency_ms=max_latency_ms, max_pairs=max_pairs_uncertain,
-            max_pairs_uncertain=max_pairs_uncertain)
-    est = Estimate(theta, phi, normal_from_angles(theta, phi), unc, len(textured), method, True, "", (),
-                   float(sd_deg[0]), float(sd_deg[1]), details)
-    if abs(np.rad2deg(theta)) > max_abs_deg or abs(np.rad2deg(phi)) > max_abs_deg:
+               "view_span_deg": screened.span_deg, "coarse_deg": [float(np.rad2deg(a0)), float(np.rad2deg(e0))],
+               "rms": float(np.sqrt(np.mean(r ** 2))), "frame_reasons": screened.reasons, "nfev": int(sol.nfev),
+               "plane_offset_mm": float(residuals.unpack(sol.x)[2]),
+               "pose_latency_ms": float(residuals.unpack(sol.x)[3])}
+    return Estimate(theta, phi, normal_from_angles(theta, phi), unc, len(textured), "model", True, "", (),
+                    float(sd_deg[0]), float(sd_deg[1]), details)
+
+
+def _needs_more_pairs(est: Estimate, n_pairs: int, settings: ModelFitSettings) -> bool:
+    """An uncertain fit (1-sigma over half of max_uncertainty_deg: a steep plate, much of the mist a thin blob) that
+    was cut at max_pairs gets every pair the scan offers, up to max_pairs_uncertain: ~1 s more, and the 1-sigma
+    roughly halves; easy scans keep the faster fit."""
+    unc = est.uncertainty_deg
+    return bool((not np.isfinite(unc) or unc > 0.5 * settings.max_uncertainty_deg)
+                and settings.max_pairs < settings.max_pairs_uncertain and n_pairs == settings.max_pairs)
+
+
+def _refit_with_more_pairs(observations, world_T_stage, intrinsics, screened: _Screened, track,
+                           settings: ModelFitSettings) -> Estimate:
+    """The fit redone on up to max_pairs_uncertain pairs (not yet judged), or an invalid Estimate."""
+    pairs = _choose_pairs(observations, screened, settings, settings.max_pairs_uncertain)
+    if isinstance(pairs, Estimate):
+        return pairs
+    return _fit_pairs(observations, world_T_stage, intrinsics, screened, pairs, track, settings)
+
+
+def _judge_fit(est: Estimate, settings: ModelFitSettings) -> Estimate:
+    """`est` made invalid, with the reason, when it ran beyond max_abs_deg or is too uncertain."""
+    theta, phi, unc = est.azimuth_rad, est.elevation_rad, est.uncertainty_deg
+    if abs(np.rad2deg(theta)) > settings.max_abs_deg or abs(np.rad2deg(phi)) > settings.max_abs_deg:
         est.valid, est.reason = False, (f"texture fit ran to the bounds (azimuth {np.rad2deg(theta):.1f}, elevation "
                                         f"{np.rad2deg(phi):.1f} deg): no consistent plane")
-    elif not np.isfinite(unc) or unc > max_uncertainty_deg:
-        est.valid, est.reason = False, (f"fit too uncertain: {unc:.1f} deg > {max_uncertainty_deg} deg "
-                                        f"({len(pairs)} pairs)")
+    elif not np.isfinite(unc) or unc > settings.max_uncertainty_deg:
+        est.valid, est.reason = False, (f"fit too uncertain: {unc:.1f} deg > {settings.max_uncertainty_deg} deg "
+                                        f"({est.details['pairs']} pairs)")
     return est

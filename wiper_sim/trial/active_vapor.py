@@ -15,8 +15,8 @@ import numpy as np
 from wiper_sim.config import Scenario
 from wiper_sim.geometry import invert
 from wiper_sim.perception.cross import CrossMeasurement, measure_cross
-from wiper_sim.perception.normal import (Estimate, ScanTimingError, ViewObservation, check_scan_timing,
-                                         estimate_model, estimate_paper)
+from wiper_sim.perception.normal import (Estimate, ModelFitSettings, ScanTimingError, ViewObservation,
+                                         check_scan_timing, estimate_model, estimate_paper)
 from wiper_sim.perception.segment import MistTexture, SegmentContext, expected_cross_rect, mist_texture, segment
 from wiper_sim.robot.interfaces import Frame
 from wiper_sim.robot.motion import Arc, Chain, Line, cross_spray_path, follow
@@ -209,6 +209,6 @@ def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame
     # Viewpoint angles from the stage's x axis (the nominal normal): the camera is toed in 15 deg in elevation at the
     # start pose, so "the turn from the initial direction" would offset the paper's elevation by that toe-in.
     paper = estimate_paper(observations, world_T_stage, arm_length_mm=two_l, r_mm=r)
-    model = estimate_model(observations, world_T_stage, reference.intrinsics, arm_length_mm=two_l, r_mm=r,
-                           fit_pose_latency=scenario.scan.fit_pose_latency)
+    fit = ModelFitSettings(fit_pose_latency=scenario.scan.fit_pose_latency)
+    model = estimate_model(observations, world_T_stage, reference.intrinsics, fit, arm_length_mm=two_l, r_mm=r)
     return analyses, paper, model

@@ -1,0 +1,194 @@
+"""The grain-parallax fit behind `normal.estimate_model`: its settings, the frame pairs, the pairs' residuals, the
+coarse search and the robust refinement.
+
+For a plate normal n (stage frame, from (theta, phi) rad), two views i, j of the plate are related by the plane
+homography H_ij(n) = K (R_ij + t_ij n_i^T / d_i) K^-1 from the known camera poses (world_T_cam, metres, CV
+camera); a pair's residual is frame j's band-passed mist grain minus frame i's warped by H_ij, with a per-pair
+gain for the drying mist. Angles in rad inside, `_deg` at the edges; the plane offset in mm, the pose latency in
+ms (fitted in units of `LATENCY_UNIT_MS`). The observations are `normal.ViewObservation`s (their `texture` a
+`segment.MistTexture`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from wiper_sim.geometry import CameraIntrinsics, invert, normal_from_angles
+
+LATENCY_UNIT_MS = 10.0  # the latency is fitted in units of 10 ms: finite-difference steps that move the poses
+
+
+@dataclass(frozen=True)
+class ModelFitSettings:
+    """How `normal.estimate_model` fits a scan, and when it calls the result invalid (defaults: the trial's)."""
+
+    min_frames: int = 3  # frames with mist texture needed (frames with a cross, for the masks-only fallback)
+    min_pairs: int = 4  # frame pairs with a baseline and mist texture needed
+    min_cross_frames: int = 3  # frames that must show the cross before blob-only frames add their grain
+    min_span_deg: float = 10.0  # deg: the least span of the textured views' directions (no parallax below)
+    max_uncertainty_deg: float = 2.0  # deg: the largest 1-sigma of the normal of a valid fit
+    max_abs_deg: float = 70.0  # deg: a fitted azimuth or elevation beyond this ran to the bounds: invalid
+    fit_offset: bool = True  # fit the plane's offset along its normal (the mist sits in front of the face)
+    max_offset_mm: float = 10.0  # mm: bound of that offset
+    max_extrapolation_deg: float = 5.0  # deg: masks-only fallback (`estimate_endpoints`) only
+    fit_pose_latency: bool = False  # fit the time by which each frame's pose is older than its image
+    max_latency_ms: float = 100.0  # ms: bound of that latency (and the span of its coarse search)
+    max_pairs: int = 32  # frame pairs fitted at first
+    max_pairs_uncertain: int = 96  # frame pairs of the refit of a fit whose 1-sigma exceeds max_uncertainty_deg / 2
+
+
+def scaled_intrinsics(k: CameraIntrinsics, s: float) -> CameraIntrinsics:
+    """Intrinsics of the image resized by `s` (pixel centres: u_s = (u + 0.5) s - 0.5)."""
+    return CameraIntrinsics(int(round(k.width * s)), int(round(k.height * s)), k.fx * s, k.fy * s,
+                            (k.cx + 0.5) * s - 0.5, (k.cy + 0.5) * s - 0.5)
+
+
+def plane_homography(k: np.ndarray, world_T_src: np.ndarray, world_T_dst: np.ndarray, point_w: np.ndarray,
+                     normal_w: np.ndarray) -> np.ndarray:
+    """Pixels of src -> pixels of dst for the plane through `point_w` with normal `normal_w` (world, m)."""
+    src_T_world = invert(world_T_src)
+    n = src_T_world[:3, :3] @ normal_w
+    d = float(n @ (src_T_world[:3, :3] @ point_w + src_T_world[:3, 3]))
+    dst_T_src = invert(world_T_dst) @ world_T_src
+    return k @ (dst_T_src[:3, :3] + np.outer(dst_T_src[:3, 3], n) / d) @ np.linalg.inv(k)
+
+
+def select_pairs(observations: list, min_baseline_deg: float = 8.0, max_gap_s: float = 1.5,
+                 min_support_px: int = 150, max_pairs: int = 96) -> list[tuple[int, int]]:
+    """Frame pairs (i, j), i earlier, for the texture fit: the first later frame whose optical axis has turned by at
+    least `min_baseline_deg` from frame i's, within `max_gap_s` (so the mist has changed little; 8 deg take 0.3 s
+    at 50 mm/s, 1.3 s at 12 mm/s), both with at least `min_support_px` textured pixels (cross-shaped or not).
+    At most `max_pairs`, spread evenly over the scan (a 50 mm/s scan of ~100 frames has ~80, one with the
+    elevation arcs ~180)."""
+    usable = [i for i, o in enumerate(observations)
+              if o.texture is not None and o.texture.support_px >= min_support_px]
+    axes = {i: observations[i].world_T_cam[:3, 2] for i in usable}
+    times = {i: observations[i].t_s if np.isfinite(observations[i].t_s) else float(i) for i in usable}
+    pairs = []
+    for a, i in enumerate(usable):
+        for j in usable[a + 1:]:
+            if times[j] - times[i] > max_gap_s:
+                break
+            turn = np.rad2deg(np.arccos(np.clip(axes[i] @ axes[j], -1.0, 1.0)))
+            if turn >= min_baseline_deg:
+                pairs.append((i, j))
+                break
+    if len(pairs) > max_pairs:
+        pairs = [pairs[k] for k in np.linspace(0, len(pairs) - 1, max_pairs).round().astype(int)]
+    return pairs
+
+
+def _shift(x, y):
+    return np.array([[1.0, 0.0, x], [0.0, 1.0, y], [0.0, 0.0, 1.0]])
+
+
+class PairResiduals:
+    """The residuals of the frame pairs for a parameter vector x: (theta, phi) rad, then the plane offset (mm) if
+    `fit_offset`, then the latency (units of LATENCY_UNIT_MS) if `fit_pose_latency` (then `track`, a
+    `pose_track.PoseTrack` of the scan, re-reads the frames' poses at t + latency)."""
+
+    def __init__(self, observations: list, pairs: list[tuple[int, int]], intrinsics: CameraIntrinsics,
+                 world_T_stage: np.ndarray, fit_offset: bool, fit_pose_latency: bool, track=None):
+        scale = observations[pairs[0][0]].texture.scale
+        self.k = scaled_intrinsics(intrinsics, scale).matrix
+        self.centre_w = world_T_stage[:3, 3]
+        self.stage_r = world_T_stage[:3, :3]
+        self.fit_offset, self.fit_pose_latency, self.track = fit_offset, fit_pose_latency, track
+        self.data = []
+        for i, j in pairs:
+            ti, tj = observations[i].texture, observations[j].texture
+            mj = tj.values != 0.0
+            self.data.append((observations[i].world_T_cam, observations[j].world_T_cam, ti.values, tj.values[mj],
+                              _shift(*ti.origin_px), _shift(-tj.origin_px[0], -tj.origin_px[1]), mj,
+                              tj.values.shape, observations[i].t_s, observations[j].t_s))
+        self.n_free = 2 + int(fit_offset) + int(fit_pose_latency)
+
+    def unpack(self, x):
+        """(theta rad, phi rad, plane offset mm, pose latency ms) of a parameter vector (0 for what is not fitted)."""
+        offset_mm = x[2] if self.fit_offset and len(x) > 2 else 0.0
+        latency_ms = x[self.n_free - 1] * LATENCY_UNIT_MS if self.fit_pose_latency and len(x) == self.n_free else 0.0
+        return x[0], x[1], offset_mm, latency_ms
+
+    def __call__(self, x, subset=None):
+        """The residuals of every pair (or of `subset`, entries of `self.data`), concatenated."""
+        theta_x, phi_x, offset_mm, latency_ms = self.unpack(x)
+        n_w = self.stage_r @ normal_from_angles(theta_x, phi_x)
+        point_w = self.centre_w + (offset_mm / 1000.0) * n_w
+        out = []
+        for w_T_i, w_T_j, vi, vj, to_i, from_j, mj, shape, t_i, t_j in (self.data if subset is None else subset):
+            if latency_ms != 0.0:
+                w_T_i, w_T_j = self.track.at(t_i + latency_ms / 1000.0), self.track.at(t_j + latency_ms / 1000.0)
+            h = from_j @ plane_homography(self.k, w_T_i, w_T_j, point_w, n_w) @ to_i
+            warped = cv2.warpPerspective(vi, h, (shape[1], shape[0]), flags=cv2.INTER_LINEAR)[mj]
+            den = float(warped @ warped)
+            g = float(warped @ vj) / den if den > 0 else 0.0
+            out.append(g * warped - vj)  # where frame i has no texture, warped = 0: the residual is -vj
+        return np.concatenate(out)
+
+    def scale_px(self) -> float:
+        """The robust loss's scale: the median absolute grain of the pairs' later frames (+1e-6)."""
+        return float(np.median(np.abs(np.concatenate([d[3] for d in self.data])))) + 1e-6
+
+
+def coarse_search(residuals: PairResiduals, psis: np.ndarray, settings: ModelFitSettings):
+    """(azimuth deg, elevation deg, latency ms) of the best grid point, on a third of the pairs.
+
+    The grain is band-passed at ~2 px, and 10 deg of tilt moves it by ~1.5 px over a pair's baseline: a 10-deg
+    grid finds the basin; a 5-deg grid around its best point narrows it. `psis` (N, 2) rad: the textured views'
+    directions (the latency search scans elevation only where they span over 2 deg)."""
+    few = residuals.data[::3]
+    grid = [(a, e) for a in np.arange(-60.0, 60.1, 10.0) for e in (-20.0, 0.0, 20.0)]
+    _, a0, e0 = min((float(np.sum(residuals(np.deg2rad([a, e]), few) ** 2)), a, e) for a, e in grid)
+    grid = [(a0 + da, e0 + de) for da in (-5.0, 0.0, 5.0) for de in (-10.0, -5.0, 0.0, 5.0, 10.0)]
+    _, a0, e0 = min((float(np.sum(residuals(np.deg2rad([a, e]), few) ** 2)), a, e) for a, e in grid)
+    latency0 = 0.0
+    if settings.fit_pose_latency:
+        # The latency trades against the angles (a late pose turns every viewpoint along the arc): a joint coarse
+        # search over latencies, each with its own 5-deg angle grid about the latency-free basin.
+        max_latency_ms = settings.max_latency_ms
+        best = None
+        for lat_ms in np.arange(-max_latency_ms, max_latency_ms + 1e-9, max_latency_ms / 4.0):
+            for da in (-10.0, -5.0, 0.0, 5.0, 10.0):
+                for de in ((-5.0, 0.0, 5.0) if np.ptp(psis[:, 1]) > np.deg2rad(2.0) else (0.0,)):
+                    x = [*np.deg2rad([a0 + da, e0 + de]), *([0.0] if settings.fit_offset else []),
+                         lat_ms / LATENCY_UNIT_MS]
+                    cost = float(np.sum(residuals(np.array(x), few) ** 2))
+                    if best is None or cost < best[0]:
+                        best = (cost, a0 + da, e0 + de, lat_ms)
+        _, a0, e0, latency0 = best
+    return a0, e0, latency0
+
+
+def refine(residuals: PairResiduals, a0, e0, latency0: float, scale_px: float, settings: ModelFitSettings):
+    """The robust least-squares fit (soft L1 at `scale_px`) from the coarse point (a0, e0 rad, latency0 ms), within
+    ±80 deg, ±max_offset_mm and ±max_latency_ms; scipy's OptimizeResult. Raises what least_squares raises."""
+    lim = np.deg2rad(80.0)
+    x0, x_scale, lo, hi = [a0, e0], [0.05, 0.05], [-lim, -lim], [lim, lim]
+    if settings.fit_offset:
+        x0, x_scale = x0 + [0.0], x_scale + [1.0]
+        lo, hi = lo + [-settings.max_offset_mm], hi + [settings.max_offset_mm]
+    if settings.fit_pose_latency:
+        bound = settings.max_latency_ms / LATENCY_UNIT_MS
+        x0, x_scale, lo, hi = x0 + [latency0 / LATENCY_UNIT_MS], x_scale + [1.0], lo + [-bound], hi + [bound]
+    return least_squares(residuals, x0, diff_step=2e-3, x_scale=x_scale, loss="soft_l1", f_scale=scale_px,
+                         bounds=(lo, hi), max_nfev=40 + 20 * (residuals.n_free - 2))
+
+
+def angle_sigmas_deg(sol) -> tuple[np.ndarray, float]:
+    """(1-sigma of (theta, phi) in deg, 1-sigma of the normal in deg) of a fit, from its Jacobian: the naive
+    covariance inflated for the band-passed grain's pixels, correlated over about (2 sigma)^2 px."""
+    phi = float(sol.x[1])
+    r = sol.fun
+    dof = max(len(r) - len(sol.x), 1)
+    s2 = float(r @ r) / dof
+    corr_px = 4.0 * 2.0**2
+    try:
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2 * corr_px
+        sd_deg = np.rad2deg(np.sqrt(np.clip(np.diag(cov)[:2], 0.0, None)))
+    except np.linalg.LinAlgError:
+        sd_deg = np.array([np.inf, np.inf])
+    return sd_deg, float(np.hypot(sd_deg[0] * np.cos(phi), sd_deg[1]))
