@@ -209,7 +209,6 @@ def main() -> int:
         jobs["wide"].append(["plate.material=glass", f"background={WIDE_PHOTOS[i % len(WIDE_PHOTOS)]}",
                              f"plate.azimuth_deg={az}", f"plate.elevation_deg={el}", "scan.elevation=true",
                              f"seed={i}"])
-    from wiper_sim.config import load_scenario
 
     for scan_time in (SCAN_TIMES_S[::2] if args.quick else SCAN_TIMES_S):
         speed = speed_for_scan_time(scan_time)
