@@ -8,7 +8,8 @@ metrics: F-score, IoU, RMSE.
 from wiper_sim.perception.cross import CrossMeasurement, backproject, measure_cross
 from wiper_sim.perception.metrics import MaskScores, fscore, iou, mask_scores, precision, recall, rmse_deg
 from wiper_sim.perception.normal import (Estimate, ModelFitSettings, ScanTimingError, ViewObservation,
-                                         check_scan_timing, estimate_model, estimate_paper, tilt_from_length, viewpoint_angles)
+                                         check_scan_timing, estimate_model, estimate_paper, tilt_from_length,
+                                         viewpoint_angles)
 from wiper_sim.perception.segment import (METHODS, SegmentContext, expected_cross_rect, plane_homography,
                                           register_reference, segment, segment_diff_grabcut, segment_difference,
                                           segment_grabcut)
