@@ -23,6 +23,7 @@ from wiper_sim.hardware.humidifier_serial import (  # noqa: E402
     HumidifierDeviceError,
     HumidifierPortLost,
     HumidifierProtocolError,
+    Response,
     SerialHumidifier,
     format_command,
     parse_response,
@@ -189,12 +190,21 @@ def test_loop_url_echo_is_not_a_humidifier():
 
 
 @pytest.mark.parametrize(
-    "line",
-    [b"OK ON 50\n", b"OK OFF\n", b"OK KA\r\n", b"OK WDT 1000\n", b"OK STATUS ON 80 1000 3\n",
-     b"ERR 2 intensity 200 outside 0..100\n", b"HELLO wiper-humidifier 1\n", b"EVT WATCHDOG OFF\n"],
+    "line, expected",
+    [
+        (b"OK ON 50\n", Response("OK", verb="ON", args=("50",))),
+        (b"OK OFF\n", Response("OK", verb="OFF")),
+        (b"OK KA\r\n", Response("OK", verb="KA")),
+        (b"OK WDT 1000\n", Response("OK", verb="WDT", args=("1000",))),
+        (b"OK STATUS ON 80 1000 3\n", Response("OK", verb="STATUS", args=("ON", "80", "1000", "3"))),
+        (b"ERR 2 intensity 200 outside 0..100\n", Response("ERR", code=2, text="intensity 200 outside 0..100")),
+        (b"HELLO wiper-humidifier 1\n", Response("HELLO", version=1)),
+        (b"EVT WATCHDOG OFF\n", Response("EVT", verb="WATCHDOG", args=("OFF",))),
+    ],
 )
-def test_parse_response_accepts_the_protocol(line):
-    parse_response(line)
+def test_parse_response_accepts_the_protocol(line, expected):
+    # Every field of the parsed line, not only that parsing did not raise.
+    assert parse_response(line) == expected
 
 
 @pytest.mark.parametrize(
