@@ -251,10 +251,114 @@ def test_gripper_holds_the_tool_at_default_ctrl(cell):
         np.testing.assert_allclose(model.joint(joint).range, [0, 1.94])
 
 
-@pytest.mark.parametrize("name", ["scene.xml", "iiwa14.xml", "ezgripper.xml", "stage.xml"])
+HINGE, SLIDE = mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE
+# What each file must hold on its own, every list complete and in the file's order (so the counts are exact):
+# bodies -> parent body; joints -> (type, body); sites and cameras -> body; actuators -> the joint they drive;
+# sensors -> (type, target); the named geoms and the lights.
+FILE_STRUCTURE = {
+    "scene.xml": dict(
+        bodies={}, joints={}, sites={}, cameras={}, actuators={}, sensors={},
+        named_geoms=["floor"], lights=["key_light", "fill_light"],
+    ),
+    "iiwa14.xml": dict(
+        bodies={"iiwa_link_0": "world", **{f"iiwa_link_{i}": f"iiwa_link_{i - 1}" for i in range(1, 8)}},
+        joints={f"iiwa_joint_{i}": (HINGE, f"iiwa_link_{i}") for i in range(1, 8)},
+        sites={"flange": "iiwa_link_7"},
+        cameras={},
+        actuators={f"iiwa_act_{i}": f"iiwa_joint_{i}" for i in range(1, 8)},
+        sensors={f"iiwa_torque_{i}": (mujoco.mjtSensor.mjSENS_JOINTACTFRC, f"iiwa_joint_{i}") for i in range(1, 8)},
+        named_geoms=[f"iiwa_link_{i}_collision" for i in range(8)],
+        lights=[],
+    ),
+    "ezgripper.xml": dict(
+        bodies={
+            "ezgripper": "world",
+            "ezgripper_finger_1_link_1": "ezgripper",
+            "ezgripper_finger_1_link_2": "ezgripper_finger_1_link_1",
+            "ezgripper_finger_2_link_1": "ezgripper",
+            "ezgripper_finger_2_link_2": "ezgripper_finger_2_link_1",
+            "wiper_tool": "ezgripper",
+            "wiper_pad_body": "wiper_tool",
+            "ezgripper_humidifier": "ezgripper",
+            "ezgripper_camera_mount": "ezgripper",
+        },
+        joints={
+            "ezgripper_knuckle_1": (HINGE, "ezgripper_finger_1_link_1"),
+            "ezgripper_tip_1": (HINGE, "ezgripper_finger_1_link_2"),
+            "ezgripper_knuckle_2": (HINGE, "ezgripper_finger_2_link_1"),
+            "ezgripper_tip_2": (HINGE, "ezgripper_finger_2_link_2"),
+            "wiper_pad_slide": (SLIDE, "wiper_pad_body"),
+        },
+        sites={"ft_site": "ezgripper", "wiper": "wiper_tool", "nozzle": "ezgripper_humidifier",
+               "camera_site": "ezgripper_camera_mount"},
+        cameras={"gripper_camera": "ezgripper_camera_mount"},
+        actuators={"ezgripper_act_1": "ezgripper_knuckle_1", "ezgripper_act_2": "ezgripper_knuckle_2"},
+        sensors={"wrist_force": (mujoco.mjtSensor.mjSENS_FORCE, "ft_site"),
+                 "wrist_torque": (mujoco.mjtSensor.mjSENS_TORQUE, "ft_site")},
+        named_geoms=["ezgripper_palm_collision", "ezgripper_finger_1_link_1_collision", "ezgripper_finger_1_tip_collision",
+                     "ezgripper_finger_2_link_1_collision", "ezgripper_finger_2_tip_collision", "wiper_pad",
+                     "ezgripper_humidifier_collision", "ezgripper_camera_collision"],
+        lights=[],
+    ),
+    "stage.xml": dict(
+        bodies={"stage_base": "world", "stage_azimuth": "stage_base", "stage_elevation": "stage_azimuth",
+                "plate": "stage_elevation"},
+        joints={"stage_azimuth": (HINGE, "stage_azimuth"), "stage_elevation": (HINGE, "stage_elevation")},
+        sites={},
+        cameras={"overview_camera": "stage_base"},
+        actuators={"stage_azimuth_act": "stage_azimuth", "stage_elevation_act": "stage_elevation"},
+        sensors={},
+        named_geoms=["stage_leg_1", "stage_leg_2", "stage_leg_3", "stage_foot_1", "stage_foot_2", "stage_foot_3",
+                     "stage_hub", "stage_post", "background_wall", "plate_face"],
+        lights=[],
+    ),
+}
+
+
+def _ordered(table):
+    return list(table.items()) if isinstance(table, dict) else list(table)
+
+
+def _structure(model: mujoco.MjModel) -> dict:
+    """The same table as FILE_STRUCTURE, read back from a compiled model."""
+    obj = mujoco.mjtObj
+
+    def name(kind, i):
+        return mujoco.mj_id2name(model, kind, int(i))
+
+    def sensor_target(i):
+        kind = {int(obj.mjOBJ_JOINT): obj.mjOBJ_JOINT, int(obj.mjOBJ_SITE): obj.mjOBJ_SITE}[int(model.sensor_objtype[i])]
+        return name(kind, model.sensor_objid[i])
+
+    assert all(model.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT for i in range(model.nu))
+    return dict(
+        bodies={name(obj.mjOBJ_BODY, i): name(obj.mjOBJ_BODY, model.body_parentid[i]) for i in range(1, model.nbody)},
+        joints={name(obj.mjOBJ_JOINT, i): (mujoco.mjtJoint(model.jnt_type[i]), name(obj.mjOBJ_BODY, model.jnt_bodyid[i]))
+                for i in range(model.njnt)},
+        sites={name(obj.mjOBJ_SITE, i): name(obj.mjOBJ_BODY, model.site_bodyid[i]) for i in range(model.nsite)},
+        cameras={name(obj.mjOBJ_CAMERA, i): name(obj.mjOBJ_BODY, model.cam_bodyid[i]) for i in range(model.ncam)},
+        actuators={name(obj.mjOBJ_ACTUATOR, i): name(obj.mjOBJ_JOINT, model.actuator_trnid[i, 0]) for i in range(model.nu)},
+        sensors={name(obj.mjOBJ_SENSOR, i): (mujoco.mjtSensor(model.sensor_type[i]), sensor_target(i))
+                 for i in range(model.nsensor)},
+        named_geoms=[n for n in (name(obj.mjOBJ_GEOM, i) for i in range(model.ngeom)) if n],
+        lights=[name(obj.mjOBJ_LIGHT, i) for i in range(model.nlight)],
+    )
+
+
+@pytest.mark.parametrize("name", list(FILE_STRUCTURE))
 def test_each_file_compiles_alone(name):
+    """Each file compiles on its own and holds exactly its part of the cell (names, tree, what drives what)."""
     model = mujoco.MjModel.from_xml_path(str(asset_path(name)))
-    assert model.nbody >= 1
+    expected = FILE_STRUCTURE[name]
+    got = _structure(model)
+    for key in expected:  # as lists of items, so that the file's order counts too
+        assert _ordered(got[key]) == _ordered(expected[key]), (name, key)
+    # The exact counts follow from the complete lists above (+1: the world body).
+    assert (model.nbody, model.njnt, model.nu, model.nsensor, model.nsite, model.ncam, model.nlight) == (
+        len(expected["bodies"]) + 1, len(expected["joints"]), len(expected["actuators"]), len(expected["sensors"]),
+        len(expected["sites"]), len(expected["cameras"]), len(expected["lights"]))
+    # One qpos and one dof per hinge or slide: no free or ball joint slipped in.
+    assert model.nq == model.nv == len(expected["joints"])
 
 
 @pytest.mark.parametrize("stage_pos", [(0.6, 0.0, 0.3), (0.9, 0.1, 0.9)])
