@@ -1,6 +1,7 @@
 """The wiping phase (wiper_sim/trial/wiping.py) on the twin: force band, safety stop, contact loss, scoring.
 
-Small camera (640x360) and one round trip where the number of trips does not matter, to keep the file fast.
+Small camera (640x360) and one round trip where the number of trips does not matter, to keep the file fast; the
+paper's three round trips only in the slow test of alpha against the paper.
 """
 
 from __future__ import annotations
@@ -64,12 +65,47 @@ def test_unregulated_loses_contact_over_part_of_the_stroke_and_regulated_does_no
     assert unregulated.record()["force_in_band_frac"] < 0.6
 
 
-def test_camera_alpha_is_within_5_points_of_the_true_alpha(regulated, unregulated):
+# The ink field's alpha after the fixtures' wipe (glass, normal turned by 5.8 deg, ONE round trip, seed 1), as
+# measured on the twin at 000c155. The paper's 52.2 % (regulated) / 45.2 % (unregulated) are for three round trips
+# (tested below, slow); one round trip removes less. Measured with this file's wipe(), round_trips=1:
+#   seed 1: regulated 23.64 %, unregulated 26.40 %;
+#   seeds 0-4, 6-9 (seed 5 finds no ink in the scoring ROI): regulated 33.2 +- 5.9 % (23.6-42.2),
+#   unregulated 27.3 +- 6.2 % (15.4-35.4), regulated ahead on 8 of the 9 seeds (seed 1 is the exception);
+#   the normal error 5.7 or 5.9 deg instead of 5.8 moves seed 1 by at most 0.3 points.
+# The bound, 3 points, is half the seed-to-seed standard deviation and ten times the small-perturbation change:
+# a change to the physics or the ink model that moves alpha by as much as another ink pattern would fails.
+ONE_TRIP_SEED_1_ALPHA_TRUE_PCT = {"regulated": 23.64, "unregulated": 26.40}
+ONE_TRIP_ALPHA_TOLERANCE_PCT = 3.0
+
+
+def test_one_round_trip_wipes_what_the_twin_measured_and_the_camera_agrees(regulated, unregulated):
     for result in (regulated, unregulated):
         rec = result.record()
-        assert 10.0 < rec["alpha_true_pct"] < 90.0, rec  # something, but not everything, was wiped
+        expected = ONE_TRIP_SEED_1_ALPHA_TRUE_PCT[rec["wipe_mode"]]
+        assert rec["alpha_true_pct"] == pytest.approx(expected, abs=ONE_TRIP_ALPHA_TOLERANCE_PCT), rec
         assert rec["alpha_camera_vs_true_abs_diff_pct"] <= 5.0, rec
         assert rec["a_unwiped_mm2"] == pytest.approx(5000.0 * rec["n_final_px"] / rec["n_initial_px"])
+
+
+# The paper's condition (three round trips, seeds 0-2), measured on the twin at 000c155 with this file's wipe()
+# (the ink field's alpha does not depend on the camera size; benchmarks/results/wiping.json has the same values):
+#   regulated 52.54 / 49.26 / 51.87 % (mean 51.2), unregulated 45.54 / 43.99 / 43.68 % (mean 44.4);
+#   paper 52.2 % and 45.2 %. The seed-to-seed range is 3.3 points (regulated) and 1.9 (unregulated); the bound,
+#   4 points from the paper's number, holds every measured seed (the farthest, seed 1 regulated at 49.26, is 2.9
+#   from 52.2) and fails a twin that drifts off the paper by more than its own scatter. Regulated minus
+#   unregulated: 7.0 / 5.3 / 8.2 points on seeds 0 / 1 / 2 (paper 7.0).
+PAPER_ALPHA_PCT = {"regulated": 52.2, "unregulated": 45.2}
+PAPER_ALPHA_TOLERANCE_PCT = 4.0
+
+
+@pytest.mark.slow
+def test_three_round_trips_wipe_what_the_paper_measured():
+    recs = {mode: wipe(mode, seed=1).record() for mode in PAPER_ALPHA_PCT}
+    for mode, rec in recs.items():
+        assert rec["strokes"] == 6
+        assert rec["alpha_true_pct"] == pytest.approx(PAPER_ALPHA_PCT[mode], abs=PAPER_ALPHA_TOLERANCE_PCT), rec
+        assert rec["alpha_camera_vs_true_abs_diff_pct"] <= 5.0, rec
+    assert recs["regulated"]["alpha_true_pct"] > recs["unregulated"]["alpha_true_pct"] + 3.0
 
 
 def test_record_and_trace_hold_what_plots_need(regulated):
