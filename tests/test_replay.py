@@ -114,12 +114,22 @@ def test_twin_replay_reports_small_finite_differences(twin_log, tmp_path):
     forces, images = report["forces"], report["images"]
     assert forces["n_samples"] > 1000
     assert math.isfinite(forces["rms_force_diff_n"]) and math.isfinite(forces["max_force_diff_n"])
-    # the same trial on the same twin: the forces agree to a fraction of their size, the images closely
-    assert forces["rms_force_diff_n"] < 0.5 * forces["rms_recorded_force_n"]
+    # The same trial on the same twin, measured at 000c155 (twin_log's trial, deterministic: two runs gave the same
+    # report to the last digit): 5652 force samples, rms difference 0.280 N of an rms recorded force of 2.258 N
+    # (12.4 %), rms f_z difference 0.199 N, largest 2.63 N; 219 frames, mean |difference| 0.67 DN (largest frame
+    # 1.54 DN), PSNR 37.4 dB mean, 31.8 dB the worst frame; camera position 0.30 mm mean, 0.88 mm largest.
+    # Not identical because the replay is not the recorded control: the recorded run wiped in Cartesian impedance
+    # (1500 N/m), the replay follows the recorded joint angles in joint position control, a few tenths of a mm off
+    # them (the camera poses above); against the pad's 2000 N/m spring that is the residual in contact (rms
+    # 0.67 N of 5.5 N over the 957 samples above 1 N; 0.065 N in free space). The bounds leave about 1.5 times
+    # the measured differences (PSNR 2.4 dB below the mean, 1.8 dB below the worst frame), no more.
+    assert forces["rms_force_diff_n"] < 0.2 * forces["rms_recorded_force_n"]
+    assert forces["rms_fz_diff_n"] < 0.3 and forces["max_force_diff_n"] < 4.0
     assert images["n_frames"] > 50
     assert all(math.isfinite(f["mean_abs_diff_dn"]) for f in images["frames"])
-    assert images["mean_abs_diff_dn"]["mean"] < 8.0 and images["psnr_db"]["mean"] > 24.0
-    assert images["camera_pose_diff_mm"]["mean"] < 5.0  # the twin follows the recorded joints closely
+    assert images["mean_abs_diff_dn"]["mean"] < 1.0 and images["mean_abs_diff_dn"]["max"] < 2.5
+    assert images["psnr_db"]["mean"] > 35.0 and images["psnr_db"]["min"] > 30.0
+    assert images["camera_pose_diff_mm"]["mean"] < 0.5 and images["camera_pose_diff_mm"]["max"] < 1.5
     before = (out / "twin_report.json").read_bytes()
     assert _replay_cli(str(path), "--out", str(out), "--twin") == 2
     assert (out / "twin_report.json").read_bytes() == before
