@@ -1,18 +1,14 @@
 """Cross arm lengths from masks: against the projected truth, in mm, and the bad-mask cases."""
 
-import sys
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
+from skimage import data as skdata
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.perception import INTRINSICS, WORLD_T_STAGE, SyntheticScene, camera_pose  # noqa: E402
-from wiper_sim.geometry import invert  # noqa: E402
-from wiper_sim.perception.cross import measure_cross  # noqa: E402
-from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, segment  # noqa: E402
+from wiper_sim.geometry import invert
+from wiper_sim.perception.cross import measure_cross
+from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, segment
+from wiper_sim.perception.synthetic import INTRINSICS, WORLD_T_STAGE, SyntheticScene, camera_pose
 
 
 def _truth_lengths(scene, t_cam):
@@ -48,7 +44,7 @@ def test_mm_on_the_true_plate_plane():
 
 
 def test_lengths_from_a_segmented_image():
-    scene = SyntheticScene(azimuth_deg=20.0, background="chelsea", seed=2)
+    scene = SyntheticScene(azimuth_deg=20.0, photo=skdata.chelsea(), seed=2)
     t_ref, t_cam = camera_pose(0.0), camera_pose(np.deg2rad(8.0))
     ref, _ = scene.render(t_ref, mist=False)
     img, _ = scene.render(t_cam)

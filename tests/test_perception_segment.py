@@ -1,21 +1,19 @@
-"""Misted-area segmentation on synthetic views (benchmarks/perception.py renders them independently of MuJoCo)."""
-
-import sys
-from pathlib import Path
+"""Misted-area segmentation on synthetic views (wiper_sim.perception.synthetic renders them independently of MuJoCo)."""
 
 import numpy as np
 import pytest
+from skimage import data as skdata
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.perception import INTRINSICS, WORLD_T_STAGE, SyntheticScene, camera_pose  # noqa: E402
-from wiper_sim.perception.metrics import fscore  # noqa: E402
-from wiper_sim.perception.segment import (  # noqa: E402
+from wiper_sim.perception.metrics import fscore
+from wiper_sim.perception.segment import (
     SegmentContext, expected_cross_rect, plane_homography, segment, segment_grabcut)
+from wiper_sim.perception.synthetic import INTRINSICS, WORLD_T_STAGE, SyntheticScene, camera_pose
 
 
 def _case(background, azimuth_deg, psi_deg, material="glass", seed=3):
-    scene = SyntheticScene(azimuth_deg=azimuth_deg, background=background, material=material, seed=seed)
+    """background: "plain" or the name of a scikit-image photo."""
+    photo = None if background == "plain" else getattr(skdata, background)()
+    scene = SyntheticScene(azimuth_deg=azimuth_deg, photo=photo, material=material, seed=seed)
     t_ref = camera_pose(0.0)
     reference, _ = scene.render(t_ref, mist=False)
     t_cam = camera_pose(np.deg2rad(psi_deg))

@@ -1,23 +1,18 @@
 """The model estimator's texture-parallax fit, and its reasons for bad frames and bad scans (synthetic, no MuJoCo).
 
-Views of the synthetic misted cross (benchmarks/perception.py: grain fixed on the plate) at 640x360 along an arc
+Views of the synthetic misted cross (wiper_sim.perception.synthetic: grain fixed on the plate) at 640x360 along an arc
 about the cross centre; each is segmented ("diff" against a mist-free view from the same pose), measured, and its
 mist texture extracted, as `trial.active_vapor.analyse_frame` does on the twin.
 """
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.perception import WORLD_T_STAGE, SyntheticScene, camera_pose  # noqa: E402
-from wiper_sim.geometry import CameraIntrinsics  # noqa: E402
-from wiper_sim.perception.cross import CrossMeasurement, measure_cross  # noqa: E402
-from wiper_sim.perception.normal import ViewObservation, estimate_model, estimate_paper  # noqa: E402
-from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, mist_texture, segment  # noqa: E402
+from wiper_sim.geometry import CameraIntrinsics
+from wiper_sim.perception.cross import CrossMeasurement, measure_cross
+from wiper_sim.perception.normal import ViewObservation, estimate_model, estimate_paper
+from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, mist_texture, segment
+from wiper_sim.perception.synthetic import WORLD_T_STAGE, SyntheticScene, camera_pose
 
 INTR = CameraIntrinsics.from_fovy(640, 360, 43.3)
 PSIS = np.arange(-24.0, 24.1, 2.0)
@@ -44,7 +39,7 @@ _cache = {}
 
 def arc_scan(az, el=0.0):
     if (az, el) not in _cache:
-        scene = SyntheticScene(azimuth_deg=az, elevation_deg=el, background="plain", seed=3)
+        scene = SyntheticScene(azimuth_deg=az, elevation_deg=el, seed=3)
         _cache[(az, el)] = [_observe(scene, p, k * DT_S) for k, p in enumerate(PSIS)]
     return _cache[(az, el)]
 
@@ -73,7 +68,7 @@ def test_a_wrong_plane_is_not_hidden():
 
 
 def test_no_mist_anywhere_says_so():
-    scene = SyntheticScene(azimuth_deg=0.0, background="plain", seed=3)
+    scene = SyntheticScene(azimuth_deg=0.0, seed=3)
     obs = [_observe(scene, p, k * DT_S, mist=False) for k, p in enumerate(PSIS[::4])]
     assert all("no mist visible" in o.measurement.reason for o in obs)
     for est in (estimate_model(obs, WORLD_T_STAGE, INTR), estimate_paper(obs, WORLD_T_STAGE)):
@@ -83,7 +78,7 @@ def test_no_mist_anywhere_says_so():
 
 
 def test_a_mask_with_no_cross_shape_is_not_used():
-    scene = SyntheticScene(azimuth_deg=0.0, background="plain", seed=3)
+    scene = SyntheticScene(azimuth_deg=0.0, seed=3)
     yy, xx = np.mgrid[:INTR.height, :INTR.width]
     disc = (xx - 320) ** 2 + (yy - 180) ** 2 < 60**2
     obs = [_observe(scene, p, k * DT_S, mask_override=disc) for k, p in enumerate(PSIS[::4])]
@@ -170,7 +165,7 @@ def test_pose_latency_is_fitted_on_an_out_and_back_scan():
     az, latency_s, dt_s = 15.0, 0.08, 0.04  # 2 deg per frame at 50 deg/s: the poses lag 4 deg
     path = np.concatenate([np.arange(0.0, -24.1, -2.0), np.arange(-22.0, 24.1, 2.0)])  # out, then across
     times = dt_s * np.arange(len(path))
-    scene = SyntheticScene(azimuth_deg=az, background="plain", seed=3)
+    scene = SyntheticScene(azimuth_deg=az, seed=3)
     obs = []
     for psi, t in zip(path, times):
         seen = _observe(scene, psi, t)
