@@ -3,10 +3,9 @@
     python benchmarks/mist.py --json          # one JSON object (also saved with --save to results/mist.json)
     python benchmarks/mist.py --calibrate     # re-fit the calibrated constants (prints them; paste into config.py)
 
-The nozzle moves kinematically (no physics) along `motion.cross_spray_path`, sampled every 2 ms, in front of a
-plate turned by the azimuth θ about its vertical axis. The world frame here is the plate frame at θ = 0; the
-nozzle starts on the plate's normal at distance r, pointing at the plate centre (its z = the plate's -z, its x =
-the plate's x), as the robot does before it knows the normal.
+The experiments themselves (a kinematic nozzle over the twin's mist model, no physics; frames and set-up in its
+docstring) live in tests/mist_experiments.py, shared with tests/test_mist.py; this file runs them against the
+paper, times the mist calls and calibrates the constants.
 
 Definitions of the measured quantities:
 - cross lifetime: time from the spray's end until the visible area is below 5 % of its peak;
@@ -25,207 +24,28 @@ Definitions of the measured quantities:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import platform
 import sys
 import time
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the experiments, shared with the tests
 
+from mist_experiments import (  # noqa: E402
+    DT_S, HEAVY_DISTANCE_MM, HEAVY_HOLD_S, cross_run, far_side_sign, film_arm_length_mm, heavy_drying_s,
+    mean_deposit, new_field, nozzle_start, plate_pose, sampled_path, single_pass_area_mm2, spray, visible_run_mm)
 from wiper_sim.config import HumidifierConfig, MistConfig, SprayConfig  # noqa: E402
-from wiper_sim.geometry import CameraIntrinsics, invert, look_at_rotation, make_pose, rot_y  # noqa: E402
-from wiper_sim.robot import motion  # noqa: E402
-from wiper_sim.sim.mist import MistField  # noqa: E402
+from wiper_sim.geometry import CameraIntrinsics, invert, look_at_rotation, make_pose  # noqa: E402
 
-DT_S = 0.002  # the physics step the backend calls the mist with
-DRY_DT_S = 0.02  # after the spray: drying is linear in time, so a coarser step loses nothing
-VANISHED_FRACTION = 0.05  # "disappeared": visible area below 5 % of its peak
-HEAVY_DISTANCE_MM = 60.0
-HEAVY_HOLD_S = 4.42  # calibrated: the heavier misting dries in 92 s at 20 °C, 65 % RH
 SHORT_PASS_S, LONG_PASS_S = 1.5, 4.0
 SEEDED_ARM_RUNS = 5  # seeds whose speckled arms are measured beside the mean deposit
-PLATEAU_WINDOW = (0.6, 0.85)  # where an arm end's plateau is read, in expected half lengths from the centre
 PAPER = {"cross_lifetime_s": 6.0, "drying_s": {"20": 92.0, "25": 74.0, "30": 68.0}}
 RESULTS = Path(__file__).resolve().parent / "results" / "mist.json"
-
-
-# --------------------------------------------------------------------------------------------- set-up
-
-
-def plate_pose(azimuth_deg: float) -> np.ndarray:
-    """world_T_plate: the plate turned by the azimuth about its vertical axis (plate y), centre at the origin."""
-    return make_pose(rot_y(math.radians(azimuth_deg)))
-
-
-def nozzle_start(distance_mm: float) -> np.ndarray:
-    """world_T_nozzle: on the θ = 0 plate's normal at `distance_mm`, spraying along -z, x right, y down."""
-    return make_pose(look_at_rotation([0.0, 0.0, -1.0], up_hint=[0.0, 1.0, 0.0]), [0.0, 0.0, distance_mm * 1e-3])
-
-
-def new_field(seed: int = 0, plate_size_mm: float = 300.0, mist: MistConfig | None = None,
-              humidifier: HumidifierConfig | None = None) -> MistField:
-    return MistField(plate_size_mm, np.random.default_rng(seed), mist, humidifier)
-
-
-@lru_cache(maxsize=32)
-def _sampled_path(kind: str, distance_mm: float, azimuth_deg: float, one_way_s: float, dt_s: float) -> np.ndarray:
-    """plate_T_nozzle poses (N, 4, 4) every dt_s along a spray path (cached: the calibration reuses them)."""
-    spray = SprayConfig()
-    start = nozzle_start(distance_mm)
-    arm_m = spray.arm_length_mm * 1e-3
-    if kind == "cross":
-        path = motion.cross_spray_path(start, arm_m, one_way_s, spray.reciprocations)
-    elif kind == "pass":
-        speed = arm_m / one_way_s
-        accel = max(motion.DEFAULT_ACCEL_M_S2, 4.0 * speed**2 / arm_m)
-        a = motion.translated(start, start[:3, 0] * (-arm_m / 2))
-        b = motion.translated(start, start[:3, 0] * (arm_m / 2))
-        path = motion.Line(a, b, speed, "nozzle", accel_m_s2=accel)
-    elif kind == "hold":
-        path = motion.Hold(start, one_way_s, "nozzle")
-    else:
-        raise ValueError(kind)
-    plate_T_world = invert(plate_pose(azimuth_deg))
-    steps = max(1, int(round(path.duration_s / dt_s)))
-    return np.stack([plate_T_world @ path.pose_at(min(k * dt_s, path.duration_s)) for k in range(1, steps + 1)])
-
-
-def spray(field: MistField, poses: np.ndarray, temperature_c: float, humidity_pct: float,
-          dt_s: float = DT_S, areas: list | None = None) -> None:
-    """Deposit along the sampled poses and dry every tick; append the visible area (mm²) per tick to `areas`."""
-    for pose in poses:
-        field.deposit(pose, dt_s, 1.0)
-        field.evaporate(dt_s, temperature_c, humidity_pct)
-        if areas is not None:
-            areas.append(field.visible_area_mm2())
-
-
-def dry_until_gone(field: MistField, temperature_c: float, humidity_pct: float, peak_mm2: float,
-                   limit_s: float = 400.0, dt_s: float = DRY_DT_S, snapshots: dict | None = None) -> float:
-    """Seconds until the visible area drops below 5 % of `peak_mm2`; copies of the film at the times named in
-    `snapshots` ({t_s: None}) are filled in on the way."""
-    t = 0.0
-    pending = sorted(snapshots) if snapshots else []
-    while t < limit_s:
-        while pending and pending[0] <= t + 1e-9:
-            snapshots[pending.pop(0)] = field.film_um.copy()
-        if field.visible_area_mm2() < VANISHED_FRACTION * peak_mm2:
-            return t
-        field.evaporate(dt_s, temperature_c, humidity_pct)
-        t += dt_s
-    return math.inf
-
-
-# --------------------------------------------------------------------------------------------- measurements
-
-
-def _line_profile(field: MistField, image: np.ndarray, axis: str, band_mm: float = 1.0) -> np.ndarray:
-    """Mean of `image` over a band of ±band_mm about the plate's horizontal (axis='x') or vertical centre line."""
-    half = max(0, int(round(band_mm / field.cell_mm)))
-    c = field.n // 2
-    if axis == "x":
-        return image[c - half - 1:c + half + 1].mean(axis=0)
-    return image[:, c - half - 1:c + half + 1].mean(axis=1)
-
-
-def visible_run_mm(field: MistField, film: np.ndarray, axis: str = "x") -> tuple[float, float]:
-    """Visible extent (mm) on each side of the centre along the centre line: (to -x or top, to +x or bottom),
-    a cell counting as visible when most of the band across it is; gaps up to 2 mm (grain) are bridged."""
-    visible = _line_profile(field, (film >= field.visible_thickness_um).astype(float), axis) >= 0.5
-    c = field.n // 2
-    gap = max(1, int(round(2.0 / field.cell_mm)))
-    sides = []
-    for direction in (-1, 1):
-        k, last, misses = c, None, 0
-        while 0 <= k < field.n:
-            if visible[k]:
-                last, misses = k, 0
-            else:
-                misses += 1
-                if misses > gap:
-                    break
-            k += direction
-        sides.append(0.0 if last is None else (abs(last - c) + 0.5) * field.cell_mm)
-    return sides[0], sides[1]
-
-
-def film_arm_length_mm(field: MistField, film: np.ndarray, half_length_mm: float, band_mm: float = 2.0) -> float:
-    """Length (mm) of the film's horizontal arm at half thickness: each end is where the band-averaged thickness
-    profile first falls below half of that end's own plateau (the mean over 0.6-0.85 of the expected half length
-    from the centre, clear of the vertical arm and of the end's ramp), interpolated between cells.
-
-    For a sweep of length L by a spot narrower than L the half-thickness points are the sweep's ends, whatever the
-    spot's width; the plateau is taken per end because a tilted plate's far end is thinner (out of range sooner).
-    """
-    profile = _line_profile(field, film, "x", band_mm=band_mm)
-    ends = []
-    for side in (-1.0, 1.0):
-        outward = side * field.x_mm  # distance from the centre towards this end, mm
-        order = np.argsort(outward)
-        r, p = outward[order], profile[order]
-        plateau_cells = (r > PLATEAU_WINDOW[0] * half_length_mm) & (r < PLATEAU_WINDOW[1] * half_length_mm)
-        half = 0.5 * float(p[plateau_cells].mean())
-        beyond = r > PLATEAU_WINDOW[0] * half_length_mm
-        r, p = r[beyond], p[beyond]
-        below = np.flatnonzero(p < half)
-        if half <= 0.0 or below.size == 0 or below[0] == 0:
-            raise ValueError(f"no arm end on the {'+x' if side > 0 else '-x'} side (plateau {2 * half:.3g} µm)")
-        k = int(below[0])
-        ends.append(r[k - 1] + (p[k - 1] - half) / (p[k - 1] - p[k]) * (r[k] - r[k - 1]))
-    return float(ends[0] + ends[1])
-
-
-def mean_deposit(mist: MistConfig | None = None) -> MistConfig:
-    """The mist section with the seed's speckle and unevenness off: the expected film, for geometric measures."""
-    return dataclasses.replace(mist if mist is not None else MistConfig(), grain_std=0.0, unevenness_std=0.0)
-
-
-def cross_run(azimuth_deg: float = 0.0, distance_mm: float = 100.0, temperature_c: float = 23.0,
-              humidity_pct: float = 50.0, seed: int = 0, one_way_s: float | None = None,
-              snapshot_times=(0.0, 3.0), mist: MistConfig | None = None,
-              humidifier: HumidifierConfig | None = None, plate_size_mm: float = 300.0) -> dict:
-    """Spray the paper's cross, then let it dry: lifetime (s), peak area (mm²), films at `snapshot_times`."""
-    one_way_s = SprayConfig().one_way_time_s if one_way_s is None else one_way_s
-    field = new_field(seed, plate_size_mm, mist, humidifier)
-    areas: list = []
-    spray(field, _sampled_path("cross", distance_mm, azimuth_deg, one_way_s, DT_S), temperature_c, humidity_pct,
-          areas=areas)
-    peak = max(areas)
-    snaps = {t: None for t in snapshot_times}
-    lifetime = dry_until_gone(field, temperature_c, humidity_pct, peak, limit_s=600.0, snapshots=snaps)
-    return {"field": field, "lifetime_s": lifetime, "peak_mm2": peak, "films": snaps}
-
-
-def single_pass_area_mm2(one_way_s: float, distance_mm: float = 100.0, temperature_c: float = 23.0,
-                         humidity_pct: float = 50.0, seed: int = 0, **kw) -> float:
-    """Visible area (mm²) right after one one-way pass of 2l at 2l / one_way_s."""
-    field = new_field(seed, **kw)
-    spray(field, _sampled_path("pass", distance_mm, 0.0, one_way_s, DT_S), temperature_c, humidity_pct)
-    return field.visible_area_mm2()
-
-
-def heavy_drying_s(temperature_c: float, humidity_pct: float = 65.0, hold_s: float = HEAVY_HOLD_S,
-                   seed: int = 0, **kw) -> float:
-    """Drying time (s) of the heavier misting at `temperature_c` (°C), `humidity_pct` (%)."""
-    field = new_field(seed, **kw)
-    areas: list = []
-    spray(field, _sampled_path("hold", HEAVY_DISTANCE_MM, 0.0, hold_s, 0.01), temperature_c, humidity_pct,
-          dt_s=0.01, areas=areas)
-    return dry_until_gone(field, temperature_c, humidity_pct, max(areas), dt_s=0.1)
-
-
-def far_side_sign(azimuth_deg: float, distance_mm: float) -> int:
-    """+1 if the arm's +x end is farther from the nozzle than its -x end, else -1."""
-    plate_T_nozzle = invert(plate_pose(azimuth_deg)) @ nozzle_start(distance_mm)
-    l_plate = SprayConfig().arm_length_mm / 2 / math.cos(math.radians(azimuth_deg))
-    ends = [np.linalg.norm(plate_T_nozzle[:3, 3] * 1e3 - np.array([s * l_plate, 0.0, 0.0])) for s in (-1, 1)]
-    return 1 if ends[1] > ends[0] else -1
 
 
 # --------------------------------------------------------------------------------------------- the targets
@@ -297,7 +117,7 @@ def _median_ms(fn, repeats: int) -> float:
 def timings(seed: int = 0) -> dict:
     """Median ms per call on a 300 mm plate at 1 mm (300 x 300), mid-cross at r = 100 mm; true mask at 1280x720."""
     field = new_field(seed)
-    poses = _sampled_path("cross", 100.0, 0.0, SprayConfig().one_way_time_s, DT_S)
+    poses = sampled_path("cross", 100.0, 0.0, SprayConfig().one_way_time_s, DT_S)
     spray(field, poses[:5000], 23.0, 50.0)
     pose = poses[5000]
     deposit_ms = _median_ms(lambda: field.deposit(pose, DT_S, 1.0), 400)
@@ -331,7 +151,8 @@ def _solve_log(fn, target: float, lo: float, hi: float, iters: int = 14, increas
 def calibrate(seed: int = 0, rounds: int = 1) -> dict:
     """Fit flow_ul_s (a 2 s one-way pass at the edge of failure: its visible area 5 % of a 4 s pass's),
     mass_transfer_m_s (the cross vanishes 6.0 s after the spray at 23 °C, 50 % RH) and HEAVY_HOLD_S (the heavier
-    misting dries in 92 s at 20 °C, 65 % RH). Returns the constants; they go into config.py by hand."""
+    misting dries in 92 s at 20 °C, 65 % RH). Returns the constants; they go by hand into config.py (and
+    HEAVY_HOLD_S into tests/mist_experiments.py)."""
     import dataclasses
 
     hum, mist = HumidifierConfig(), MistConfig()

@@ -1,12 +1,11 @@
 """The mist model: deposition geometry, drying physics, visibility, texture, true mask, errors, and the paper's
-observations it is calibrated to (benchmarks/mist.py holds the scenarios; the slow ones run once per module)."""
+observations it is calibrated to (tests/mist_experiments.py holds the scenarios, shared with benchmarks/mist.py;
+the slow ones run once per module)."""
 
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,9 +15,7 @@ from wiper_sim.geometry import CameraIntrinsics, invert, look_at_rotation, make_
 from wiper_sim.sim import psychrometrics
 from wiper_sim.sim.mist import MistError, MistField
 
-_spec = importlib.util.spec_from_file_location("mist_bench", Path(__file__).resolve().parents[1] / "benchmarks/mist.py")
-bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench)
+import mist_experiments as experiments  # tests/mist_experiments.py, shared with benchmarks/mist.py
 
 TWO_L = SprayConfig().arm_length_mm
 
@@ -294,7 +291,7 @@ def test_bad_calls_name_the_argument():
 
 @pytest.fixture(scope="module")
 def cross_100mm():
-    return bench.cross_run(0.0, 100.0, 23.0, 50.0, seed=0, snapshot_times=(0.0, 3.0), plate_size_mm=160.0)
+    return experiments.cross_run(0.0, 100.0, 23.0, 50.0, seed=0, snapshot_times=(0.0, 3.0), plate_size_mm=160.0)
 
 
 def test_cross_vanishes_about_6_s_after_spraying(cross_100mm):
@@ -307,27 +304,27 @@ def test_both_arms_still_visible_3_s_after_spraying(cross_100mm):
     as the horizontal one. Known conflict with the 6 s lifetime: at +3 s the arms are ~60 % of 2l long (80 % would
     need a ~8 s lifetime), see benchmarks/results/mist.json `visible_arms_after_spray`."""
     f, films = cross_100mm["field"], cross_100mm["films"]
-    h0, v0 = (sum(bench.visible_run_mm(f, films[0.0], axis)) for axis in ("x", "y"))
-    h3, v3 = (sum(bench.visible_run_mm(f, films[3.0], axis)) for axis in ("x", "y"))
+    h0, v0 = (sum(experiments.visible_run_mm(f, films[0.0], axis)) for axis in ("x", "y"))
+    h3, v3 = (sum(experiments.visible_run_mm(f, films[3.0], axis)) for axis in ("x", "y"))
     assert h0 >= 0.95 * TWO_L and v0 >= 0.95 * TWO_L
     assert h3 >= 0.5 * TWO_L and v3 >= 0.5 * TWO_L
     assert v3 >= 0.8 * h3
 
 
 def test_no_mist_from_120_mm():
-    run = bench.cross_run(0.0, 120.0, 23.0, 50.0, seed=0, snapshot_times=(), plate_size_mm=160.0)
+    run = experiments.cross_run(0.0, 120.0, 23.0, 50.0, seed=0, snapshot_times=(), plate_size_mm=160.0)
     assert run["peak_mm2"] == 0.0
 
 
 def test_short_one_way_spray_leaves_almost_nothing():
-    short = bench.single_pass_area_mm2(1.5, plate_size_mm=160.0)
-    long_ = bench.single_pass_area_mm2(4.0, plate_size_mm=160.0)
+    short = experiments.single_pass_area_mm2(1.5, plate_size_mm=160.0)
+    long_ = experiments.single_pass_area_mm2(4.0, plate_size_mm=160.0)
     assert long_ > 300.0
     assert short < 0.05 * long_
 
 
 def test_heavier_misting_drying_times():
-    times = [bench.heavy_drying_s(t, 65.0, plate_size_mm=160.0) for t in (20.0, 25.0, 30.0)]
+    times = [experiments.heavy_drying_s(t, 65.0, plate_size_mm=160.0) for t in (20.0, 25.0, 30.0)]
     for got, paper in zip(times, (92.0, 74.0, 68.0)):
         assert got == pytest.approx(paper, rel=0.2)
     assert times[0] > times[1] > times[2]
@@ -337,13 +334,13 @@ def test_heavier_misting_drying_times():
 def test_arm_on_the_plate_is_2l_over_cos_from_60_mm(azimuth):
     """Sprayed from 60 mm the whole cross is in range: the film's horizontal arm, end to end at half thickness,
     is 2l / cos θ within 3 % on the mean deposit (speckle off); the visible extent is longer by the plume's width."""
-    run = bench.cross_run(azimuth, 60.0, 23.0, 50.0, seed=0, snapshot_times=(0.0,), plate_size_mm=200.0,
-                          mist=bench.mean_deposit())
+    run = experiments.cross_run(azimuth, 60.0, 23.0, 50.0, seed=0, snapshot_times=(0.0,), plate_size_mm=200.0,
+                          mist=experiments.mean_deposit())
     f, film = run["field"], run["films"][0.0]
     geometric = TWO_L / math.cos(math.radians(azimuth))
-    left, right = bench.visible_run_mm(f, film, "x")
+    left, right = experiments.visible_run_mm(f, film, "x")
     assert min(left, right) >= 0.5 * geometric  # the whole cross forms, both halves
-    assert bench.film_arm_length_mm(f, film, geometric / 2) == pytest.approx(geometric, rel=0.03)
+    assert experiments.film_arm_length_mm(f, film, geometric / 2) == pytest.approx(geometric, rel=0.03)
     assert left + right > 1.1 * geometric  # the visible ends lie beyond the sweep's ends, by the plume's width
 
 
@@ -351,17 +348,17 @@ def test_arm_on_the_plate_is_2l_over_cos_from_60_mm(azimuth):
 def test_speckled_arm_scatters_about_the_geometric_length(seed):
     """With the seed's speckle the half-thickness points move by a few per cent (measured 0.97-1.06)."""
     azimuth = 20.0
-    run = bench.cross_run(azimuth, 60.0, 23.0, 50.0, seed=seed, snapshot_times=(0.0,), plate_size_mm=200.0)
+    run = experiments.cross_run(azimuth, 60.0, 23.0, 50.0, seed=seed, snapshot_times=(0.0,), plate_size_mm=200.0)
     geometric = TWO_L / math.cos(math.radians(azimuth))
-    length = bench.film_arm_length_mm(run["field"], run["films"][0.0], geometric / 2)
+    length = experiments.film_arm_length_mm(run["field"], run["films"][0.0], geometric / 2)
     assert length == pytest.approx(geometric, rel=0.08)
 
 
 def test_far_half_fades_from_100_mm_at_30_deg():
     azimuth = 30.0
-    run = bench.cross_run(azimuth, 100.0, 23.0, 50.0, seed=0, snapshot_times=(0.0,), plate_size_mm=160.0)
-    left, right = bench.visible_run_mm(run["field"], run["films"][0.0], "x")
-    far, near = (right, left) if bench.far_side_sign(azimuth, 100.0) > 0 else (left, right)
+    run = experiments.cross_run(azimuth, 100.0, 23.0, 50.0, seed=0, snapshot_times=(0.0,), plate_size_mm=160.0)
+    left, right = experiments.visible_run_mm(run["field"], run["films"][0.0], "x")
+    far, near = (right, left) if experiments.far_side_sign(azimuth, 100.0) > 0 else (left, right)
     half = TWO_L / 2 / math.cos(math.radians(azimuth))
     assert near >= 0.8 * half
     assert far <= 0.5 * half
