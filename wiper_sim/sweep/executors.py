@@ -99,42 +99,68 @@ def run_local(trials: list[Trial], trial_fn: TrialFn | None, on_record: Callable
 
 def run_pool(trials: list[Trial], workers: int, trial_fn: TrialFn | None,
              on_record: Callable[[dict], None]) -> None:
-    """On a spawn process pool, at most `workers` trials in flight (so a worker that dies is pinned on the trials
-    that were running). A trial whose worker died is tried once more, then recorded as an error."""
-    context = multiprocessing.get_context("spawn")
+    """On a spawn process pool, at most `workers` trials in flight. A trial whose worker dies while it runs alone
+    is tried once more (alone), then recorded as an error.
+
+    A worker that dies breaks the whole pool: every trial in flight then fails alike, so which one killed it is
+    unknown. Charging all of them would record a healthy trial that ran beside a dying one (and was paired with it
+    again on the retry) as died. So the trials in flight at a break are re-run alone, in a pool of one, where a
+    death can only be the trial's own and is the only kind counted; then the sweep goes back to full parallelism.
+    """
+    threads = _threads_per_worker(workers)  # the same in every pool, so a re-run trial renders as it would have
     queue = list(trials)
+    alone: list[Trial] = []  # in flight when a pool broke: to run one at a time
     deaths: Counter = Counter()
-    while queue:
-        with ProcessPoolExecutor(max_workers=max(1, min(workers, len(queue))), mp_context=context,
-                                 initializer=_init_worker, initargs=(_threads_per_worker(workers),)) as pool:
-            in_flight: dict = {}
-            broken = False
-            try:
-                while queue or in_flight:
-                    while queue and len(in_flight) < workers and not broken:
-                        t = queue.pop(0)
+    while queue or alone:
+        todo, size = (alone, 1) if alone else (queue, max(1, min(workers, len(queue))))
+        retry = []
+        for t, exc in _run_until_a_worker_dies(todo, size, threads, trial_fn, on_record):
+            if size == 1:  # it ran alone: the death is its own
+                deaths[t.id] += 1
+                if deaths[t.id] >= 2:
+                    on_record(died_record(t, exc, "worker process died"))
+                    continue
+            retry.append(t)
+        alone[:0] = retry
+
+
+def _run_until_a_worker_dies(todo: list[Trial], size: int, threads: int, trial_fn: TrialFn | None,
+                             on_record: Callable[[dict], None]) -> list[tuple[Trial, BrokenProcessPool]]:
+    """Run trials taken from the front of `todo` on a fresh pool of `size` workers, at most `size` in flight,
+    recording each, until `todo` is empty or a worker dies. Returns the trials in flight when it died, each with
+    its BrokenProcessPool. A trial whose submit found the pool already broken never ran: it goes back to `todo`."""
+    stranded: list[tuple[Trial, BrokenProcessPool]] = []
+    broken = False
+    with ProcessPoolExecutor(max_workers=size, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_init_worker, initargs=(threads,)) as pool:
+        in_flight: dict = {}
+        try:
+            while (todo and not broken) or in_flight:
+                while todo and len(in_flight) < size and not broken:
+                    t = todo.pop(0)
+                    try:
                         in_flight[pool.submit(execute_trial, trial_fn, t.scenario, t.id, t.name, t.params)] = t
-                    if not in_flight:
-                        break
-                    finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        t = in_flight.pop(fut)
-                        try:
-                            record = fut.result()
-                        except BrokenProcessPool as exc:
-                            broken = True
-                            deaths[t.id] += 1
-                            if deaths[t.id] >= 2:
-                                on_record(died_record(t, exc, "worker process died"))
-                            else:
-                                queue.insert(0, t)
-                            continue
-                        except Exception as exc:  # e.g. the trial function could not be sent to the worker
-                            record = died_record(t, exc, "trial could not run in its worker")
-                        on_record(record)
-            except BaseException:
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
+                    except BrokenProcessPool:  # a worker died since the last submit
+                        todo.insert(0, t)
+                        broken = True
+                if not in_flight:
+                    break
+                finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+                for fut in [f for f in in_flight if f in finished]:  # in submit order: re-runs keep the queue's order
+                    t = in_flight.pop(fut)
+                    try:
+                        record = fut.result()
+                    except BrokenProcessPool as exc:
+                        broken = True
+                        stranded.append((t, exc))
+                        continue
+                    except Exception as exc:  # e.g. the trial function could not be sent to the worker
+                        record = died_record(t, exc, "trial could not run in its worker")
+                    on_record(record)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+    return stranded
 
 
 def died_record(t: Trial, exc: BaseException, what: str) -> dict:
