@@ -12,8 +12,7 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from wiper_sim.geometry import CameraIntrinsics, make_pose  # noqa: E402
-from wiper_sim.record import LogError, RunLog, RunLogReader  # noqa: E402
-from wiper_sim.record.mcap_log import MCAP_MAGIC  # noqa: E402
+from wiper_sim.record import MCAP_MAGIC, LogError, RunLog, RunLogReader  # noqa: E402
 from wiper_sim.robot.interfaces import Frame  # noqa: E402
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -50,9 +49,11 @@ def valid_log(tmp_path_factory) -> bytes:
     return data
 
 
-def _read(tmp_path, data: bytes, **options):
-    """Read `data` as a log; returns the RunData, or None after a LogError. Anything else fails the test."""
-    path = tmp_path / "fuzzed.mcap"
+def _read(tmp_path, data: bytes, name: str = "fuzzed.mcap", **options):
+    """Read `data` as a log from `tmp_path / name`; returns (reader, RunData), or None after a LogError. Anything
+    else fails the test. A reader reads its file again for messages() and frames, so the file must stay as it
+    was while the reader is used: give a reader that is compared with another its own name."""
+    path = tmp_path / name
     path.write_bytes(data)
     try:
         reader = RunLogReader(path, **options)
@@ -87,7 +88,7 @@ def test_truncated_logs_read_partially_when_allowed(tmp_path, valid_log, fractio
         reader, _ = result
         assert reader.truncated_at is not None
         partial = [(m.topic, m.data) for m in reader.messages()]
-        full = [(m.topic, m.data) for m in _read(tmp_path, valid_log)[0].messages()]
+        full = [(m.topic, m.data) for m in _read(tmp_path, valid_log, "original.mcap")[0].messages()]
         assert partial == full[: len(partial)]
 
 
@@ -99,7 +100,7 @@ def test_bit_flips_are_caught_or_harmless(tmp_path, valid_log, bit):
     flipped[bit // 8] ^= 1 << (bit % 8)
     result = _read(tmp_path, bytes(flipped))
     if result is not None:  # a flip that reads must not have changed what was logged
-        original = _read(tmp_path, valid_log)
+        original = _read(tmp_path, valid_log, "original.mcap")
         assert _same(result[0], original[0])
 
 
@@ -110,4 +111,4 @@ def test_overwritten_spans_raise_only_log_errors(tmp_path, valid_log, start, jun
     damaged = valid_log[:start] + junk + valid_log[start + len(junk):]
     result = _read(tmp_path, damaged)
     if result is not None:
-        assert _same(result[0], _read(tmp_path, valid_log)[0])
+        assert _same(result[0], _read(tmp_path, valid_log, "original.mcap")[0])

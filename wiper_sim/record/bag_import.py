@@ -20,7 +20,8 @@ import cv2
 import numpy as np
 
 from wiper_sim.geometry import CameraIntrinsics, slerp_rotation
-from wiper_sim.record.mcap_log import FrameSample, JointSample, LogError, PoseSample, RunData, WrenchSample
+from wiper_sim.record.errors import LogError
+from wiper_sim.record.samples import FrameSample, JointSample, PoseSample, RunData, WrenchSample
 from wiper_sim.robot.interfaces import Frame
 
 POSE_TOPIC = "/iiwa/state/CartesianPose"

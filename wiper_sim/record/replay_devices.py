@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from wiper_sim.geometry import CameraIntrinsics
-from wiper_sim.record.mcap_log import RunData, RunLogReader, Sample, to_json
+from wiper_sim.record.codec import to_json
+from wiper_sim.record.reader import RunLogReader
+from wiper_sim.record.samples import RunData, Sample
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
 
 
@@ -257,7 +259,7 @@ class ReplayCamera:
     def __init__(self, source, *, script: ReplayScript | None = None):
         self.script = script or ReplayScript(_as_data(source), strict_order=False)
         self._infos = self.script.data.camera_info
-        if not self._infos and not any(f.frame for f in self.script.data.frames):
+        if not self._infos and not any(f.has_frame for f in self.script.data.frames):
             raise ValueError(f"{self.script.data.source}: no /camera/info and no frames to replay a camera from")
 
     def _info(self):
@@ -265,7 +267,7 @@ class ReplayCamera:
         chosen = [i for i in self._infos if upto is None or i.seq < upto] or self._infos[:1]
         if chosen:
             return chosen[-1].intrinsics, chosen[-1].fps
-        first = next(f.frame for f in self.script.data.frames if f.frame)
+        first = next(f.frame for f in self.script.data.frames if f.has_frame)
         return first.intrinsics, float("nan")
 
     @property
@@ -292,7 +294,7 @@ class ReplayCamera:
     def stop_stream(self) -> list[Frame]:
         sample = self._expect_stream("stop")
         return [_copy_frame(f.frame) for f in self.script.data.frames
-                if f.source == "stream" and f.call_index == sample.call_index and f.frame is not None]
+                if f.source == "stream" and f.call_index == sample.call_index and f.has_frame]
 
 
 @dataclass
@@ -328,7 +330,7 @@ def open_replay(source, *, strict_order: bool = True, pos_tol_m: float = 1e-6, r
     """Replay devices over a log path, RunLogReader or RunData; pass session.arm/.camera/.humidifier/.clock to
     the trial in place of the live backend."""
     script = ReplayScript(_as_data(source), strict_order=strict_order)
-    has_camera = bool(script.data.camera_info or any(f.frame for f in script.data.frames))
+    has_camera = bool(script.data.camera_info or any(f.has_frame for f in script.data.frames))
     return ReplaySession(
         arm=ReplayArm(None, script=script, pos_tol_m=pos_tol_m, rot_tol=rot_tol, time_tol_s=time_tol_s),
         camera=ReplayCamera(None, script=script) if has_camera else None,

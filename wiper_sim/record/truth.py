@@ -22,7 +22,10 @@ import base64
 
 import numpy as np
 
-from wiper_sim.record.mcap_log import LogError, RunLog, RunLogReader, decode_image, encode_image
+from wiper_sim.record.codec import decode_image, encode_image
+from wiper_sim.record.errors import LogError
+from wiper_sim.record.reader import RunLogReader
+from wiper_sim.record.writer import RunLog
 
 TRUTH_TOPICS = ("/truth/angles", "/truth/normal", "/truth/mist_mask", "/truth/ink_alpha", "/truth/contact_force")
 
