@@ -282,9 +282,14 @@ def test_a_different_set_point_diverges_with_a_clear_message(recorded):
 
 
 def test_a_set_point_within_tolerance_replays(recorded):
-    path, _ = recorded
+    path, live = recorded
     session = open_replay(path, pos_tol_m=1e-3)
-    trial(session.arm, session.camera, session.humidifier, session.clock, nudge_mm=0.5)
+    replayed = trial(session.arm, session.camera, session.humidifier, session.clock, nudge_mm=0.5)
+    assert_same_outputs(live, replayed)  # the nudged set-point is accepted and the recorded measurements served
+    session.assert_finished()
+    with pytest.raises(ReplayDivergence, match=r"position differs by 2 mm > 1 mm"):  # and the tolerance holds
+        tight = open_replay(path, pos_tol_m=1e-3)
+        trial(tight.arm, tight.camera, tight.humidifier, tight.clock, nudge_mm=2.0)
 
 
 def test_calls_in_another_order_diverge(recorded):
