@@ -191,16 +191,30 @@ class _TwinRun:
     """What the twin produced while following the log: wrench samples and frames, paired with the recorded."""
 
     force_pairs: list = field(default_factory=list)   # (t_s, recorded force (3,), twin force (3,))
-    frame_pairs: list = field(default_factory=list)   # (recorded Frame, twin Frame)
+    frame_rows: list = field(default_factory=list)    # one comparison (_compare_frames) per recorded frame
     notes: list = field(default_factory=list)
 
 
-def _pair_stream(recorded: list, twin: list) -> list:
-    """Each recorded stream frame with the twin frame nearest in time (stamps in s)."""
+def _compare_frames(rec, twin) -> dict:
+    """A recorded frame against the twin's: stamps, camera pose difference, image difference (numbers only, so
+    that no image outlives its comparison: a long log's frames are decoded one at a time)."""
+    row = {"recorded_stamp_s": float(rec.stamp_s), "twin_stamp_s": float(twin.stamp_s),
+           "recorded_index": rec.meta.get("index"),
+           "pose_diff_mm": float(np.linalg.norm(rec.world_T_cam[:3, 3] - twin.world_T_cam[:3, 3]) * 1000.0)}
+    row.update(image_difference(np.asarray(rec.image), np.asarray(twin.image)))
+    return row
+
+
+def _compare_stream(recorded_samples: list, twin: list) -> list[dict]:
+    """Each recorded stream frame (decoded now, one at a time) against the twin frame nearest in time."""
     if not twin:
         return []
     stamps = np.array([f.stamp_s for f in twin])
-    return [(r, twin[int(np.argmin(np.abs(stamps - r.stamp_s)))]) for r in recorded]
+    rows = []
+    for sample in recorded_samples:
+        rec = sample.frame
+        rows.append(_compare_frames(rec, twin[int(np.argmin(np.abs(stamps - rec.stamp_s)))]))
+    return rows
 
 
 def _drive_twin(reader: RunLogReader, backend, states: list[_ArmState]) -> _TwinRun:
@@ -212,8 +226,8 @@ def _drive_twin(reader: RunLogReader, backend, states: list[_ArmState]) -> _Twin
     after_command = {s.command_seq: s for s in states if s.command_seq is not None}
     stream_frames = {}
     for f in data.frames:
-        if f.source == "stream" and f.frame is not None:
-            stream_frames.setdefault(f.call_index, []).append(f.frame)
+        if f.source == "stream" and f.has_frame:
+            stream_frames.setdefault(f.call_index, []).append(f)
     calls = sorted([(c.seq, "command", c) for c in data.commands] + [(c.seq, "clock", c) for c in data.clock]
                    + [(h.seq, "humidifier", h) for h in data.humidifier] + [(s.seq, "stream", s) for s in data.streams]
                    + [(f.seq, "frame", f) for f in data.frames if f.source == "frame"], key=lambda x: x[0])
@@ -241,9 +255,9 @@ def _drive_twin(reader: RunLogReader, backend, states: list[_ArmState]) -> _Twin
             if call.command == "start":
                 backend.camera.start_stream()
             else:
-                run.frame_pairs += _pair_stream(stream_frames.get(call.call_index, []), backend.camera.stop_stream())
-        elif kind == "frame" and call.frame is not None:
-            run.frame_pairs.append((call.frame, backend.camera.frame()))
+                run.frame_rows += _compare_stream(stream_frames.get(call.call_index, []), backend.camera.stop_stream())
+        elif kind == "frame" and call.has_frame:
+            run.frame_rows.append(_compare_frames(call.frame, backend.camera.frame()))
     return run
 
 
@@ -269,14 +283,7 @@ def _force_report(pairs: list) -> dict:
             "rms_fz_diff_n": float(np.sqrt(np.mean((rec[:, 2] - twin[:, 2]) ** 2)))}
 
 
-def _image_report(pairs: list) -> dict:
-    frames = []
-    for rec, twin in pairs:
-        row = {"recorded_stamp_s": float(rec.stamp_s), "twin_stamp_s": float(twin.stamp_s),
-               "recorded_index": rec.meta.get("index"),
-               "pose_diff_mm": float(np.linalg.norm(rec.world_T_cam[:3, 3] - twin.world_T_cam[:3, 3]) * 1000.0)}
-        row.update(image_difference(np.asarray(rec.image), np.asarray(twin.image)))
-        frames.append(row)
+def _image_report(frames: list[dict]) -> dict:
     psnr = [f["psnr_db"] for f in frames if f["psnr_db"] is not None]
     return {"n_frames": len(frames),
             "mean_abs_diff_dn": _summary(_finite(f["mean_abs_diff_dn"] for f in frames)),
@@ -302,6 +309,6 @@ def replay_twin(path, reader: RunLogReader | None = None) -> dict:
     finally:
         backend.close()
     return {"log": str(reader.path), "scenario": scenario.name, "seed": scenario.seed, "sim_time_s": sim_time,
-            "forces": _force_report(run.force_pairs), "images": _image_report(run.frame_pairs),
+            "forces": _force_report(run.force_pairs), "images": _image_report(run.frame_rows),
             "notes": run.notes + ["the twin's arm follows the recorded joint angles in joint position control; "
                                   "forces are the estimated wrench at the wiper (N)"]}
