@@ -18,7 +18,7 @@ from fakes.fake_rosbridge import FakeIiwaRosbridge  # noqa: E402
 from wiper_sim import cli  # noqa: E402
 from wiper_sim.config import load_scenario  # noqa: E402
 from wiper_sim.app.dry_run import dry_run_plan  # noqa: E402
-from wiper_sim.hardware.backend import HardwareBackend, hardware_devices  # noqa: E402
+from wiper_sim.hardware.backend import hardware_devices  # noqa: E402
 from wiper_sim.hardware.cell import CellConfig, CellConfigError, nominal_flange_T_tcp  # noqa: E402
 from wiper_sim.hardware.safety import HardwareNotEnabledError, SafeArm, SafetyError  # noqa: E402
 from wiper_sim.robot.interfaces import Arm, Camera, Humidifier  # noqa: E402

@@ -8,7 +8,6 @@ layer or across a wall the design forbids, and on any module over 600 lines.
 from __future__ import annotations
 
 import ast
-from collections import defaultdict
 from pathlib import Path
 
 import pytest

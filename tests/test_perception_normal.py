@@ -3,23 +3,12 @@
 import numpy as np
 import pytest
 
-<<<<<<< HEAD
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.perception import INTRINSICS, WORLD_T_STAGE, SyntheticScene, camera_pose  # noqa: E402
-from wiper_sim.geometry import CameraIntrinsics  # noqa: E402
-from wiper_sim.perception.cross import CrossMeasurement, measure_cross  # noqa: E402
-from wiper_sim.perception.normal import (  # noqa: E402
-    ModelFitSettings, ScanTimingError, ViewObservation, check_scan_timing, estimate_model, estimate_paper,
-    tilt_from_length, viewpoint_angles)
-=======
 from wiper_sim.geometry import CameraIntrinsics
 from wiper_sim.perception.cross import CrossMeasurement, measure_cross
 from wiper_sim.perception.normal import (
-    ScanTimingError, ViewObservation, check_scan_timing, estimate_model, estimate_paper, tilt_from_length,
-    viewpoint_angles)
+    ModelFitSettings, ScanTimingError, ViewObservation, check_scan_timing, estimate_model, estimate_paper,
+    tilt_from_length, viewpoint_angles)
 from wiper_sim.perception.synthetic import INTRINSICS, WORLD_T_STAGE, SyntheticScene, camera_pose
->>>>>>> test-fixes
 
 INTR = CameraIntrinsics.from_fovy(640, 360, 43.3)  # most scans at half resolution: 4x faster
 # The paper's argmax needs the full 1280x720: near the peak L changes by < 1 px between 4-degree viewpoints.
