@@ -172,6 +172,11 @@ class ScanConfig:
     elevation: bool = param(False, doc="also scan in elevation (the paper scanned azimuth only)")
     segmentation: str = param("diff", choices=("grabcut", "diff", "diff_grabcut"),
                               doc="misted-area extraction: the paper's GrabCut or the difference-based method")
+    paper_segmentation: str = param("diff_grabcut", choices=("diff_grabcut", "grabcut", "diff"),
+                                    doc="the masks the paper's estimator measures L on (the model estimator keeps "
+                                        "`segmentation`): diff_grabcut = GrabCut at 1/4 scale seeded by the "
+                                        "difference mask (~50 ms a frame), grabcut = GrabCut from the expected "
+                                        "cross's rectangle (finds no cross on the mirror), diff = the difference")
     reference: str = param("scan", choices=("scan", "start"),
                            doc="mist-free references: a dry run of the scan before spraying (one per viewpoint), "
                                "or one frame from the start pose")

@@ -5,8 +5,11 @@ toward the robot; z up). A viewpoint's direction is the reversed optical axis (f
 the stage frame, as (psi_az, psi_el) = geometry.angles_from_normal. Angles in rad inside, `_deg` at the edges;
 commanded lengths in mm (2l = `arm_length_mm`, r = `r_mm`).
 
-- `estimate_paper`: the paper's estimator: the viewpoint with the largest L_h gives the azimuth, the largest L_v
-  the elevation (only if the scan covers elevation; else elevation 0 with the flag "elevation_not_scanned").
+- `estimate_paper`: the paper's estimator, kept as the baseline: L is the cross's arm length in the image, in
+  pixels (`CrossMeasurement.L_h_px` / `L_v_px`: the distance between the two points where the arm's major axis
+  leaves the mask's contour); the viewpoint with the largest L_h gives the azimuth, the largest L_v the elevation
+  (only if the scan covers elevation; else elevation 0 with the flag "elevation_not_scanned"). Frames marked
+  `hold` (taken while the camera holds the arc's end pose, from the commanded motion) are not viewpoints.
 - `estimate_model`: a projective model fit to the parallax of the mist's grain: the plane (normal and a small
   offset along it) whose plate-plane homographies, from the known camera poses, carry each frame's band-passed
   mist texture onto a frame a few degrees later (see its docstring; the fit itself, its frame pairs and its
@@ -62,12 +65,14 @@ def tilt_from_length(two_l_mm: float, length_mm: float) -> float:
 @dataclass
 class ViewObservation:
     """One frame of the scan: its cross measurement, the camera pose world_T_cam (m) and the time since the scan's
-    first frame (s; NaN when unknown)."""
+    first frame (s; NaN when unknown). `hold`: the frame was taken while the commanded motion held the arc's end
+    pose (the robot knows its own commands), so it is no new viewpoint of the scan; `estimate_paper` skips it."""
 
     measurement: CrossMeasurement
     world_T_cam: np.ndarray
     t_s: float = float("nan")
     texture: object | None = None  # segment.MistTexture of the frame, or None
+    hold: bool = False
 
 
 @dataclass
@@ -107,65 +112,80 @@ def viewpoint_angles(world_T_cam: np.ndarray, world_T_stage: np.ndarray) -> tupl
     return angles_from_normal(toward_cam)
 
 
-def _lengths(m: CrossMeasurement, arm: str) -> float:
-    mm = m.L_h_mm if arm == "h" else m.L_v_mm
-    return mm if np.isfinite(mm) else (m.L_h_px if arm == "h" else m.L_v_px)
-
-
 def _argmax_angle(psis: np.ndarray, lengths: np.ndarray):
-    order = np.argsort(psis)
+    """(psi of the largest length, whether that viewpoint is the first or last in psi order, median psi step, span).
+    Ties go to the first in psi order (a stable sort: the frames' order decides nothing else)."""
+    order = np.argsort(psis, kind="stable")
     psis, lengths = psis[order], lengths[order]
     i = int(np.argmax(lengths))
     steps = np.diff(psis)
     step = float(np.median(steps)) if len(steps) else float("nan")
-    return psis[i], i in (0, len(psis) - 1), step, float(np.ptp(psis))
+    return psis[i], i in (0, len(psis) - 1), step, float(np.ptp(psis)), int(order[i])
 
 
 def estimate_paper(observations: list[ViewObservation], world_T_stage: np.ndarray, arm_length_mm: float = 50.0,
                    r_mm: float = 100.0, min_frames: int = 3, min_elevation_span_deg: float = 10.0,
                    world_T_cam_initial: np.ndarray | None = None) -> Estimate:
-    """The paper's estimator: theta = the turn, from the initial viewing direction (`world_T_cam_initial`, the
-    start pose's camera; None: the stage's x axis, i.e. absolute viewpoint angles), to the
-    viewpoint with the largest L_h; phi likewise from L_v, only when the views span at least
+    """The paper's estimator (section II-A), as the paper describes it: L_azimuth is the horizontal arm's length
+    in the image, in pixels (`CrossMeasurement.L_h_px`: the distance between the intersections of the cross's
+    major axis with the misted area's contour); theta = the turn, from the initial viewing direction
+    (`world_T_cam_initial`, the start pose's camera; None: the stage's x axis, i.e. absolute viewpoint angles), to
+    the viewpoint with the largest L_h; phi likewise from L_v, only when the views span at least
     `min_elevation_span_deg` in elevation (an elevation scan; the arm's small path deviations do not count).
+    Nothing else: no model of the drying mist, no interpolation between viewpoints (`arm_length_mm` and `r_mm`
+    are the commanded 2l and r, kept for the signature; the argmax needs neither).
 
-    As in the paper the angle is measured from the initial direction, so a camera toed in (looking up at the spray
-    axis from below the nozzle) reports 0 at the start pose. Invalid when the maximum sits at the scan's edge (the
-    true angle may lie outside the scan) or too few frames have a measurable arm.
+    Frames marked `hold` (the camera holding the arc's end pose) are not viewpoints of the scan: they count
+    neither for the maximum nor for the scan's edges. As in the paper the angle is measured from the initial
+    direction, so a camera toed in (looking up at the spray axis from below the nozzle) reports 0 at the start
+    pose. Invalid when the maximum sits at the first or last viewpoint in angle (the true angle may lie outside
+    the scan) or too few viewpoints have a measurable arm. details: the frame of the maximum (index into
+    `observations`, its time and L in px) and the number of hold frames left out.
     """
     method = "paper"
     if not observations:
         return _invalid(method, "no frames: the scan recorded nothing")
-    angs = [viewpoint_angles(o.world_T_cam, world_T_stage) for o in observations]
+    n_hold = sum(bool(o.hold) for o in observations)
+    views = [(k, o) for k, o in enumerate(observations) if not o.hold]
+    if not views:
+        return _invalid(method, f"no viewpoints: all {len(observations)} frames were taken during the end hold",
+                        details={"frames_hold": n_hold})
     az0, el0 = (0.0, 0.0) if world_T_cam_initial is None else viewpoint_angles(world_T_cam_initial, world_T_stage)
-    angs = [(a - az0, e - el0) for a, e in angs]
-    hs = [(a, _lengths(o.measurement, "h")) for a, o in zip(angs, observations) if o.measurement.h_valid]
-    vs = [(a, _lengths(o.measurement, "v")) for a, o in zip(angs, observations) if o.measurement.v_valid]
+    angs = {k: viewpoint_angles(o.world_T_cam, world_T_stage) for k, o in views}
+    angs = {k: (a - az0, e - el0) for k, (a, e) in angs.items()}
+    hs = [(k, angs[k], o.measurement.L_h_px) for k, o in views if o.measurement.h_valid]
+    vs = [(k, angs[k], o.measurement.L_v_px) for k, o in views if o.measurement.v_valid]
     n_valid = len(hs)
+    details = {"length_unit": "px", "frames_hold": n_hold, "viewpoints": len(views)}
     if n_valid == 0:
-        reasons = _frame_reason_summary(observations)
+        reasons = _frame_reason_summary([o for _, o in views])
         why = ", ".join(f"{v} x {k}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1]))
-        return _invalid(method, f"all {len(observations)} frames invalid (no measurable horizontal arm"
-                        + (f": {why})" if why else ")"))
+        return _invalid(method, f"all {len(views)} viewpoints invalid (no measurable horizontal arm"
+                        + (f": {why})" if why else ")"), details=details)
     if n_valid < min_frames:
-        return _invalid(method, f"too few valid frames: {n_valid} < {min_frames}", n_valid)
-    theta, at_edge, step, _ = _argmax_angle(np.array([a[0] for a, _ in hs]), np.array([L for _, L in hs]))
+        return _invalid(method, f"too few valid frames: {n_valid} < {min_frames}", n_valid, details=details)
+    theta, at_edge, step, _, j = _argmax_angle(np.array([a[0] for _, a, _ in hs]), np.array([L for *_, L in hs]))
+    k_max = hs[j][0]
+    details.update({"argmax_frame": k_max, "argmax_t_s": float(observations[k_max].t_s),
+                    "L_h_max_px": float(hs[j][2]),
+                    "L_h_range_px": [float(min(L for *_, L in hs)), float(max(L for *_, L in hs))]})
     if at_edge:
         return _invalid(method, f"maximum of L_h at the scan's edge (psi_az = {np.rad2deg(theta):.1f} deg): "
-                        "the true azimuth may lie outside the scan", n_valid)
+                        "the true azimuth may lie outside the scan", n_valid, details=details)
     flags, phi, el_step = [], 0.0, float("nan")
-    el = np.array([a[1] for a, _ in vs]) if vs else np.zeros(0)
+    el = np.array([a[1] for _, a, _ in vs]) if vs else np.zeros(0)
     if len(vs) >= min_frames and np.rad2deg(np.ptp(el)) >= min_elevation_span_deg:
-        phi, el_edge, el_step, _ = _argmax_angle(el, np.array([L for _, L in vs]))
+        phi, el_edge, el_step, _, jv = _argmax_angle(el, np.array([L for *_, L in vs]))
+        details.update({"argmax_frame_v": vs[jv][0], "L_v_max_px": float(vs[jv][2])})
         if el_edge:
             return _invalid(method, f"maximum of L_v at the scan's edge (psi_el = {np.rad2deg(phi):.1f} deg): "
-                            "the true elevation may lie outside the scan", n_valid)
+                            "the true elevation may lie outside the scan", n_valid, details=details)
     else:
         flags.append("elevation_not_scanned")
     half = 0.5 * np.rad2deg(np.nanmax([step, el_step]))
     return Estimate(float(theta), float(phi), normal_from_angles(theta, phi), float(half), n_valid, method, True,
                     "", tuple(flags), 0.5 * np.rad2deg(step),
-                    0.5 * np.rad2deg(el_step) if np.isfinite(el_step) else 0.0)
+                    0.5 * np.rad2deg(el_step) if np.isfinite(el_step) else 0.0, details)
 
 
 def _triangulate(origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:

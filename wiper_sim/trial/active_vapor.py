@@ -43,11 +43,19 @@ class ScanPlan:
 
 @dataclass
 class FrameAnalysis:
+    """One scan frame through perception. `mask`, `measurement`, `texture`: the model estimator's
+    (`scan.segmentation`); `paper_mask`, `paper_measurement`: the paper's estimator's (`scan.paper_segmentation`;
+    the same objects when both name one method), `paper_ms` their extra cost. `hold`: taken during the end hold."""
+
     frame: Frame
     mask: np.ndarray
     measurement: CrossMeasurement
     perception_ms: float
     texture: MistTexture | None = None
+    paper_mask: np.ndarray | None = None
+    paper_measurement: CrossMeasurement | None = None
+    paper_ms: float = 0.0
+    hold: bool = False
 
 
 @dataclass
@@ -106,17 +114,29 @@ def analyse_frame(frame: Frame, reference: Frame, scenario: Scenario, world_T_st
                              world_T_cam=frame.world_T_cam, world_T_ref=reference.world_T_cam,
                              plane_point_world=world_T_stage[:3, 3], plane_normal_world=world_T_stage[:3, 0])
     mask = segment(scenario.scan.segmentation, frame.image, context)
-    # Arm lengths in mm on the nominal plate plane, expressed in the camera frame.
+    # Arm lengths in px, and in mm on the nominal plate plane expressed in the camera frame.
     cam_T_stage = invert(frame.world_T_cam) @ world_T_stage
-    measurement = measure_cross(mask, frame.intrinsics, plane_point_cam=cam_T_stage[:3, 3],
-                                plane_normal_cam=cam_T_stage[:3, 0])
+
+    def measure(m):
+        return measure_cross(m, frame.intrinsics, plane_point_cam=cam_T_stage[:3, 3],
+                             plane_normal_cam=cam_T_stage[:3, 0])
+
+    measurement = measure(mask)
     # The mist's grain for the model estimator wherever a mist blob was segmented, cross-shaped or not: on a
     # steep plate the far half-arms fade and the near ones merge into a blob whose grain still carries the
     # plane's parallax. The estimator trusts a scan's blobs only if some of its frames show the cross.
     texture = None
     if measurement.mist_visible:
         texture = mist_texture(frame.image, reference.image, mask, context)
-    return FrameAnalysis(frame, mask, measurement, (time.perf_counter() - t0) * 1000.0, texture)
+    perception_ms = (time.perf_counter() - t0) * 1000.0
+    # The paper's estimator measures L on its own segmentation (GrabCut by default), the model keeps the above.
+    t1 = time.perf_counter()
+    paper_mask, paper_measurement = mask, measurement
+    if scenario.scan.paper_segmentation != scenario.scan.segmentation:
+        paper_mask = segment(scenario.scan.paper_segmentation, frame.image, context)
+        paper_measurement = measure(paper_mask)
+    return FrameAnalysis(frame, mask, measurement, perception_ms, texture, paper_mask, paper_measurement,
+                         (time.perf_counter() - t1) * 1000.0)
 
 
 def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray) -> ActiveVaporResult:
@@ -173,8 +193,10 @@ def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.nda
     timings["scan"] = clock.now() - t
 
     devices.report("estimate", 0.0)
+    # The frames after the commanded arcs' duration (from the stream's first frame) were taken during the end hold.
+    hold_after = scan.path.duration_s if scenario.scan.hold_s > 0.0 else None
     analyses, paper, model = estimate_scan(frames, references, reference, scenario, world_T_stage,
-                                           progress=lambda f: devices.report("estimate", f))
+                                           progress=lambda f: devices.report("estimate", f), hold_after_s=hold_after)
     return ActiveVaporResult(reference, analyses, paper, model, scan, timings, references)
 
 
@@ -188,27 +210,35 @@ def matching_reference(frame: Frame, frames_start_s: float, references: list[Fra
 
 
 def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame, scenario: Scenario,
-                  world_T_stage: np.ndarray, progress=None) -> tuple[list[FrameAnalysis], Estimate, Estimate]:
-    """Perception over a recorded scan: every frame segmented and measured, then both estimators (the paper's and
-    the grain-parallax model; the length-based fit, `estimate_endpoints`, is a benchmark comparison only).
+                  world_T_stage: np.ndarray, progress=None,
+                  hold_after_s: float | None = None) -> tuple[list[FrameAnalysis], Estimate, Estimate]:
+    """Perception over a recorded scan: every frame segmented and measured, then both estimators (the paper's, on
+    the masks of `scan.paper_segmentation`, and the grain-parallax model, on those of `scan.segmentation`; the
+    length-based fit, `estimate_endpoints`, is a benchmark comparison only).
 
     `frames` are the scan's frames, `references` the dry scan's (may be empty: then `reference`, the start-pose
-    frame, is the background for all). Pure perception on images, poses and commanded geometry, so a recorded
-    scan (tools/dump_scan.py) goes through exactly the code a trial runs.
+    frame, is the background for all). `hold_after_s`: the commanded arcs' duration; frames this long or longer
+    after the first frame were taken while the camera held the arc's end pose (None: no hold), and the paper's
+    estimator does not count them as viewpoints. Pure perception on images, poses and commanded geometry and
+    timing, so a recorded scan (tools/dump_scan.py) goes through exactly the code a trial runs.
     """
     analyses = []
     scan_start = frames[0].stamp_s if frames else 0.0
     for i, frame in enumerate(frames):
         background = matching_reference(frame, scan_start, references, reference)
-        analyses.append(analyse_frame(frame, background, scenario, world_T_stage))
+        analysis = analyse_frame(frame, background, scenario, world_T_stage)
+        analysis.hold = hold_after_s is not None and frame.stamp_s - scan_start >= hold_after_s - 1e-9
+        analyses.append(analysis)
         if progress is not None:
             progress((i + 1) / max(len(frames), 1))
-    observations = [ViewObservation(a.measurement, a.frame.world_T_cam, a.frame.stamp_s - scan_start, a.texture)
-                    for a in analyses]
+    observations = [ViewObservation(a.measurement, a.frame.world_T_cam, a.frame.stamp_s - scan_start, a.texture,
+                                    a.hold) for a in analyses]
+    paper_observations = [ViewObservation(a.paper_measurement, a.frame.world_T_cam, a.frame.stamp_s - scan_start,
+                                          None, a.hold) for a in analyses]
     two_l, r = scenario.spray.arm_length_mm, scenario.spray.distance_mm
     # Viewpoint angles from the stage's x axis (the nominal normal): the camera is toed in 15 deg in elevation at the
     # start pose, so "the turn from the initial direction" would offset the paper's elevation by that toe-in.
-    paper = estimate_paper(observations, world_T_stage, arm_length_mm=two_l, r_mm=r)
+    paper = estimate_paper(paper_observations, world_T_stage, arm_length_mm=two_l, r_mm=r)
     fit = ModelFitSettings(fit_pose_latency=scenario.scan.fit_pose_latency)
     model = estimate_model(observations, world_T_stage, reference.intrinsics, fit, arm_length_mm=two_l, r_mm=r)
     return analyses, paper, model
