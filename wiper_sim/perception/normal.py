@@ -10,6 +10,9 @@ commanded lengths in mm (2l = `arm_length_mm`, r = `r_mm`).
   leaves the mask's contour); the viewpoint with the largest L_h gives the azimuth, the largest L_v the elevation
   (only if the scan covers elevation; else elevation 0 with the flag "elevation_not_scanned"). Frames marked
   `hold` (taken while the camera holds the arc's end pose, from the commanded motion) are not viewpoints.
+  On the twin it misses by 9-21 deg (paper protocol, seed 0, GrabCut masks: RMSE 15.7 deg mirror, 14.3 deg
+  glass; the paper reports 4.2 / 5.8): the drying arms lose 20-27 % of L in px over the scan against a viewpoint
+  effect of at most 1 - cos 20 deg = 6 %, so the maximum falls in the scan's first 0.4 s whatever the plate.
 - `estimate_model`: a projective model fit to the parallax of the mist's grain: the plane (normal and a small
   offset along it) whose plate-plane homographies, from the known camera poses, carry each frame's band-passed
   mist texture onto a frame a few degrees later (see its docstring; the fit itself, its frame pairs and its
