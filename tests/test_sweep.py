@@ -352,79 +352,14 @@ def test_retry_failed_runs_only_the_failed_trials_again(tmp_path):
 def test_a_dying_worker_is_recorded_and_the_others_finish(tmp_path):
     path = write_scenario(tmp_path, {"grid": {"seed": [0, 1, 2, 3]}})
     out = tmp_path / "out"
-    run_sweep(plan_sweep(path), out, workers=2, trial_fn=dying_trial, progress=False, plots=False)
+    result = run_sweep(plan_sweep(path), out, workers=2, trial_fn=dying_trial, progress=False, plots=False)
     by_seed = {r["seed"]: r["status"] for r in records_by_id(out).values()}
     assert set(by_seed) == {0, 1, 2, 3}
-    assert by_seed[1].startswith("error: worker process died")
+    assert by_seed[1] == "crashed: worker exited with code 7"
     assert all(by_seed[s] == "ok" for s in (0, 2, 3))
-
-
-class _PoolWhereSeed1Dies:
-    """A stand-in ProcessPoolExecutor without processes or timing: the worker of a seed-1 trial dies the moment it
-    is submitted, which breaks the pool as a real one breaks (every trial in flight fails with BrokenProcessPool,
-    later submits raise it); the other trials finish when waited on. `made` lists the size of every pool."""
-
-    made: list[int] = []
-    live: list["_PoolWhereSeed1Dies"] = []
-
-    def __init__(self, max_workers, **_):
-        self.pending: list = []
-        self.broken = False
-        self.made.append(max_workers)
-        self.live.append(self)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *_):
-        self.live.remove(self)
-
-    def shutdown(self, **_):
-        pass
-
-    def submit(self, fn, *args):
-        from concurrent.futures import Future
-        from concurrent.futures.process import BrokenProcessPool
-
-        if self.broken:
-            raise BrokenProcessPool("A child process terminated abruptly")
-        future = Future()
-        self.pending.append((future, fn, args))
-        if args[1].seed == 1:  # execute_trial(trial_fn, scenario, ...)
-            self.broken = True
-            for f, _, _ in self.pending:
-                f.set_exception(BrokenProcessPool("A child process terminated abruptly"))
-            self.pending = []
-        return future
-
-    @classmethod
-    def wait(cls, futures, return_when):
-        from concurrent.futures import wait
-
-        for pool in cls.live:
-            for f, fn, args in pool.pending:
-                f.set_result(fn(*args))
-            pool.pending = []
-        return wait(futures, return_when=return_when)
-
-
-@pytest.mark.parametrize("seeds", [[0, 1, 2, 3], [1, 0, 2, 3]], ids=["dies-second", "dies-first"])
-def test_a_death_is_charged_only_to_the_trial_that_dies_alone(tmp_path, monkeypatch, seeds):
-    """Deterministic: the trial in flight beside the dying one is not charged, a submit to a pool broken since the
-    last submit is run again, the in-flight trials are re-run alone, then the pool is full size again."""
-    from wiper_sim.sweep import executors
-
-    monkeypatch.setattr(_PoolWhereSeed1Dies, "made", [])
-    monkeypatch.setattr(executors, "ProcessPoolExecutor", _PoolWhereSeed1Dies)
-    monkeypatch.setattr(executors, "wait", _PoolWhereSeed1Dies.wait)
-    records: list[dict] = []
-    trials = plan_sweep(write_scenario(tmp_path, {"grid": {"seed": seeds}})).trials
-    executors.run_pool(trials, 2, fake_trial, records.append)
-    by_seed = {r["seed"]: r["status"] for r in records}
-    assert len(records) == 4 and set(by_seed) == {0, 1, 2, 3}
-    assert by_seed[1] == "error: worker process died (BrokenProcessPool: A child process terminated abruptly)"
-    assert all(by_seed[s] == "ok" for s in (0, 2, 3))
-    assert _PoolWhereSeed1Dies.made == [2, 1, 1, 2]  # the break, seed 1 alone twice, then full parallelism
+    # the trial beside the dying one was neither charged nor run again: one record per trial
+    assert len(read_jsonl(out / RESULTS_JSONL)) == 4
+    assert result.summary["counts_by_status"] == {"ok": 3, "failed": 0, "timeout": 0, "crashed": 1}
 
 
 def test_pool_and_in_process_give_identical_records(tmp_path):

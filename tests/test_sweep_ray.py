@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 
 import pytest
 
@@ -24,6 +25,29 @@ def local_ray():
              runtime_env={"env_vars": {"PYTHONPATH": path, "MUJOCO_GL": "egl"}})
     yield ray
     ray.shutdown()
+
+
+def test_on_ray_a_hung_trial_times_out_a_killed_worker_is_crashed_and_the_others_finish(tmp_path, local_ray):
+    from test_sweep_faults import HANG, SIGKILL, faulty_trial, pid_alive
+
+    path = write_scenario(tmp_path, {"grid": {"seed": [0, HANG, SIGKILL, 5]}})
+    plan, out = plan_sweep(path), tmp_path / "ray"
+    t0 = time.monotonic()
+    result = run_sweep(plan, out, use_ray=True, trial_fn=faulty_trial, trial_timeout=2, progress=False, plots=False)
+    assert time.monotonic() - t0 < 60  # not the hour the hung trial would have slept
+    records = {r["seed"]: r for r in records_by_id(out).values()}
+    hung = records[HANG]
+    assert hung["status"] == "timeout: trial exceeded 2 s"
+    assert 2.0 <= hung["finished_at"] - hung["started_at"] < 10.0
+    assert not pid_alive(int(hung["worker"].rsplit(":", 1)[1]), wait_s=10)  # ray.cancel(force=True) killed it
+    assert records[SIGKILL]["status"].startswith("crashed: ray worker died (")
+    assert records[0]["status"] == records[5]["status"] == "ok"
+    assert result.summary["counts_by_status"] == {"ok": 2, "failed": 0, "timeout": 1, "crashed": 1}
+    plain = run_sweep(plan, out, use_ray=True, trial_fn=faulty_trial, trial_timeout=2, progress=False, plots=False)
+    assert plain.n_ran == 0  # a re-run retries neither
+    retried = run_sweep(plan, out, use_ray=True, trial_fn=fake_trial, trial_timeout=2, progress=False, plots=False,
+                        retry_failed=True)
+    assert retried.n_ran == 2 and retried.summary["counts_by_status"]["ok"] == 4
 
 
 def test_ray_records_equal_the_pool_records(tmp_path, local_ray):

@@ -5,16 +5,18 @@ from __future__ import annotations
 
 import json
 import sys
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 from wiper_sim.config import ScenarioError
 from wiper_sim.sweep.executors import TrialFn, ray_available, run_local, run_pool, run_ray
+from wiper_sim.sweep.limits import trial_limits
 from wiper_sim.sweep.plan import SweepPlan
 from wiper_sim.sweep.records import json_safe
 from wiper_sim.sweep.store import SUMMARY, ResultStore, atomic_write, check_out_dir
-from wiper_sim.sweep.summary import summarize
+from wiper_sim.sweep.summary import status_class, summarize
 
 
 @dataclass
@@ -32,13 +34,19 @@ class SweepResult:
 def run_sweep(plan: SweepPlan, out: str | Path, *, workers: int = 1, ray_address: str | None = None,
               use_ray: bool = False, ray_init: dict | None = None, trial_fn: TrialFn | None = None,
               progress: bool = True, retry_failed: bool = False, plots: bool = True,
-              warn: Callable[[str], None] | None = None) -> SweepResult:
+              trial_timeout: float | str | None = "auto", warn: Callable[[str], None] | None = None) -> SweepResult:
     """Run the trials of `plan` not yet recorded in `out`, appending each record as it finishes.
 
     workers: processes of the local spawn pool; 0 runs in this process. use_ray (or a ray_address) runs on Ray
     instead (ray_init: extra ray.init arguments, e.g. {"num_cpus": 2}). trial_fn(scenario) -> record replaces the
     twin's trial (a module-level function, so workers can import it). Writes results.jsonl/.csv as trials finish,
     then results.parquet, summary.json and the plots.
+
+    trial_timeout: each trial's wall-clock limit on the pool and on Ray: "auto" (each trial's default,
+    wiper_sim.sweep.limits.default_timeout_s), None or 0 (none), or seconds. A trial past it is killed and recorded
+    `timeout: ...`; one whose worker dies, `crashed: ...`. Both, like failures, are finished trials: a re-run skips
+    them, `retry_failed` runs every trial not recorded ok again. workers=0 has no limit (a trial cannot be stopped
+    from inside the process that runs it).
     """
     out = Path(out)
     if (use_ray or ray_address) and not ray_available():
@@ -50,23 +58,26 @@ def run_sweep(plan: SweepPlan, out: str | Path, *, workers: int = 1, ray_address
     try:
         done = store.open(retry_failed=retry_failed)
         todo = [t for t in plan.trials if t.id not in done]
+        limits = trial_limits(todo, trial_timeout)
         bar = _progress_bar(len(plan.trials), len(plan.trials) - len(todo), progress)
-        failed = [0]
+        not_ok: Counter = Counter()
 
         def on_record(record: dict) -> None:
             store.append(record)
-            failed[0] += record.get("status") != "ok"
+            kind = status_class(record.get("status"))
+            if kind != "ok":
+                not_ok[kind] += 1
             if bar is not None:
-                bar.set_postfix_str(f"failed {failed[0]}", refresh=False)
+                bar.set_postfix_str(" ".join(f"{k} {n}" for k, n in sorted(not_ok.items())), refresh=False)
                 bar.update(1)
 
         try:
             if use_ray or ray_address:
-                run_ray(todo, ray_address, dict(ray_init or {}), trial_fn, on_record)
+                run_ray(todo, ray_address, dict(ray_init or {}), trial_fn, on_record, limits)
             elif workers <= 0:
                 run_local(todo, trial_fn, on_record)
             else:
-                run_pool(todo, workers, trial_fn, on_record)
+                run_pool(todo, workers, trial_fn, on_record, limits)
         finally:
             if bar is not None:
                 bar.close()

@@ -140,7 +140,8 @@ class ResultStore:
     def open(self, retry_failed: bool = False) -> dict[str, dict]:
         """Create the folder, take its lock, write the manifest, load what earlier runs finished.
 
-        Returns the kept records by trial id (with `retry_failed`, failed trials are dropped so they run again).
+        Returns the kept records by trial id (with `retry_failed`, every trial not recorded ok, whether failed,
+        timeout or crashed, is dropped so it runs again).
         """
         self.out.mkdir(parents=True, exist_ok=True)
         self._lock()

@@ -1,5 +1,16 @@
 """A sweep's statistics (summary.json): counts, angle RMSEs and mean alpha overall and per material, background
-and wiping mode."""
+and wiping mode.
+
+Trials are counted by status class (counts_by_status, overall, at the top level and in every group):
+    ok        the trial ran to its end (its record's status is "ok")
+    failed    the trial ran and stopped itself: "refused: ..." (the procedure declined, e.g. no valid normal to wipe
+              along) or "error: ..." (an exception, with its traceback; or a trial that could not run in a worker)
+    timeout   "timeout: trial exceeded N s": still running at its limit; its worker was killed
+    crashed   "crashed: worker killed by SIGSEGV (signal 11)" / "... exited with code N" (pool) or "crashed: ray
+              worker died (...)": its worker process died under it (the kernel's OOM killer, a native crash)
+n_failed counts every trial that is not ok (failed + timeout + crashed), so n_ok + n_failed = n_trials: the trials
+`--retry-failed` runs again, and what makes `wiper-sim sweep` exit 1. `statuses` counts the statuses' first words.
+"""
 
 from __future__ import annotations
 
@@ -26,6 +37,23 @@ def _num(x: Any) -> float | None:
     return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) else None
 
 
+STATUS_CLASSES = ("ok", "failed", "timeout", "crashed")
+
+
+def status_class(status) -> str:
+    """"ok", "timeout", "crashed", or "failed" (refused, error, anything else) for a record's status."""
+    if status == "ok":
+        return "ok"
+    word = str(status or "").split(":", 1)[0].strip()
+    return word if word in ("timeout", "crashed") else "failed"
+
+
+def count_by_status(records: list[dict]) -> dict:
+    """{"ok": n, "failed": n, "timeout": n, "crashed": n}, every class present."""
+    counts = Counter(status_class(r.get("status")) for r in records)
+    return {k: counts.get(k, 0) for k in STATUS_CLASSES}
+
+
 def group_stats(records: list[dict]) -> dict:
     """Counts and accuracy of a group of records. Angle RMSEs use every record with an estimate and a truth
     (a trial whose wiping failed still measured its normal); alpha means use the records that scored it."""
@@ -39,7 +67,8 @@ def group_stats(records: list[dict]) -> dict:
     alpha_true = [v for v in (_num(r.get("alpha_true_pct")) for r in records) if v is not None]
     statuses = Counter(str(r.get("status", "")).split(":", 1)[0] for r in records)
     n_ok = sum(r.get("status") == "ok" for r in records)
-    return {"n_trials": len(records), "n_ok": n_ok, "n_failed": len(records) - n_ok, "statuses": dict(statuses),
+    return {"n_trials": len(records), "n_ok": n_ok, "n_failed": len(records) - n_ok,
+            "counts_by_status": count_by_status(records), "statuses": dict(statuses),
             "n_estimated": len(az), "rmse_azimuth_deg": _rmse(az), "rmse_elevation_deg": _rmse(el),
             "rmse_normal_deg": _rmse(normal), "mean_alpha_pct": _mean(alpha), "mean_alpha_true_pct": _mean(alpha_true),
             "n_alpha": len(alpha)}
@@ -62,6 +91,7 @@ def summarize(plan: SweepPlan, records: list[dict]) -> dict:
     done = {r["trial_id"] for r in records}
     return {"scenario_file": plan.source, "overrides": plan.overrides, "n_planned": len(plan.trials),
             "n_recorded": len(records), "missing": [t.name for t in plan.trials if t.id not in done],
+            "counts_by_status": count_by_status(records),
             "overall": group_stats(records),
             "by_material": by(lambda r: r.get("material") or trial_value(plan, r, "plate.material")),
             "by_background": by(lambda r: r.get("background") or trial_value(plan, r, "background")),
