@@ -3,7 +3,9 @@
 A scenario is a YAML file of nested sections (`plate: {material: glass}`); any value can be overridden with a
 dotted key (`--set plate.azimuth_deg=20`). A file may `extends:` another (a path relative to itself). Unknown keys,
 wrong types and out-of-range values raise `ScenarioError`, which names the file, the key, the value and what is
-allowed. Every constant of the paper lives here, once, as a default.
+allowed, in one line; so do files that are not UTF-8 text or not YAML, and documents past the loader's bounds (file
+size, nesting, nodes once aliases are expanded: MAX_* below). Every constant of the paper lives here, once, as a
+default.
 """
 
 from __future__ import annotations
@@ -11,8 +13,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import reprlib
+import stat
 import types
 import typing
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,19 +31,73 @@ OUTDOOR_PHOTOS = ("rocket", "chelsea", "grass")
 BACKGROUNDS = ("none", *BACKGROUND_PHOTOS)
 
 
+# Bounds on what a scenario document may be. A scenario is a few kB of YAML a dozen nodes deep at most; these keep
+# a broken or hostile file (or --set value) from exhausting memory, time or Python's stack before it is refused.
+MAX_FILE_BYTES = 1 << 20  # 1 MiB
+MAX_DEPTH = 32  # nesting of mappings and sequences, aliases expanded
+MAX_NODES = 100_000  # nodes once every alias is expanded (a "billion laughs" document has 10^9)
+MAX_INT_CHARS = 1000  # an integer scalar's text (Python refuses to read or print more than 4300 digits)
+MAX_EXTENDS = 32  # files in one `extends` chain
+MAX_SWEEP_TRIALS = 10_000  # trials one sweep may expand to
+MAX_NAME_CHARS = 100
+
+
+def _unsafe_char(c: str) -> bool:
+    """Characters that would break a one-line message or a file name: control characters (newline, tab, NUL, ...),
+    line and paragraph separators and lone surrogates."""
+    return unicodedata.category(c) in ("Cc", "Cs", "Zl", "Zp")
+
+
+def _one_line(text: Any, limit: int = 400) -> str:
+    """`text` as one printable line: unsafe characters escaped (\\n, \\x00, ...) and cut at `limit` characters."""
+    text = str(text)
+    if len(text) > limit:
+        text = text[:limit] + "..."
+    if any(_unsafe_char(c) for c in text):
+        text = "".join(c.encode("unicode_escape", "backslashreplace").decode("ascii") if _unsafe_char(c) else c
+                       for c in text)
+    return text
+
+
+class _ShortRepr(reprlib.Repr):
+    """repr() that stays short for any value a YAML document can hold: long, nested, shared or self-referring
+    containers are abbreviated, and integers too long to print in decimal are described."""
+
+    def __init__(self):
+        super().__init__()
+        self.maxlevel, self.maxstring, self.maxlong, self.maxother = 3, 200, 40, 200
+        self.maxlist = self.maxtuple = self.maxset = self.maxfrozenset = self.maxdict = 8
+
+    def repr_int(self, x, level):
+        try:
+            return super().repr_int(x, level)
+        except ValueError:  # more digits than sys.get_int_max_str_digits()
+            return f"<an integer of {x.bit_length()} bits>"
+
+
+_short_repr = _ShortRepr().repr
+
+
 class ScenarioError(ValueError):
-    """A scenario that cannot be run: says where (file, key), what (value) and what is allowed."""
+    """A scenario that cannot be run: says where (file, key), what (value) and what is allowed.
+
+    The message is always one line: the value's repr is abbreviated, and control characters in the source, the key
+    or the allowed text are escaped.
+    """
 
     def __init__(self, source: str, key: str, value: Any, allowed: str):
         self.source, self.key, self.value, self.allowed = source, key, value, allowed
-        shown = repr(value) if not isinstance(value, str) or len(value) < 200 else repr(value[:200] + "...")
-        super().__init__(f"{source}: {key} = {shown}: {allowed}")
+        shown = _short_repr(value) if not isinstance(value, str) or len(value) < 200 else repr(value[:200] + "...")
+        super().__init__(f"{_one_line(source, 1000)}: {_one_line(key, 200)} = {_one_line(shown)}: "
+                         f"{_one_line(allowed, 1000)}")
 
 
 def param(default, *, unit: str = "", lo: float | None = None, hi: float | None = None,
-          choices: tuple | None = None, doc: str = "", lo_open: bool = False):
-    """A schema field: its default, unit, inclusive range (or open lower bound) or choices, and a one-line doc."""
-    meta = {"unit": unit, "lo": lo, "hi": hi, "choices": choices, "doc": doc, "lo_open": lo_open}
+          choices: tuple | None = None, doc: str = "", lo_open: bool = False, file_name: bool = False):
+    """A schema field: its default, unit, inclusive range (or open lower bound) or choices, and a one-line doc;
+    `file_name`: a string that becomes part of a file name (the default output folder)."""
+    meta = {"unit": unit, "lo": lo, "hi": hi, "choices": choices, "doc": doc, "lo_open": lo_open,
+            "file_name": file_name}
     if isinstance(default, (list, dict)):
         return field(default_factory=lambda: default, metadata=meta)
     return field(default=default, metadata=meta)
@@ -258,7 +317,7 @@ class WipeConfig:
 
 @dataclass
 class Scenario:
-    name: str = param("default", doc="a short name for tables and file names")
+    name: str = param("default", file_name=True, doc="a short name for tables and file names")
     description: str = param("", doc="one line saying what the scenario shows")
     seed: int = param(0, lo=0, hi=2**31 - 1, doc="one seed per trial drives every random draw")
     background: str = param("none", choices=BACKGROUNDS, doc="wall behind the glass: none (plain) or a shipped photo")
@@ -349,12 +408,22 @@ def _coerce(source: str, key: str, f: dataclasses.Field, value: Any):
     elif kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ScenarioError(source, key, value, f"must be a number; {_allowed_text(f)}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond 1.8e308
+            raise ScenarioError(source, key, value, f"too large for a number; {_allowed_text(f)}") from None
         if not math.isfinite(value):
             raise ScenarioError(source, key, value, f"must be finite; {_allowed_text(f)}")
     elif kind is str:
         if not isinstance(value, str):
             raise ScenarioError(source, key, value, f"must be a string; {_allowed_text(f)}")
+        if any(_unsafe_char(c) for c in value):
+            raise ScenarioError(source, key, value, "must be one line of text: no newlines, tabs or other control "
+                                "characters")
+        if f.metadata.get("file_name") and (not value or len(value) > MAX_NAME_CHARS or "/" in value
+                                            or "\\" in value or value in (".", "..")):
+            raise ScenarioError(source, key, value, f"must be usable as a file name: 1 to {MAX_NAME_CHARS} "
+                                "characters, no / or \\, not . or ..")
     meta = f.metadata
     if meta.get("choices") and value not in meta["choices"]:
         raise ScenarioError(source, key, value, _allowed_text(f))
@@ -405,6 +474,129 @@ def schema_keys() -> dict[str, dataclasses.Field]:
     return out
 
 
+# --------------------------------------------------------------------------------------------- reading YAML
+
+
+class _RefusedYAML(yaml.MarkedYAMLError):
+    """A YAML document the loader will not build: beyond one of the bounds above, or a scalar its tag cannot read."""
+
+
+def _guard_scalar(construct, what: str):
+    """Wrap one of SafeConstructor's scalar constructors. On malformed scalars PyYAML raises ValueError (`!!int abc`,
+    `0b_`, `2001-02-30`, a 5000-digit integer), IndexError (`!!int ''`), KeyError (`!!bool maybe`) or AttributeError
+    (`!!timestamp x`) rather than a YAMLError; those become a marked error naming the scalar."""
+
+    def method(self, node):
+        if what == "an integer" and isinstance(node.value, str) and len(node.value) > MAX_INT_CHARS:
+            raise _RefusedYAML(None, None, f"an integer written with {len(node.value)} characters is too large to "
+                               f"read (at most {MAX_INT_CHARS})", node.start_mark)
+        try:
+            return construct(self, node)
+        except (ValueError, IndexError, KeyError, AttributeError):
+            tag = node.tag.replace("tag:yaml.org,2002:", "!!")
+            raise _RefusedYAML(None, None, f"cannot read {_short_repr(node.value)} as {what} ({tag})",
+                               node.start_mark) from None
+
+    return method
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses, before building anything, documents nested deeper than MAX_DEPTH (PyYAML's
+    composer recurses, and would end in a RecursionError), with more than MAX_NODES nodes once aliases are expanded
+    (safe_load shares aliased nodes, but everything that walks the result expands them), or whose aliases refer to
+    their own anchor; and that reads malformed numbers and dates as marked errors."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent, index):
+        self._depth += 1
+        try:
+            if self._depth > MAX_DEPTH:
+                raise _RefusedYAML(None, None, f"nested deeper than {MAX_DEPTH} levels", self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    construct_yaml_int = _guard_scalar(yaml.SafeLoader.construct_yaml_int, "an integer")
+    construct_yaml_float = _guard_scalar(yaml.SafeLoader.construct_yaml_float, "a number")
+    construct_yaml_bool = _guard_scalar(yaml.SafeLoader.construct_yaml_bool, "true or false")
+    construct_yaml_timestamp = _guard_scalar(yaml.SafeLoader.construct_yaml_timestamp, "a date")
+
+
+for _tag, _method in (("bool", "construct_yaml_bool"), ("int", "construct_yaml_int"),
+                      ("float", "construct_yaml_float"), ("timestamp", "construct_yaml_timestamp")):
+    _BoundedLoader.add_constructor(f"tag:yaml.org,2002:{_tag}", getattr(_BoundedLoader, _method))
+
+
+def _check_node_graph(root: yaml.Node) -> None:
+    """Refuse a composed document whose aliases refer to their own anchor, or that expands (every alias replaced by
+    a copy of its anchor) to more than MAX_NODES nodes or MAX_DEPTH levels. Iterative, each node visited once."""
+    size: dict[int, int] = {}
+    height: dict[int, int] = {}
+    open_nodes: set[int] = set()  # the nodes whose children are being visited: the current path from the root
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+
+    def children(node):
+        if isinstance(node, yaml.SequenceNode):
+            return node.value
+        if isinstance(node, yaml.MappingNode):
+            return [n for pair in node.value for n in pair]
+        return []
+
+    while stack:
+        node, finished = stack.pop()
+        key = id(node)
+        if finished:
+            open_nodes.discard(key)
+            kids = children(node)
+            size[key] = 1 + sum(size[id(k)] for k in kids)
+            height[key] = 1 + max((height[id(k)] for k in kids), default=0)
+            if size[key] > MAX_NODES:
+                raise _RefusedYAML(None, None, f"more than {MAX_NODES} nodes once its aliases are expanded",
+                                   node.start_mark)
+            if height[key] > MAX_DEPTH:
+                raise _RefusedYAML(None, None, f"nested deeper than {MAX_DEPTH} levels once its aliases are "
+                                   "expanded", node.start_mark)
+            continue
+        if key in size:
+            continue
+        if key in open_nodes:
+            raise _RefusedYAML(None, None, "an alias refers to the collection it is part of", node.start_mark)
+        open_nodes.add(key)
+        stack.append((node, True))
+        stack.extend((k, False) for k in children(node) if id(k) not in size)
+
+
+def _load_yaml(text: str) -> Any:
+    """yaml.safe_load within the bounds of _BoundedLoader; raises yaml.YAMLError (a _RefusedYAML past a bound)."""
+    loader = _BoundedLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_node_graph(node)
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
+
+
+def _yaml_problem(exc: yaml.YAMLError, text: str) -> tuple[str, bool, str]:
+    """(where, refused, what) for a YAML error: 'line L, column C', whether it is past one of the loader's bounds
+    (rather than not YAML at all) and PyYAML's problem."""
+    if isinstance(exc, yaml.reader.ReaderError):  # a character YAML does not allow (NUL, other control characters)
+        line = text.count("\n", 0, exc.position) + 1
+        column = exc.position - (text.rfind("\n", 0, exc.position) + 1) + 1
+        char = f"#x{exc.character:04x}" if isinstance(exc.character, int) else repr(exc.character)
+        return (f"line {line}, column {column}", False,
+                f"character {char} is not allowed: no control characters other than tab and newline")
+    mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+    where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown position"
+    problem = getattr(exc, "problem", None) or getattr(exc, "context", None) or exc.__class__.__name__
+    return where, isinstance(exc, _RefusedYAML), problem
+
+
 def parse_override(text: str, source: str = "--set") -> tuple[str, Any]:
     """`key=value` with the value read as YAML (so 20 is a number, true a bool, null unset)."""
     if "=" not in text:
@@ -414,9 +606,11 @@ def parse_override(text: str, source: str = "--set") -> tuple[str, Any]:
     if key not in schema_keys():
         raise ScenarioError(source, key, raw, "unknown key; see `wiper-sim keys` for the list")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
+        value = _load_yaml(raw) if raw.strip() else None
     except yaml.YAMLError as exc:
-        raise ScenarioError(source, key, raw, f"not a YAML value ({exc.__class__.__name__})") from None
+        where, refused, problem = _yaml_problem(exc, raw)
+        raise ScenarioError(source, key, raw, f"{'refused' if refused else 'not a YAML value'} ({where}): "
+                            f"{problem}") from None
     return key, value
 
 
@@ -449,15 +643,44 @@ def nest(dotted: dict[str, Any]) -> dict:
     return out
 
 
-def _read_yaml(path: Path, source_for_errors: str) -> dict:
-    if not path.is_file():
-        raise ScenarioError(source_for_errors, "file", str(path), "no such scenario file")
+def _read_text(path: Path, source_for_errors: str) -> str:
+    """The file's text: a regular file of at most MAX_FILE_BYTES, UTF-8."""
     try:
-        data = yaml.safe_load(path.read_text())
+        info = path.stat()
+    except (FileNotFoundError, NotADirectoryError):
+        raise ScenarioError(source_for_errors, "file", str(path), "no such scenario file") from None
+    except OSError as exc:  # too long a name, a symlink loop, no permission on a folder above it
+        raise ScenarioError(source_for_errors, "file", str(path), f"cannot be read: {exc.strerror}") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise ScenarioError(source_for_errors, "file", str(path), "is a folder, not a scenario file")
+    if not stat.S_ISREG(info.st_mode):
+        raise ScenarioError(source_for_errors, "file", str(path),
+                            "not a regular file (a device, a pipe or a socket); a scenario is a YAML file")
+    try:
+        with path.open("rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ScenarioError(source_for_errors, "file", str(path), f"cannot be read: {exc.strerror}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError(str(path), "<file>", f"more than {MAX_FILE_BYTES} bytes",
+                            f"a scenario file is at most {MAX_FILE_BYTES // 2**20} MiB of YAML")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        column = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
+        raise ScenarioError(str(path), "<yaml>", f"byte 0x{raw[exc.start]:02x} at line {line}, column {column}",
+                            "not UTF-8 text; a scenario must be a UTF-8 YAML file") from None
+
+
+def _read_yaml(path: Path, source_for_errors: str) -> dict:
+    text = _read_text(path, source_for_errors)
+    try:
+        data = _load_yaml(text)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown position"
-        raise ScenarioError(str(path), "<yaml>", where, f"not valid YAML: {getattr(exc, 'problem', exc)}") from None
+        where, refused, problem = _yaml_problem(exc, text)
+        raise ScenarioError(str(path), "<yaml>", where,
+                            f"{'refused' if refused else 'not valid YAML'}: {problem}") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -465,9 +688,18 @@ def _read_yaml(path: Path, source_for_errors: str) -> dict:
     return data
 
 
+def _resolve(path: Path, source: str, key: str, shown: Any) -> Path:
+    try:
+        return path.resolve()
+    except ValueError:  # an embedded NUL byte
+        raise ScenarioError(source, key, shown, "not a usable path (it holds a NUL byte)") from None
+    except OSError as exc:
+        raise ScenarioError(source, key, shown, f"not a usable path: {exc.strerror}") from None
+
+
 def _load_layers(path: Path, seen: tuple[Path, ...] = ()) -> list[tuple[str, dict]]:
     """The file and the files it extends, base first, as (source, data) pairs."""
-    path = path.resolve()
+    path = _resolve(path, str(seen[-1]) if seen else "scenario", "extends" if seen else "file", str(path))
     if path in seen:
         chain = " -> ".join(str(p) for p in (*seen, path))
         raise ScenarioError(str(path), "extends", chain, "scenarios must not extend each other in a loop")
@@ -475,8 +707,11 @@ def _load_layers(path: Path, seen: tuple[Path, ...] = ()) -> list[tuple[str, dic
     layers: list[tuple[str, dict]] = []
     parent = data.pop("extends", None)
     if parent is not None:
-        if not isinstance(parent, str):
+        if not isinstance(parent, str) or not parent.strip():
             raise ScenarioError(str(path), "extends", parent, "must be the path of another scenario file")
+        if len(seen) + 1 >= MAX_EXTENDS:
+            raise ScenarioError(str(path), "extends", parent,
+                                f"at most {MAX_EXTENDS} scenario files in one extends chain")
         layers = _load_layers((path.parent / parent), (*seen, path))
     layers.append((str(path), data))
     return layers
@@ -517,6 +752,12 @@ def _check_sweep(source: str, sweep: Any) -> None:
     if not isinstance(sweep, dict) or not sweep:
         raise ScenarioError(source, "sweep", sweep, "must be a mapping with `grid` and/or `list`")
     keys = schema_keys()
+    grid, rows = sweep.get("grid") or {}, sweep.get("list") or []
+    n = 0  # the trials it expands to (a malformed grid or list is refused below)
+    if isinstance(grid, dict) and isinstance(rows, list):
+        n = math.prod(len(v) if isinstance(v, list) else 1 for v in grid.values()) * max(1, len(rows))
+    if n > MAX_SWEEP_TRIALS:
+        raise ScenarioError(source, "sweep", f"{n} trials", f"a sweep expands to at most {MAX_SWEEP_TRIALS} trials")
     for part, body in sweep.items():
         if part == "grid":
             if not isinstance(body, dict) or not body:
