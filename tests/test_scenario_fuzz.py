@@ -30,6 +30,7 @@ from hypothesis import strategies as st  # noqa: E402
 from wiper_sim import config  # noqa: E402
 from wiper_sim.cli import main  # noqa: E402
 from wiper_sim.config import ScenarioError, load_scenario, schema_keys  # noqa: E402
+from wiper_sim.config.loading import _base_type  # noqa: E402
 from wiper_sim.sweep import plan_sweep  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -56,7 +57,9 @@ def stub_trials():
     import wiper_sim.sweep
 
     def run_sweep(plan, out, **_):
-        overall = {"n_ok": len(plan.trials), "n_failed": 0, "rmse_azimuth_deg": None, "rmse_normal_deg": None}
+        n = len(plan.trials)
+        overall = {"n_ok": n, "n_failed": 0, "rmse_azimuth_deg": None, "rmse_normal_deg": None,
+                   "counts_by_status": {"ok": n, "failed": 0, "timeout": 0, "crashed": 0}}
         return SimpleNamespace(n_planned=len(plan.trials), n_skipped=0, n_ran=len(plan.trials), out=out,
                                summary={"overall": overall, "missing": []})
 
@@ -130,7 +133,7 @@ def typed_value_for(key: str):
     """Values of a schema key's type and range (most of them valid)."""
     f = KEYS[key]
     meta = f.metadata
-    kind, optional = config._base_type(f.type)
+    kind, optional = _base_type(f.type)
     typed = []
     if optional:
         typed.append(st.none())
