@@ -68,9 +68,12 @@ def _coerce(source: str, key: str, f: dataclasses.Field, value: Any):
     elif kind is str:
         if not isinstance(value, str):
             raise ScenarioError(source, key, value, f"must be a string; {_allowed_text(f)}")
-        if any(_unsafe_char(c) for c in value):
+        # Free text may span lines (a YAML `>` block); a name that becomes a file name must be one plain line.
+        text_ok = "" if f.metadata.get("file_name") else "\n\t"
+        if any(_unsafe_char(c) and c not in text_ok for c in value):
             raise ScenarioError(source, key, value, "must be one line of text: no newlines, tabs or other control "
-                                "characters")
+                                "characters" if not text_ok else "must be text: no NUL or other control characters "
+                                "(newlines and tabs are fine)")
         if f.metadata.get("file_name") and (not value or len(value) > MAX_NAME_CHARS or "/" in value
                                             or "\\" in value or value in (".", "..")):
             raise ScenarioError(source, key, value, f"must be usable as a file name: 1 to {MAX_NAME_CHARS} "

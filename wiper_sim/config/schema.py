@@ -248,7 +248,7 @@ class WipeConfig:
 @dataclass
 class Scenario:
     name: str = param("default", file_name=True, doc="a short name for tables and file names")
-    description: str = param("", doc="one line saying what the scenario shows")
+    description: str = param("", doc="what the scenario shows (free text; may span lines)")
     seed: int = param(0, lo=0, hi=2**31 - 1, doc="one seed per trial drives every random draw")
     background: str = param("none", choices=BACKGROUNDS, doc="wall behind the glass: none (plain) or a shipped photo")
     plate: PlateConfig = field(default_factory=PlateConfig)
