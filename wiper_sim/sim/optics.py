@@ -45,5 +45,7 @@ def add_sensor_noise(image: np.ndarray, std_dn: float, rng: np.random.Generator)
         return image
     cv2.setRNGSeed(int(rng.integers(2**31 - 1)))
     noise = np.empty(image.shape, np.float32)
-    cv2.randn(noise, 0.0, float(std_dn))
+    channels = image.shape[2] if image.ndim == 3 else 1
+    # One mean and one std per channel: a scalar fills the first channel only, leaving G and B noiseless.
+    cv2.randn(noise, (0.0,) * channels, (float(std_dn),) * channels)
     return cv2.add(image, noise, dtype=cv2.CV_8U)
