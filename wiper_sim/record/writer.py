@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -33,21 +34,36 @@ class RunLog:
     the pixels uncompressed (the fastest, for images that do not compress anyway).
 
     Messages go into zstd-compressed chunks of about `chunk_size` bytes (a chunk holds at least one message), with
-    CRCs over every chunk and over the data section. Events flush the chunk in progress to the file, so a crash
-    loses at most what came after the last event: RunLogReader(path, allow_truncated=True) reads the rest. Use as
-    a context manager, or call close().
+    CRCs over every chunk and over the data section. A chunk is built in memory and reaches the file when it is
+    closed, so what a crash (a SIGKILL, an out-of-memory kill) loses is the chunk in progress; it is closed and
+    flushed to the file
+    - when it holds `chunk_size` bytes,
+    - at the first write `flush_every_s` seconds (wall clock) or more after the oldest message not yet flushed
+      (None: never),
+    - after a frame whose encoded image has `flush_frame_bytes` bytes or more (None: never), so that frames are on
+      disk before the computing on them starts (a chunk boundary costs about 0.5 kB of indexes and compression
+      context: under 2 % of such a frame; smaller frames share chunks),
+    - after every event and the result.
+    So a crash loses at most the messages of the last `flush_every_s` seconds of writing (and those written
+    before a pause in writing, until the next write), and never a large frame already written:
+    RunLogReader(path, allow_truncated=True) reads the rest. Use as a context manager, or call close().
     """
 
     def __init__(self, path: str | Path, clock, *, overwrite: bool = False, image_format: str = "png",
-                 jpeg_quality: int = 95, png_level: int = 1, chunk_size: int = 1 << 20):
+                 jpeg_quality: int = 95, png_level: int = 1, chunk_size: int = 1 << 20,
+                 flush_every_s: float | None = 1.0, flush_frame_bytes: int | None = 1 << 15):
         if image_format not in ("png", "jpeg"):
             raise ValueError(f"image_format must be 'png' or 'jpeg', not {image_format!r}")
         if not 1 <= int(jpeg_quality) <= 100:
             raise ValueError(f"jpeg_quality must be in 1..100, not {jpeg_quality}")
         if not 0 <= int(png_level) <= 9:
             raise ValueError(f"png_level must be in 0..9, not {png_level}")
+        if flush_every_s is not None and not flush_every_s >= 0:
+            raise ValueError(f"flush_every_s must be >= 0 or None, not {flush_every_s}")
         self.path = Path(path)
         self.clock = clock
+        self.flush_every_s, self.flush_frame_bytes = flush_every_s, flush_frame_bytes
+        self._unflushed_since: float | None = None  # monotonic time of the first message not flushed yet
         self.image_format, self.jpeg_quality, self.png_level = image_format, int(jpeg_quality), int(png_level)
         try:
             self._file = open(self.path, "wb" if overwrite else "xb")
@@ -98,6 +114,12 @@ class RunLog:
         log_time = max(0, int(round(t_s * 1e9))) if math.isfinite(t_s) else 0
         self._writer.add_message(self._channel(topic), log_time=log_time, data=data, publish_time=log_time,
                                  sequence=seq % (1 << 32))
+        if self.flush_every_s is not None:
+            now = time.monotonic()
+            if self._unflushed_since is None:
+                self._unflushed_since = now
+            if now - self._unflushed_since >= self.flush_every_s:
+                self.flush()
         return seq
 
     def scenario(self, scenario) -> None:
@@ -140,6 +162,8 @@ class RunLog:
         self.write("/camera/image", {"timestamp": _stamp(frame.stamp_s), "frame_id": "camera",
                                      "format": self.image_format, "frame_index": index,
                                      "data": base64.b64encode(data).decode("ascii")}, t_s)
+        if self.flush_frame_bytes is not None and len(data) >= self.flush_frame_bytes:
+            self.flush()
 
     def camera_info(self, intrinsics: CameraIntrinsics, fps: float) -> None:
         """Log the camera's intrinsics (pixels) and rate (Hz)."""
@@ -152,9 +176,11 @@ class RunLog:
             "fps": float(fps)}, t_s)
 
     def flush(self) -> None:
-        """Write the chunk in progress to disk."""
+        """Write the chunk in progress to the file (and the file's buffer to the OS: what a killed process has
+        flushed is in the file; a power cut needs an fsync besides)."""
         if not self.closed:
             self._writer.flush()
+            self._unflushed_since = None
 
     def close(self) -> None:
         """Finish the MCAP file (summary and footer) and close it; safe to call twice."""
