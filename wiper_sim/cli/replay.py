@@ -8,12 +8,29 @@ DIR/result.json is written as the live run wrote it; the command says whether th
 says how its forces and images differ from the recorded ones.
 
 DIR defaults to runs/replay-<log name>/. Nothing is written over an existing file unless --force. A missing,
-truncated, corrupted or other-format log, or a missing topic, prints one line naming the file and the byte offset or
-topic and exits 2 without writing anything.
+corrupted or other-format log, or a missing topic, prints one line naming the file and the byte offset or topic and
+exits 2 without writing anything.
+
+A log cut short (the recording process was killed: no footer, the chunk in progress lost) is read up to its last
+complete message. One line on stderr says so: the byte it was cut at, how many complete messages came back and the
+last one's topic, seq and time into the run. Then what is there is replayed (app.replay): the trial runs until the
+recorded calls run out, result.json keeps the fields it had computed by then, its status says where the log ended
+("truncated: the log ends at /arm/command call #4210 (servo) in the wipe phase (40 %), 41.873 s into the run; cut
+at byte 30912512") and "log_truncated" holds what came back (messages, calls and frames replayed, the phase
+reached). With --twin the twin follows the log as far as it goes and twin_report.json says so (its first note,
+and "log_truncated").
+
+Exit codes: 0 the replay gives the recorded record (with --twin: the twin followed the whole log); 1 it ran but
+gives another record, or one whose status is not "ok" -- and so does a cut log whose data ends before its
+/run/result (with --twin too): it replays, so it is not bad input, but what it gives is an incomplete trial; 2 bad
+input, nothing replayed or written (a missing, corrupted or other-format log, a missing topic, a cut log without
+its /run/scenario or /camera/info, an existing output without --force). A log cut only after its /run/result (in
+its summary or footer) replays whole and exits as a complete log does.
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from wiper_sim.cli.common import EXIT_FAILED, EXIT_OK, fail, write_json
@@ -44,7 +61,7 @@ def _fail(message: str) -> int:
 def cmd_replay(args) -> int:
     """Check the output path and the log first (exit 2, nothing written), then replay and write."""
     from wiper_sim.record import LogError
-    from wiper_sim.app.replay import open_log
+    from wiper_sim.app.replay import cut_line, open_log
 
     log = Path(args.log)
     out = Path(args.out) if args.out else default_out(log)
@@ -52,7 +69,9 @@ def cmd_replay(args) -> int:
     if target.exists() and not args.force:
         return _fail(f"{target} exists; pass --force to replace it (nothing was written)")
     try:
-        reader = open_log(log)
+        reader = open_log(log, allow_truncated=True)
+        if reader.truncated_at is not None:
+            print(f"wiper-sim replay: {cut_line(reader)}", file=sys.stderr)
         return _replay_twin(reader, target) if args.twin else _replay(reader, target)
     except LogError as exc:
         return _fail(str(exc).replace("\n", " "))
@@ -66,13 +85,22 @@ def _replay(reader, target: Path) -> int:
     record = outcome.record
     write_json(target, record)
     diffs = outcome.extras["differences"]
-    if diffs is None:
+    cut = record.get("log_truncated")
+    if diffs is None and cut is not None:
+        verdict = (f"the log was cut before its /run/result: {cut['calls_replayed']} of the trial's recorded calls "
+                   f"and {cut['frames_replayed']} frames replayed, nothing to compare with")
+    elif diffs is None:
         verdict = "the log has no /run/result to compare with"
     elif not diffs:
         verdict = "the same record as the live run (timings aside)"
     else:
         verdict = f"{len(diffs)} fields differ from the live run: " + "; ".join(diffs[:5])
-    truth = "with the log's ground truth" if outcome.extras["truth"] else "without ground truth (a hardware log)"
+    if outcome.extras["truth"]:
+        truth = "with the log's ground truth"
+    elif cut is not None:
+        truth = "without ground truth (a twin log has it after the trial: the cut took it, or a hardware log)"
+    else:
+        truth = "without ground truth (a hardware log)"
     print(f"{record['status']}: azimuth {record['azimuth_est_deg']} deg estimated, normal error "
           f"{record['normal_error_deg']} deg, mist F {record.get('mist_fscore')}, alpha {record['alpha_pct']} % "
           f"(camera), {record['alpha_true_pct']} % (true); replayed {truth}; {verdict}")
@@ -89,7 +117,9 @@ def _replay_twin(reader, target: Path) -> int:
     f, im = report["forces"], report["images"]
     print(f"twin vs log: force RMS difference {f['rms_force_diff_n']} N (max {f['max_force_diff_n']} N) over "
           f"{f['n_samples']} samples; images: mean |diff| {im['mean_abs_diff_dn']['mean']} DN, PSNR "
-          f"{im['psnr_db']['mean']} dB mean over {im['n_frames']} frames")
+          f"{im['psnr_db']['mean']} dB mean over {im['n_frames']} frames"
+          + ("; the log was cut short, the twin followed it as far as it goes" if "log_truncated" in report else ""))
     print(target)
-    return 0
+    cut = report.get("log_truncated")
+    return EXIT_FAILED if cut is not None and not cut["result_in_log"] else EXIT_OK
 

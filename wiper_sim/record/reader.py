@@ -150,7 +150,8 @@ class _DataBuilder:
 
 class RunLogReader:
     """Reads a run log written by RunLog (see the module docstring). `truncated_at` is the byte offset where a
-    log read with `allow_truncated` was cut (None for a complete log) and `truncation` says what was cut there.
+    log read with `allow_truncated` was cut (None for a complete log), `truncation` says what was cut there,
+    `size` is the file's size when opened, and last_message() is the last complete message.
 
     messages(topic) iterates in log-time order; data() gives every kind of sample in call order (RunData);
     scenario(), result(), frames(), wrenches(), tool_poses(), ... are shortcuts into it.
@@ -163,14 +164,17 @@ class RunLogReader:
         self._builder = _DataBuilder(self.path)
         self._message_error: LogError | None = None
         self._file.scan(self._visit, allow_truncated)
+        self.size: int = self._file.size  # bytes, when the log was opened
         self.truncated_at: int | None = self._file.truncated_at
         self.truncation: str | None = self._file.truncation
         self.metadata = self._file.metadata
         info = self.metadata.get("wiper_sim", {})
         if info.get("format") != LOG_FORMAT:
             topics = sorted({t for t, _ in self._file.channels.values()})
+            cut = "" if self.truncated_at is None else (f"; the file is cut short at byte {self.truncated_at}: a run "
+                                                        f"log cut before its metadata looks like this")
             raise LogError(f"{self.path}: an MCAP file but not a wiper_sim run log (no 'wiper_sim' metadata with "
-                           f"format {LOG_FORMAT!r}; its topics: {topics})")
+                           f"format {LOG_FORMAT!r}; its topics: {topics}){cut}")
         if self._message_error is not None:
             raise self._message_error
         self._data: RunData | None = None
@@ -219,6 +223,17 @@ class RunLogReader:
                 position = index.position(int(row))
                 name, _, record = session.message(position)
                 yield self._decode(name, "json", record.log_time, position[0], record.data)
+
+    def last_message(self) -> LogMessage | None:
+        """The last complete message in the file, read back (of a log read with `allow_truncated`: the last one
+        before the cut); None for a log without messages."""
+        rows = len(self._index.seq)
+        if not rows:
+            return None
+        position = self._index.position(rows - 1)
+        with self._file.session() as session:
+            name, _, record = session.message(position)
+        return self._decode(name, "json", record.log_time, position[0], record.data)
 
     def require(self, *topics: str) -> None:
         """LogError naming the first of `topics` that has no message."""
