@@ -22,6 +22,9 @@ from wiper_sim.config.schema import (
     MistConfig, OUTDOOR_PHOTOS, PhysicsConfig, PlateConfig, RenderConfig, RoomConfig, ScanConfig, Scenario,
     SprayConfig, WipeConfig, param,
 )
+from wiper_sim.config.reality import (
+    PROFILES, RealityConfig, is_ideal, profile_values, resolve_reality,
+)
 from wiper_sim.config.loading import (
     flatten, load_scenario, nest, parse_override, schema_keys, validate,
 )
@@ -29,7 +32,9 @@ from wiper_sim.config.loading import (
 __all__ = [
     "BACKGROUNDS", "BACKGROUND_PHOTOS", "CameraConfig", "ForceConfig", "HumidifierConfig", "INDOOR_PHOTOS",
     "InkConfig", "MAX_DEPTH", "MAX_EXTENDS", "MAX_FILE_BYTES", "MAX_INT_CHARS", "MAX_NAME_CHARS", "MAX_NODES",
-    "MAX_SWEEP_TRIALS", "MistConfig", "OUTDOOR_PHOTOS", "PhysicsConfig", "PlateConfig", "RenderConfig",
+    "MAX_SWEEP_TRIALS", "MistConfig", "OUTDOOR_PHOTOS", "PROFILES", "PhysicsConfig", "PlateConfig", "RealityConfig",
+    "RenderConfig",
     "RoomConfig", "ScanConfig", "Scenario", "ScenarioError", "SprayConfig", "WipeConfig", "flatten",
-    "load_scenario", "nest", "param", "parse_override", "schema_keys", "validate",
+    "is_ideal", "load_scenario", "nest", "param", "parse_override", "profile_values", "resolve_reality",
+    "schema_keys", "validate",
 ]

@@ -7,25 +7,14 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-
-
+from wiper_sim.config.fields import param
+from wiper_sim.config.reality import RealityConfig, reality_errors
 
 # Photos that ship inside scikit-image's wheel (CC0 / public domain), so nothing downloads at run time.
 BACKGROUND_PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "camera", "brick", "grass", "gravel")
 INDOOR_PHOTOS = ("coffee", "astronaut", "camera")
 OUTDOOR_PHOTOS = ("rocket", "chelsea", "grass")
 BACKGROUNDS = ("none", *BACKGROUND_PHOTOS)
-
-
-def param(default, *, unit: str = "", lo: float | None = None, hi: float | None = None,
-          choices: tuple | None = None, doc: str = "", lo_open: bool = False, file_name: bool = False):
-    """A schema field: its default, unit, inclusive range (or open lower bound) or choices, and a one-line doc;
-    `file_name`: a string that becomes part of a file name (the default output folder)."""
-    meta = {"unit": unit, "lo": lo, "hi": hi, "choices": choices, "doc": doc, "lo_open": lo_open,
-            "file_name": file_name}
-    if isinstance(default, (list, dict)):
-        return field(default_factory=lambda: default, metadata=meta)
-    return field(default=default, metadata=meta)
 
 
 # --------------------------------------------------------------------------------------------- sections
@@ -263,6 +252,7 @@ class Scenario:
     scan: ScanConfig = field(default_factory=ScanConfig)
     ink: InkConfig = field(default_factory=InkConfig)
     wipe: WipeConfig = field(default_factory=WipeConfig)
+    reality: RealityConfig = field(default_factory=RealityConfig)
     source: str = field(default="<defaults>", metadata={"internal": True})
     sweep: dict | None = field(default=None, metadata={"internal": True})
 
@@ -295,4 +285,5 @@ def _cross_field_errors(s: Scenario) -> list[tuple[str, Any, str]]:
         errors.append(("mist.grid_mm", s.mist.grid_mm,
                        f"a {s.plate.size_mm} mm plate at this cell gives {cells:.3g} cells; "
                        f"at most 1.6e7 fit in memory: grid_mm >= {s.plate.size_mm / 4000:g}"))
+    errors += reality_errors(s)
     return errors

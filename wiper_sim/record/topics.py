@@ -19,7 +19,7 @@ Topics (see TOPIC_SCHEMAS for the schemas):
   /camera/stream start_stream() and stop_stream() calls
   /arm/state     not a trial call: joint angles and wrench sampled by RecordingArm at the start and after every
                  servo()/stop() (the joint trajectory for `wiper-sim replay --twin`)
-  /truth/angles, /truth/normal, /truth/mist_mask, /truth/ink_alpha, /truth/contact_force
+  /truth/angles, /truth/normal, /truth/mist_mask, /truth/ink_alpha, /truth/contact_force, /truth/reality
                  a twin run's scoring ground truth, written after the trial (wiper_sim/record/truth.py)
 """
 
@@ -117,6 +117,8 @@ TOPIC_SCHEMAS: dict[str, tuple[str, dict]] = {
     "/truth/contact_force": ("wiper_sim.TruthContactWrench", _schema("true contact wrench, per call", {
         "tcp": {"type": "array", "items": _STR},
         "wrench": {"type": "array", "items": _vec(6, "N, N·m"), "description": "fx fy fz tx ty tz per call"}})),
+    "/truth/reality": ("wiper_sim.TruthReality", _schema("the reality profile's drawn errors (sim/reality.py)", {
+        "reality": {"type": "object", "description": "as result.json's `reality` section"}})),
 }
 TOPICS = tuple(TOPIC_SCHEMAS)
 JOINT_NAMES = ("a1", "a2", "a3", "a4", "a5", "a6", "a7")

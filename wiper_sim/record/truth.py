@@ -12,8 +12,10 @@ true contact wrench at every wiping tick. When a twin run is recorded:
     /truth/mist_mask      one message per frame index: the bool mask as a PNG (0/255), base64
     /truth/ink_alpha      the values ink_alpha_pct() returned, in call order (%), and the final one
     /truth/contact_force  the wrenches contact_wrench() returned (N, N·m), in call order, with their tcp
+    /truth/reality        the reality profile's drawn errors (reality(), sim/reality.py), as result.json lists them
 - `RecordedTruth.from_reader(reader)` gives back the same methods over a log, serving the per-call values in
-  the recorded order; `None` for a log without /truth/* topics (a hardware log: score without truth).
+  the recorded order; `None` for a log without /truth/* topics (a hardware log: score without truth). A log
+  written before the reality profile existed has no /truth/reality: its reality() is None, as its record had none.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ from wiper_sim.record.errors import LogError
 from wiper_sim.record.reader import RunLogReader
 from wiper_sim.record.writer import RunLog
 
-TRUTH_TOPICS = ("/truth/angles", "/truth/normal", "/truth/mist_mask", "/truth/ink_alpha", "/truth/contact_force")
+TRUTH_TOPICS = ("/truth/angles", "/truth/normal", "/truth/mist_mask", "/truth/ink_alpha", "/truth/contact_force",
+                "/truth/reality")
 
 
 class RecordingTruth:
@@ -37,6 +40,7 @@ class RecordingTruth:
         self._truth = truth
         self.contact_calls: list[tuple[str, np.ndarray]] = []
         self.alpha_calls: list[float | None] = []
+        self.reality_answer: dict | None = None
 
     def normal_stage(self) -> np.ndarray:
         return self._truth.normal_stage()
@@ -60,6 +64,11 @@ class RecordingTruth:
         self.contact_calls.append((tcp, wrench.copy()))
         return wrench
 
+    def reality(self) -> dict | None:
+        method = getattr(self._truth, "reality", None)
+        self.reality_answer = None if method is None else method()
+        return self.reality_answer
+
 
 def write_truth(log: RunLog, recording: RecordingTruth, masks: dict[int, np.ndarray]) -> None:
     """Log the scoring truth of a finished twin trial on the /truth/* topics (see the module docstring).
@@ -77,6 +86,8 @@ def write_truth(log: RunLog, recording: RecordingTruth, masks: dict[int, np.ndar
     log.write("/truth/ink_alpha", {"calls": list(recording.alpha_calls), "final": final})
     log.write("/truth/contact_force", {"tcp": [tcp for tcp, _ in recording.contact_calls],
                                        "wrench": [w for _, w in recording.contact_calls]})
+    if recording.reality_answer is not None:
+        log.write("/truth/reality", {"reality": recording.reality_answer})
     log.flush()
 
 
@@ -94,8 +105,9 @@ class RecordedTruth:
 
     def __init__(self, path: str, angles_deg: tuple[float, float], normal_stage: np.ndarray,
                  masks: dict[int, np.ndarray], alpha_calls: list, alpha_final: float | None,
-                 contact_calls: list[tuple[str, np.ndarray]]):
+                 contact_calls: list[tuple[str, np.ndarray]], reality: dict | None = None):
         self.path = path
+        self._reality = reality
         self._angles = angles_deg
         self._normal = normal_stage
         self._masks = masks
@@ -139,8 +151,11 @@ class RecordedTruth:
             raise ValueError(f"/truth/contact_force has {len(contact['tcp'])} tcps for {len(contact['wrench'])} "
                              "wrenches")
         calls = [(str(t), np.array(w, float).reshape(6)) for t, w in zip(contact["tcp"], contact["wrench"])]
+        reality = last("/truth/reality")["reality"] if "/truth/reality" in reader.topics else None
+        if reality is not None and not isinstance(reality, dict):
+            raise TypeError(f"/truth/reality holds {type(reality).__name__}, not a mapping")
         return cls(str(reader.path), (float(angles["azimuth_deg"]), float(angles["elevation_deg"])), normal, masks,
-                   list(alpha["calls"]), alpha["final"], calls)
+                   list(alpha["calls"]), alpha["final"], calls, reality)
 
     def normal_stage(self) -> np.ndarray:
         return self._normal.copy()
@@ -172,6 +187,10 @@ class RecordedTruth:
                                      f"the log has {recorded_tcp!r}")
         self._contact_index += 1
         return wrench.copy()
+
+    def reality(self) -> dict | None:
+        """The recorded run's drawn reality errors (None for a log from before the reality profile)."""
+        return None if self._reality is None else dict(self._reality)
 
     @property
     def alpha_final_pct(self) -> float | None:

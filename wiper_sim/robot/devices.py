@@ -46,3 +46,7 @@ class Truth(Protocol):
 
     def ink_alpha_pct(self) -> float | None:
         """The true wiped fraction α of the stain, %."""
+
+    def reality(self) -> dict | None:
+        """The reality profile's drawn errors of the trial (JSON-ready; result.json's `reality`), None where
+        unknown (a log recorded before the profile existed)."""

@@ -6,6 +6,11 @@ mapped to joints by differential IK at the control rate, and a Cartesian impedan
 which a torque law runs every physics step. Force sensing as on the robot: noisy joint torque sensors, a
 momentum observer for the external torques, their 10 Hz low-pass, and the wrench through the damped
 pseudo-inverse of Jᵀ.
+
+Poses at the interface are the arm's own (sim/reality.py): `tool_pose` reports `D @ true` and a set-point X
+takes the tool truly to `D⁻¹ X`, D the reality profile's kinematic error (the identity when it is ideal). The
+physics, `solve_ik` and the ground-truth methods work on the true poses. The wrench, in the tcp frame, is left
+as the true kinematics give it (the error's rotation, a tenth of a degree, turns it by as little).
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from wiper_sim.geometry import pose_error
 from wiper_sim.robot.force import MomentumObserver, WrenchFilter, wrench_from_joint_torques
 from wiper_sim.robot.interfaces import TCP_NAMES, CartesianStiffness, ControlMode
 from wiper_sim.sim.ik import DifferentialIK
+from wiper_sim.sim.reality import reality_of
 from wiper_sim.sim.world import SimWorld
 
 ARM_JOINTS = [f"iiwa_joint_{i}" for i in range(1, 8)]
@@ -44,6 +50,7 @@ class SimArm:
         self.act_ids = np.array([model.actuator(n).id for n in ARM_ACTUATORS])
         self.torque_adr = np.array([model.sensor_adr[model.sensor(n).id] for n in ARM_TORQUE_SENSORS])
         self.site_ids = {tcp: model.site(site).id for tcp, site in TCP_SITES.items()}
+        self.pose_error = reality_of(world).arm  # reported = D @ true (identity when ideal)
         self.velocity_limits = np.deg2rad(VELOCITY_LIMITS_DEG_S)
         self._implicit = model.opt.integrator in (mujoco.mjtIntegrator.mjINT_IMPLICIT,
                                                   mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
@@ -109,6 +116,7 @@ class SimArm:
         self.filter.reset()
 
     def solve_ik(self, world_T_tcp: np.ndarray, tcp: str = "flange", q_init: np.ndarray | None = None) -> np.ndarray:
+        """Joint angles that put `tcp` truly at `world_T_tcp` (the twin's frame, not the arm's reported one)."""
         q, err = self.ik.solve(self.q_set if q_init is None else q_init, world_T_tcp, self._site(tcp))
         if err > 1e-3:
             raise SimArmError(f"no IK solution for tcp {tcp!r} at {np.round(world_T_tcp[:3, 3], 4)} m "
@@ -122,18 +130,15 @@ class SimArm:
         return self.site_ids[tcp]
 
     def tool_pose(self, tcp: str = "flange") -> np.ndarray:
-        site = self._site(tcp)
-        data = self.world.data
-        pose = np.eye(4)
-        pose[:3, :3] = data.site_xmat[site].reshape(3, 3)
-        pose[:3, 3] = data.site_xpos[site]
-        return pose
+        """The reported `world_T_tcp`: the true pose through the arm's kinematic error."""
+        return self.pose_error.reported(self.tool_pose_site(self._site(tcp)))
 
     def joint_positions(self) -> np.ndarray:
         return self.world.data.qpos[self.qpos_adr].copy()
 
     def servo(self, world_T_tcp: np.ndarray, duration_s: float, tcp: str = "flange") -> None:
         site = self._site(tcp)
+        world_T_tcp = self.pose_error.to_true(world_T_tcp)  # the set-point is in the arm's frame
         ticks = max(1, int(round(duration_s / self.world.control_dt)))
         if self.mode == ControlMode.CARTESIAN_IMPEDANCE:
             self._cart_target = (np.array(world_T_tcp, dtype=float), site)
@@ -161,7 +166,7 @@ class SimArm:
             if np.any(kt > 5000.0) or np.any(kr > 300.0) or not 0.1 <= self.stiffness.damping_ratio <= 1.0:
                 raise SimArmError(f"Cartesian stiffness {self.stiffness}: the iiwa allows translational <= 5000 N/m, "
                                   "rotational <= 300 N·m/rad and damping 0.1-1")
-            self._cart_target = (self.tool_pose("flange"), self.site_ids["flange"])
+            self._cart_target = (self.tool_pose_site(self.site_ids["flange"]), self.site_ids["flange"])
             self._set_torque_mode()
             self.world.step_torque_law = self._cartesian_impedance_torque
         else:
@@ -174,7 +179,7 @@ class SimArm:
 
     def stop(self) -> None:
         if self.mode == ControlMode.CARTESIAN_IMPEDANCE:
-            self._cart_target = (self.tool_pose("flange"), self.site_ids["flange"])
+            self._cart_target = (self.tool_pose_site(self.site_ids["flange"]), self.site_ids["flange"])
         else:
             self.q_set = self.joint_positions()
             self.world.data.ctrl[self.act_ids] = self.q_set
@@ -242,6 +247,7 @@ class SimArm:
         data.ctrl[self.act_ids] = np.clip(tau, -limits, limits)
 
     def tool_pose_site(self, site: int) -> np.ndarray:
+        """The true pose of a site (ground truth and the controller's own use)."""
         data = self.world.data
         pose = np.eye(4)
         pose[:3, :3] = data.site_xmat[site].reshape(3, 3)

@@ -2,7 +2,8 @@
 
 `SimBackend(scenario)` is what a trial gets on the twin: `.arm`, `.humidifier`, `.camera`, `.clock` behind the
 interfaces of robot/interfaces.py, and `.truth` — the simulator's ground truth, for scoring only (a hardware
-backend has no `.truth`; perception never receives it).
+backend has no `.truth`; perception never receives it). `.reality` holds the reality profile's drawn errors
+(sim/reality.py): the devices apply them, the truth reports them.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from wiper_sim.sim.camera import SimCamera, SimRenderer, decal_board
 from wiper_sim.sim.humidifier import SimHumidifier
 from wiper_sim.sim.mist_decal import MistDecal
 from wiper_sim.sim.mist_truth import TrueMask
+from wiper_sim.sim.reality import reality_of
 from wiper_sim.sim.world import SimWorld
 
 
@@ -58,6 +60,10 @@ class GroundTruth:
 
     def contact_wrench(self, tcp: str = "wiper") -> np.ndarray:
         return self._backend.arm.true_contact_wrench(tcp)
+
+    def reality(self) -> dict:
+        """The reality profile's drawn errors of this trial (sim/reality.py), JSON-ready."""
+        return self._backend.reality.record()
 
 
 class MistLayer:
@@ -109,6 +115,8 @@ class SimBackend:
 
             self.ink_layer = InkLayer(self.world, np.random.default_rng(self.world.rng.integers(2**63)))
             self.ink = self.ink_layer.ink
+        # The reality profile's errors, from their own random streams (the world's generator is not touched).
+        self.reality = reality_of(self.world)
         self.arm = SimArm(self.world)
         self.humidifier = SimHumidifier(self.world, self.mist_layer)
         self.camera = SimCamera(self.world, truth_mask_fn=self.mist_layer.true_mask,

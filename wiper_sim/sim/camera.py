@@ -13,10 +13,15 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from wiper_sim.geometry import CameraIntrinsics, axis_angle
+from wiper_sim.geometry import MUJOCO_CAM_T_CV_CAM, CameraIntrinsics, axis_angle, invert
 from wiper_sim.robot.interfaces import Frame
 from wiper_sim.sim.optics import add_sensor_noise, image_motion_px, motion_blur
+from wiper_sim.sim.reality import TrialReality, reality_of
+from wiper_sim.sim.webcam import WebcamParams, WebcamPipeline, apply_rolling_shutter
 from wiper_sim.sim.world import SimWorld
+
+# The image velocity for the rolling shutter is taken over this window when the exposure is 0 (no blur).
+VELOCITY_WINDOW_S = 0.002
 
 
 class DecalBoard:
@@ -86,11 +91,15 @@ class SimRenderer:
 
 
 class SimCamera:
-    """The gripper camera: renders, blurs with the camera's own motion, adds sensor noise.
+    """The gripper camera: renders, blurs with the camera's own motion, adds sensor noise (or the webcam's
+    pipeline), through the reality profile's true camera (sim/reality.py).
 
-    `world_T_cam` of each frame comes from the arm's measured kinematics (the camera site, CV convention), as a
-    hand-eye calibration would give it on the robot. The true mist mask of every frame is kept aside, for
-    scoring only, in `truth_masks` (keyed by the frame's `meta["index"]`).
+    What a frame carries is what the robot knows: `world_T_cam` is the arm's reported pose of the nominal camera
+    (the `camera_site`: the hand-eye calibration), at the frame's stamp (the webcam's host stamp, with its jitter)
+    less `pose_latency_ms`; `intrinsics` are the nominal ones. The image is rendered from the true camera (the site
+    composed with the hand-eye error; the true focal length, principal point and lens distortion) and the true mist
+    mask of every frame, cast through that same true camera, is kept aside for scoring only in `truth_masks`
+    (keyed by the frame's `meta["index"]`). With the ideal profile true and nominal coincide.
     """
 
     def __init__(self, world: SimWorld, truth_mask_fn: Callable[[np.ndarray, CameraIntrinsics, np.ndarray], np.ndarray]
@@ -111,6 +120,39 @@ class SimCamera:
         self._stream: list[Frame] | None = None
         self._next_stream_t = 0.0
         self.rng = np.random.default_rng(world.rng.integers(2**63))
+        self.reality: TrialReality = reality_of(world)
+        self._configure_true_camera()
+        self.webcam: WebcamPipeline | None = None
+        if self.reality.config.webcam == "realistic":
+            params = WebcamParams.realistic(readout_s=self.reality.readout_s,
+                                            nominal_exposure_s=max(cfg.exposure_ms, 0.01) / 1000.0,
+                                            max_exposure_s=max(1.0 / cfg.fps, 1e-4))
+            self.webcam = WebcamPipeline(params, self.reality.webcam_rng())
+
+    def _configure_true_camera(self) -> None:
+        """Put the rendering camera at the true pose (site @ hand-eye error) with the true focal length and principal
+        point (MuJoCo's sensorsize/intrinsic). Nothing changes where those errors are 0."""
+        model, errors = self.world.model, self.reality.camera
+        cam = self.camera_id
+        if not errors.hand_eye_identity:
+            body = model.cam_bodyid[cam]
+            if model.site_bodyid[self.site_id] != body:
+                raise ValueError("the gripper camera and its site must sit on one body")
+            rotation = np.zeros(9)
+            mujoco.mju_quat2Mat(rotation, model.site_quat[self.site_id])
+            body_T_site = np.eye(4)
+            body_T_site[:3, :3] = rotation.reshape(3, 3)
+            body_T_site[:3, 3] = model.site_pos[self.site_id]
+            body_T_cam = body_T_site @ errors.cam_nominal_T_cam_true @ invert(MUJOCO_CAM_T_CV_CAM)
+            quat = np.zeros(4)
+            mujoco.mju_mat2Quat(quat, np.ascontiguousarray(body_T_cam[:3, :3]).reshape(9))
+            model.cam_pos[cam] = body_T_cam[:3, 3]
+            model.cam_quat[cam] = quat
+        k = errors.intrinsics
+        if k is not errors.nominal:
+            # Lengths in units of one pixel pitch; MuJoCo's principal offset moves the image the other way.
+            model.cam_sensorsize[cam] = [k.width, k.height]
+            model.cam_intrinsic[cam] = [k.fx, k.fy, (k.width - 1) / 2.0 - k.cx, (k.height - 1) / 2.0 - k.cy]
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
@@ -143,23 +185,43 @@ class SimCamera:
                                  velocity, 0)
         return velocity
 
-    def _paired_pose(self, world_T_cam: np.ndarray) -> np.ndarray:
-        """The pose the frame is stamped with: the exposure's pose, or with `pose_latency_ms` the pose that long
-        before (constant-velocity backward extrapolation: tens of ms on a smooth arc)."""
-        latency = self.config.pose_latency_ms / 1000.0
-        if latency <= 0.0:
-            return world_T_cam
-        return self._pose_offset(world_T_cam, self._site_velocity(), -latency)
+    def _stamp_and_pose(self, site_pose: np.ndarray) -> tuple[float, np.ndarray]:
+        """The frame's stamp and the pose it is paired with: the webcam's host stamp (the exposure's middle plus the
+        jitter), and the arm's reported pose of the nominal camera at that stamp, or with `pose_latency_ms` that long
+        before (constant-velocity extrapolation: tens of ms on a smooth arc)."""
+        jitter = self.reality.frame_jitter_s()
+        offset = jitter - self.config.pose_latency_ms / 1000.0
+        pose = site_pose if offset == 0.0 else self._pose_offset(site_pose, self._site_velocity(), offset)
+        return self.world.time + jitter, self.reality.arm.reported(pose)
 
-    def _blur(self, image: np.ndarray, world_T_cam: np.ndarray) -> np.ndarray:
+    def _blur(self, image: np.ndarray, world_T_cam: np.ndarray,
+              intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray | None]:
+        """The motion-blurred image and the image velocity of its content (px/s; None when it was not needed)."""
         exposure = self.config.exposure_ms / 1000.0
+        want_velocity = self.reality.readout_s > 0.0
         if not self.config.motion_blur or exposure <= 0.0:
-            return image
+            return image, self._image_velocity(world_T_cam, intrinsics, VELOCITY_WINDOW_S) if want_velocity else None
         velocity = self._site_velocity()
         start = self._pose_offset(world_T_cam, velocity, -exposure / 2.0)
         end = self._pose_offset(world_T_cam, velocity, exposure / 2.0)
         depth = self._depth_to_plate(world_T_cam)
-        return motion_blur(image, image_motion_px(start, end, self._intrinsics, depth))
+        motion = image_motion_px(start, end, intrinsics, depth)
+        return motion_blur(image, motion), motion / exposure
+
+    def _image_velocity(self, world_T_cam: np.ndarray, intrinsics: CameraIntrinsics, window_s: float) -> np.ndarray:
+        velocity = self._site_velocity()
+        start = self._pose_offset(world_T_cam, velocity, -window_s / 2.0)
+        end = self._pose_offset(world_T_cam, velocity, window_s / 2.0)
+        return image_motion_px(start, end, intrinsics, self._depth_to_plate(world_T_cam)) / window_s
+
+    def _sensor(self, image: np.ndarray, velocity_px_s: np.ndarray | None) -> np.ndarray:
+        """What the sensor and the webcam make of the image on the sensor: the rolling shutter, then the webcam's
+        pipeline (realistic) or the Gaussian read noise of `camera.noise_std` (ideal)."""
+        if self.webcam is not None:
+            return self.webcam.process(image, stamp_s=self.world.time, image_velocity_px_s=velocity_px_s)
+        if velocity_px_s is not None:
+            image = apply_rolling_shutter(image, velocity_px_s, self.reality.readout_s)
+        return add_sensor_noise(image, self.config.noise_std, self.rng)
 
     def _depth_to_plate(self, world_T_cam: np.ndarray) -> float:
         """Distance along the optical axis to the plate plane (physics of the blur, not perception)."""
@@ -189,17 +251,21 @@ class SimCamera:
         return np.repeat(np.repeat(occluded_small, 4, axis=0), 4, axis=1)[: cfg.height, : cfg.width]
 
     def _capture(self) -> Frame:
-        world_T_cam = self._site_pose()
+        site_pose = self._site_pose()  # the nominal camera, where the arm truly has it
+        errors = self.reality.camera
+        world_T_cam = errors.true_camera(site_pose)  # the true camera: what renders, blurs and is scored
         image = self.renderer.render(self.camera_id)
-        image = self._blur(image, world_T_cam)
-        image = add_sensor_noise(image, self.config.noise_std, self.rng)
-        frame = Frame(image=image, stamp_s=self.world.time, world_T_cam=self._paired_pose(world_T_cam),
-                      intrinsics=self._intrinsics,
+        image = errors.distort_image(image)
+        image, velocity = self._blur(image, world_T_cam, errors.intrinsics)
+        image = self._sensor(image, velocity)
+        stamp, paired = self._stamp_and_pose(site_pose)
+        frame = Frame(image=image, stamp_s=stamp, world_T_cam=paired, intrinsics=self._intrinsics,
                       exposure_s=self.config.exposure_ms / 1000.0, meta={"index": self._index})
         if self.truth_mask_fn is not None:
             if self.truth_needed():
                 plate_T_cam = self.world.plate_T(world_T_cam)
-                self.truth_masks[self._index] = self.truth_mask_fn(plate_T_cam, self._intrinsics, self._occlusion())
+                mask = self.truth_mask_fn(plate_T_cam, errors.intrinsics, self._occlusion())
+                self.truth_masks[self._index] = errors.distort_mask(mask)
             else:  # no visible mist anywhere: the true mask is empty, no need to cast rays
                 self.truth_masks[self._index] = np.zeros((self.config.height, self.config.width), bool)
         self._index += 1
@@ -210,6 +276,8 @@ class SimCamera:
         return self._capture()
 
     def start_stream(self) -> None:
+        if self.reality.arm.repeatability_mm > 0.0:
+            self.reality.arm.next_pass()  # each scan is a new pass of the arm along its path
         self._stream = []
         self._next_stream_t = self.world.time
         self.world.add_hook("camera_stream", self._stream_tick)

@@ -159,6 +159,12 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
     except Exception as exc:  # a trial that breaks is recorded, never lost; the sweep goes on
         record["status"] = f"error: {type(exc).__name__}: {exc}"
         record["traceback"] = traceback.format_exc(limit=8)
+    reality = getattr(truth, "reality", None) if truth is not None else None
+    if reality is not None:
+        # The errors the reality profile drew (truth, copied for the record; nothing in the trial reads them).
+        drawn = reality()
+        if drawn is not None:
+            record["reality"] = drawn
     record["sim_time_s"] = devices.clock.now() - sim0
     record["wall_time_s"] = time.perf_counter() - wall0
     for key in RESULT_KEYS:
