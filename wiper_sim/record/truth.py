@@ -41,9 +41,15 @@ class RecordingTruth:
         self.contact_calls: list[tuple[str, np.ndarray]] = []
         self.alpha_calls: list[float | None] = []
         self.reality_answer: dict | None = None
+        # The normal as scoring first saw it: the stage's joints give a little under the wiping load, so asking
+        # again at the end of the trial can answer differently in the last digits.
+        self.normal_answer: np.ndarray | None = None
 
     def normal_stage(self) -> np.ndarray:
-        return self._truth.normal_stage()
+        value = self._truth.normal_stage()
+        if self.normal_answer is None:
+            self.normal_answer = np.array(value, float).reshape(3)
+        return value
 
     def angles_deg(self) -> tuple[float, float]:
         return self._truth.angles_deg()
@@ -76,7 +82,8 @@ def write_truth(log: RunLog, recording: RecordingTruth, masks: dict[int, np.ndar
     `masks` maps a frame's meta["index"] to its true mist mask (SimCamera.truth_masks)."""
     azimuth, elevation = recording.angles_deg()
     log.write("/truth/angles", {"azimuth_deg": float(azimuth), "elevation_deg": float(elevation)})
-    log.write("/truth/normal", {"normal_stage": np.asarray(recording.normal_stage(), float).reshape(3)})
+    normal = recording.normal_answer if recording.normal_answer is not None else recording.normal_stage()
+    log.write("/truth/normal", {"normal_stage": np.asarray(normal, float).reshape(3)})
     for index in sorted(masks):
         mask = np.asarray(masks[index], bool)
         data = encode_image(mask.astype(np.uint8) * 255, "png", png_level=6)

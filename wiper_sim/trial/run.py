@@ -103,6 +103,13 @@ def _force_trace_record(wiping, rate_hz: float = 20.0) -> dict | None:
             "fn_true_n": [round(float(trace.fn_true_n[i]), 3) for i in keep]}
 
 
+def _reality_record(truth) -> dict | None:
+    """The errors the twin's reality profile drew (truth, copied into the record after the trial; nothing in the
+    trial reads them), None without truth or where the truth does not know them."""
+    method = None if truth is None else getattr(truth, "reality", None)
+    return None if method is None else method()
+
+
 def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray,
                    truth: Truth | None = None) -> TrialOutcome:
     from wiper_sim.trial.wiping import run_wiping
@@ -159,12 +166,9 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
     except Exception as exc:  # a trial that breaks is recorded, never lost; the sweep goes on
         record["status"] = f"error: {type(exc).__name__}: {exc}"
         record["traceback"] = traceback.format_exc(limit=8)
-    reality = getattr(truth, "reality", None) if truth is not None else None
-    if reality is not None:
-        # The errors the reality profile drew (truth, copied for the record; nothing in the trial reads them).
-        drawn = reality()
-        if drawn is not None:
-            record["reality"] = drawn
+    drawn = _reality_record(truth)
+    if drawn is not None:
+        record["reality"] = drawn
     record["sim_time_s"] = devices.clock.now() - sim0
     record["wall_time_s"] = time.perf_counter() - wall0
     for key in RESULT_KEYS:
