@@ -199,6 +199,25 @@ def test_the_image_and_the_true_mask_follow_the_true_camera(realistic_twin):
     assert np.linalg.norm(nominal_uv - true_uv) > 4.0, (nominal_uv, true_uv)
 
 
+def test_the_true_mask_goes_through_the_rolling_shutter_as_the_image(realistic_twin):
+    from wiper_sim.sim.webcam import apply_rolling_shutter
+
+    camera = realistic_twin.camera
+    mask = np.zeros((360, 640), bool)
+    mask[60:90, 300:340] = True
+    velocity = np.array([900.0, -400.0])  # px/s, a fast arc
+    image = apply_rolling_shutter(np.repeat(mask[..., None].astype(np.uint8) * 255, 3, axis=2), velocity,
+                                  realistic_twin.reality.readout_s)
+    warped = camera._rolling_mask(mask, velocity)
+
+    def centroid(m):
+        ys, xs = np.nonzero(m)
+        return np.array([xs.mean(), ys.mean()])
+
+    assert np.linalg.norm(centroid(warped) - centroid(image[..., 0] > 127)) < 0.5
+    assert np.linalg.norm(centroid(warped) - centroid(mask)) > 2.0
+
+
 def test_set_points_are_in_the_arms_frame(realistic_twin):
     arm, error = realistic_twin.arm, realistic_twin.reality.arm
     target = arm.tool_pose("nozzle")

@@ -17,7 +17,7 @@ H, W = 180, 320
 HD = (720, 1280)
 FPS = 30.0
 
-# What the tests hold the realistic pipeline to (the values themselves come from docs/reality_webcam.md).
+# What the tests hold the realistic pipeline to (the values themselves come from docs/reality.md).
 WET_OVER_DRY_GAIN_MAX = 0.5  # a white blob over 30 % of a mid-grey frame at least halves the AE gain (measured 0.25)
 JPEG_PSNR_DB = (36.0, 46.0)  # q85 4:2:2 round trip of a noisy rendered-like frame (measured 40.4 dB)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Callable
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -17,7 +18,7 @@ from wiper_sim.geometry import MUJOCO_CAM_T_CV_CAM, CameraIntrinsics, axis_angle
 from wiper_sim.robot.interfaces import Frame
 from wiper_sim.sim.optics import add_sensor_noise, image_motion_px, motion_blur
 from wiper_sim.sim.reality import TrialReality, reality_of
-from wiper_sim.sim.webcam import WebcamParams, WebcamPipeline, apply_rolling_shutter
+from wiper_sim.sim.webcam import WebcamParams, WebcamPipeline, apply_rolling_shutter, rolling_shutter_matrix
 from wiper_sim.sim.world import SimWorld
 
 # The image velocity for the rolling shutter is taken over this window when the exposure is 0 (no blur).
@@ -214,6 +215,17 @@ class SimCamera:
         end = self._pose_offset(world_T_cam, velocity, window_s / 2.0)
         return image_motion_px(start, end, intrinsics, self._depth_to_plate(world_T_cam)) / window_s
 
+    def _rolling_mask(self, mask: np.ndarray, velocity_px_s: np.ndarray | None) -> np.ndarray:
+        """The true mask through the rolling shutter's warp, as the image went (nearest pixel)."""
+        readout = self.reality.readout_s
+        if velocity_px_s is None or readout <= 0.0 or np.abs(velocity_px_s).max() * readout < 0.05:
+            return mask  # as apply_rolling_shutter: under 1/20 px over the frame, no warp
+        height, width = mask.shape
+        out = cv2.warpAffine(mask.astype(np.uint8), rolling_shutter_matrix(height, velocity_px_s, readout),
+                             (width, height), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                             borderMode=cv2.BORDER_REPLICATE)
+        return out.astype(bool)
+
     def _sensor(self, image: np.ndarray, velocity_px_s: np.ndarray | None) -> np.ndarray:
         """What the sensor and the webcam make of the image on the sensor: the rolling shutter, then the webcam's
         pipeline (realistic) or the Gaussian read noise of `camera.noise_std` (ideal)."""
@@ -265,7 +277,7 @@ class SimCamera:
             if self.truth_needed():
                 plate_T_cam = self.world.plate_T(world_T_cam)
                 mask = self.truth_mask_fn(plate_T_cam, errors.intrinsics, self._occlusion())
-                self.truth_masks[self._index] = errors.distort_mask(mask)
+                self.truth_masks[self._index] = self._rolling_mask(errors.distort_mask(mask), velocity)
             else:  # no visible mist anywhere: the true mask is empty, no need to cast rays
                 self.truth_masks[self._index] = np.zeros((self.config.height, self.config.width), bool)
         self._index += 1

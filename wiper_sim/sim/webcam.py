@@ -1,7 +1,7 @@
 """A UVC webcam's image pipeline applied to a rendered frame: what the paper's USB webcam (1280x720, 30 fps, MJPEG)
 does to light before perception sees it.
 
-Stages, in the physical order (docs/reality_webcam.md gives each value's source):
+Stages, in the physical order (docs/reality.md gives each value's source):
 
 0. rolling shutter (geometry): row r is read `(r - (H-1)/2) * readout_s / H` after the middle row, so under an
    image-space velocity the frame is sheared (horizontal motion) and stretched (vertical motion);
@@ -76,11 +76,12 @@ SRGB_DN_TO_LINEAR = srgb_to_linear(np.arange(256) / 255.0)
 @dataclass(frozen=True)
 class WebcamParams:
     """Every error source of the webcam's pipeline, with its unit. `ideal()` turns all off (the identity);
-    `realistic()` has the values of docs/reality_webcam.md. Field metadata: unit, range, doc."""
+    `realistic()` has the values of docs/reality.md. Field metadata: unit, range, doc."""
 
     # 0. rolling shutter
     readout_s: float = field(default=0.0, metadata=dict(
-        unit="s", lo=0.0, hi=0.0334, doc="time from the first row's readout to the last's (0 = global shutter)"))
+        unit="s", lo=0.0, hi=1.0,
+        doc="time from the first row's readout to the last's (0 = global shutter; at most a frame period)"))
     # 1. vignetting
     vignette_corner: float = field(default=1.0, metadata=dict(
         unit="fraction", lo=0.05, hi=1.0,
@@ -145,7 +146,7 @@ class WebcamParams:
 
     @classmethod
     def realistic(cls, **overrides) -> "WebcamParams":
-        """Typical values of a 720p30 UVC webcam (docs/reality_webcam.md), fixed before any comparison."""
+        """Typical values of a 720p30 UVC webcam (docs/reality.md), fixed before any comparison."""
         values = dict(readout_s=0.025, vignette_corner=0.6, ae_enabled=True, ae_target=0.18, ae_time_constant_s=0.2,
                       ae_centre_sigma=0.5, nominal_exposure_s=0.012, min_exposure_s=1e-4, max_exposure_s=1.0 / 30.0,
                       max_analog_gain=8.0, noise_enabled=True, full_well_e=6000.0, read_noise_e=3.0, adc_bits=10,
