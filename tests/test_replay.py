@@ -60,6 +60,20 @@ def test_twin_log_holds_the_truth_and_the_arm_state(twin_log):
     assert scenario_from_dict(reader.scenario()).to_dict() == reader.scenario()
 
 
+def test_the_live_record_says_where_its_wall_time_went(twin_log):
+    """phase_wall_s has every phase of a full trial and adds up to wall_time_s; the twin's frames carry their render
+    times (tests/test_phase_times.py has the rest; nothing here depends on how fast this computer is)."""
+    _, live = twin_log
+    assert live["status"] == "ok"
+    phases = live["phase_wall_s"]
+    assert list(phases) == ["approach", "reference_scan", "spray", "scan", "estimate", "wipe", "score"]
+    assert all(v > 0.0 for v in phases.values())
+    assert sum(phases.values()) == pytest.approx(live["wall_time_s"], rel=0.03)
+    # every frame the trial kept: the start-pose reference, the dry scan's, the scan's and the scoring looks
+    assert live["render_frames"] > live["n_frames"]
+    assert 0.0 < live["render_ms_per_frame"] <= live["capture_ms_per_frame"]
+
+
 def test_replay_gives_exactly_the_live_record(twin_log, tmp_path):
     path, live = twin_log
     out = tmp_path / "replay"

@@ -32,7 +32,8 @@ from wiper_sim.sim.joint_replay import JointReplayer
 from wiper_sim.trial.run import run_on_devices
 
 # Fields of a result record that measure the computer, not the trial: they differ between any two runs.
-TIMING_KEYS = ("wall_time_s", "perception_ms_per_frame")
+TIMING_KEYS = ("wall_time_s", "perception_ms_per_frame", "phase_wall_s", "render_ms_per_frame", "capture_ms_per_frame",
+               "render_frames")
 # Topics every replay through the pipeline needs.
 REPLAY_TOPICS = ("/run/scenario", "/clock", "/arm/tool_pose", "/arm/command")
 

@@ -1,5 +1,5 @@
 """What every command of the CLI shares: the exit codes, the scenario arguments, output folders, result.json,
-progress bars and the one-line summary of a trial."""
+progress bars, the one-line summary of a trial and the line of where its time went."""
 
 from __future__ import annotations
 
@@ -75,6 +75,23 @@ def trial_summary(record: dict) -> str:
     if record.get("sim_time_s") is not None and record.get("wall_time_s"):
         parts.append(f"sim {record['sim_time_s']:.1f} s in {record['wall_time_s']:.1f} s")
     return "; ".join(parts)
+
+
+def time_breakdown(record: dict) -> str | None:
+    """Where the trial's wall time went, one line: seconds per phase (`phase_wall_s`), then the camera's median
+    render time per frame when its frames carried one. None when the record has no phase times."""
+    phases = record.get("phase_wall_s")
+    if not phases:
+        return None
+    line = "time: " + ", ".join(f"{name.replace('_', ' ')} {seconds:.1f} s" for name, seconds in phases.items())
+    render = record.get("render_ms_per_frame")
+    if render is not None:
+        capture = record.get("capture_ms_per_frame")
+        line += f"; render {render:.0f} ms/frame"
+        if capture is not None:
+            line += f", capture {capture:.0f} ms/frame"
+        line += f" ({record.get('render_frames', 0)} frames)"
+    return line
 
 
 class PhaseProgress:

@@ -4,7 +4,8 @@
     wiper-sim run SCENARIO --dry-run [--hardware CELL.yaml] [--out DIR]
     wiper-sim run SCENARIO --hardware CELL.yaml --i-have-checked-the-cell [--record LOG] [--out DIR]
 
-Writes DIR/result.json (default runs/NAME-seedN) and the trial's pictures, and prints one readable line.
+Writes DIR/result.json (default runs/NAME-seedN) and the trial's pictures, and prints one readable line and
+where the trial's wall time went (per phase, and the camera's render time per frame).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import sys
 from pathlib import Path
 
 from wiper_sim.cli.common import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, PhaseProgress, default_out, load,
-                                  scenario_args, trial_summary, write_json)
+                                  scenario_args, time_breakdown, trial_summary, write_json)
 from wiper_sim.config import ScenarioError
 from wiper_sim.hardware.backend import ENABLE_FLAG
 
@@ -57,8 +58,15 @@ def cmd_run(args) -> int:
 
     trial_pictures(outcome, out)
     print(trial_summary(outcome.record))
+    _print_breakdown(outcome.record)
     print(result_path)
     return EXIT_OK if outcome.record["status"] == "ok" else EXIT_FAILED
+
+
+def _print_breakdown(record: dict) -> None:
+    line = time_breakdown(record)
+    if line is not None:
+        print(line)
 
 
 def _dry_run(args, scenario, out: Path) -> int:
@@ -93,5 +101,6 @@ def _hardware_run(args, scenario, out: Path, record_path: Path | None) -> int:
         progress.close()
     result_path = write_json(out / "result.json", outcome.record)
     print(trial_summary(outcome.record) + " (hardware)")
+    _print_breakdown(outcome.record)
     print(result_path)
     return EXIT_OK if outcome.record["status"] == "ok" else EXIT_FAILED

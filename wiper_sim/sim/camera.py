@@ -8,6 +8,7 @@ silently — FACTS.md).
 
 from __future__ import annotations
 
+import time
 from typing import Callable
 
 import mujoco
@@ -91,6 +92,10 @@ class SimCamera:
     `world_T_cam` of each frame comes from the arm's measured kinematics (the camera site, CV convention), as a
     hand-eye calibration would give it on the robot. The true mist mask of every frame is kept aside, for
     scoring only, in `truth_masks` (keyed by the frame's `meta["index"]`).
+
+    Each frame's `meta` also carries what it cost this computer, in wall milliseconds: `render_ms`, the MuJoCo
+    render (decal uploads, scene update, render and readback), and `capture_ms`, the whole capture (the render, the
+    motion blur, the sensor noise and the true mist mask). A trial takes their medians; a hardware camera has none.
     """
 
     def __init__(self, world: SimWorld, truth_mask_fn: Callable[[np.ndarray, CameraIntrinsics, np.ndarray], np.ndarray]
@@ -189,8 +194,11 @@ class SimCamera:
         return np.repeat(np.repeat(occluded_small, 4, axis=0), 4, axis=1)[: cfg.height, : cfg.width]
 
     def _capture(self) -> Frame:
+        t0 = time.perf_counter()
         world_T_cam = self._site_pose()
+        t_render = time.perf_counter()
         image = self.renderer.render(self.camera_id)
+        render_ms = (time.perf_counter() - t_render) * 1000.0
         image = self._blur(image, world_T_cam)
         image = add_sensor_noise(image, self.config.noise_std, self.rng)
         frame = Frame(image=image, stamp_s=self.world.time, world_T_cam=self._paired_pose(world_T_cam),
@@ -202,6 +210,8 @@ class SimCamera:
                 self.truth_masks[self._index] = self.truth_mask_fn(plate_T_cam, self._intrinsics, self._occlusion())
             else:  # no visible mist anywhere: the true mask is empty, no need to cast rays
                 self.truth_masks[self._index] = np.zeros((self.config.height, self.config.width), bool)
+        frame.meta["render_ms"] = round(render_ms, 3)
+        frame.meta["capture_ms"] = round((time.perf_counter() - t0) * 1000.0, 3)
         self._index += 1
         return frame
 

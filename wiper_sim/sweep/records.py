@@ -9,7 +9,8 @@ from typing import Any
 from wiper_sim.config import flatten as flatten_keys
 
 # Fields that depend on when and where a trial ran, not on its scenario: left out when comparing records.
-TIMING_KEYS = ("wall_time_s", "perception_ms_per_frame", "started_at", "finished_at", "worker")
+TIMING_KEYS = ("wall_time_s", "perception_ms_per_frame", "phase_wall_s", "render_ms_per_frame", "capture_ms_per_frame",
+               "render_frames", "started_at", "finished_at", "worker")
 LEAD_COLUMNS = ("trial_id", "trial_name", "status", "scenario", "seed", "material", "background",
                 "azimuth_true_deg", "azimuth_est_deg", "elevation_true_deg", "elevation_est_deg", "normal_error_deg",
                 "mist_fscore", "alpha_pct", "alpha_true_pct", "force_in_band_frac", "force_max_n", "sim_time_s",

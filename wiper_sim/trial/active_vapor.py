@@ -67,6 +67,8 @@ class ActiveVaporResult:
     scan: ScanPlan
     timings_s: dict = field(default_factory=dict)
     references: list[Frame] = field(default_factory=list)
+    # Wall seconds of the same phases, timed at the same boundaries as `timings_s`, plus "estimate" (perception).
+    wall_s: dict = field(default_factory=dict)
 
 
 def plan_scan(scenario: Scenario, world_T_cam_start: np.ndarray, world_T_stage: np.ndarray) -> ScanPlan:
@@ -142,16 +144,18 @@ def analyse_frame(frame: Frame, reference: Frame, scenario: Scenario, world_T_st
 def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray) -> ActiveVaporResult:
     arm, camera, humidifier, clock = devices.arm, devices.camera, devices.humidifier, devices.clock
     rate = scenario.physics.control_rate_hz
-    timings: dict[str, float] = {}
+    timings: dict[str, float] = {}  # simulated (clock) seconds per phase
+    wall: dict[str, float] = {}     # wall seconds per phase, between the same boundaries
 
     # Approach: the nozzle at r from the plate centre, pointing along the stage's -x.
     devices.report("approach", 0.0)
-    t = clock.now()
+    t, w = clock.now(), time.perf_counter()
     world_T_nozzle = spray_start_pose(world_T_stage, scenario.spray.distance_mm / 1000.0)
     follow(arm, Line(arm.tool_pose("nozzle"), world_T_nozzle, APPROACH_SPEED_M_S, "nozzle"), rate)
     arm.servo(world_T_nozzle, SETTLE_S, "nozzle")
     reference = camera.frame()
     timings["approach"] = clock.now() - t
+    wall["approach"] = time.perf_counter() - w
 
     # The scan's plan is checked before any mist is made: a scan that cannot finish is refused up front.
     scan = plan_scan(scenario, arm.tool_pose("camera"), world_T_stage)
@@ -160,7 +164,7 @@ def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.nda
         # A dry run of the same arcs records a mist-free view from every viewpoint the scan will take
         # (the arm repeats a path to a fraction of a millimetre): per-viewpoint backgrounds, reflections included.
         devices.report("reference scan", 0.0)
-        t = clock.now()
+        t, w = clock.now(), time.perf_counter()
         camera.start_stream()
         try:
             follow(arm, scan.path, rate)
@@ -170,9 +174,10 @@ def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.nda
         follow(arm, Line(arm.tool_pose("nozzle"), world_T_nozzle, APPROACH_SPEED_M_S, "nozzle"), rate)
         arm.servo(world_T_nozzle, SETTLE_S, "nozzle")
         timings["reference_scan"] = clock.now() - t
+        wall["reference_scan"] = time.perf_counter() - w
 
     devices.report("spray", 0.0)
-    t = clock.now()
+    t, w = clock.now(), time.perf_counter()
     spray = cross_spray_path(world_T_nozzle, scenario.spray.arm_length_mm / 1000.0, scenario.spray.one_way_time_s,
                              scenario.spray.reciprocations, last_arm="horizontal")
     humidifier.on()
@@ -181,9 +186,10 @@ def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.nda
     finally:
         humidifier.off()
     timings["spray"] = clock.now() - t
+    wall["spray"] = time.perf_counter() - w
 
     devices.report("scan", 0.0)
-    t = clock.now()
+    t, w = clock.now(), time.perf_counter()
     camera.start_stream()
     try:
         follow(arm, scan.path, rate, on_tick=lambda tt, sp: devices.report("scan", tt / scan.path.duration_s))
@@ -191,13 +197,18 @@ def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.nda
     finally:
         frames = camera.stop_stream()
     timings["scan"] = clock.now() - t
+    wall["scan"] = time.perf_counter() - w
 
+    # Perception of the scan's frames (segmentation, cross measurement, grain) and both estimators: no motion,
+    # so no simulated time; the frames were rendered (and their true masks cast) during "scan".
     devices.report("estimate", 0.0)
+    w = time.perf_counter()
     # The frames after the commanded arcs' duration (from the stream's first frame) were taken during the end hold.
     hold_after = scan.path.duration_s if scenario.scan.hold_s > 0.0 else None
     analyses, paper, model = estimate_scan(frames, references, reference, scenario, world_T_stage,
                                            progress=lambda f: devices.report("estimate", f), hold_after_s=hold_after)
-    return ActiveVaporResult(reference, analyses, paper, model, scan, timings, references)
+    wall["estimate"] = time.perf_counter() - w
+    return ActiveVaporResult(reference, analyses, paper, model, scan, timings, references, wall)
 
 
 def matching_reference(frame: Frame, frames_start_s: float, references: list[Frame], fallback: Frame) -> Frame:

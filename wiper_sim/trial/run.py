@@ -4,6 +4,15 @@
 physical cell, a recorded log; app/ wires each); `truth` is the twin's ground truth (robot.devices.Truth) or None,
 and it flows only into scoring (and into the experimental condition `wipe.normal_error_deg`, which turns the
 true normal by a set error as the paper did).
+
+Where the wall time goes (`record["phase_wall_s"]`, PHASES): approach, reference_scan, spray and scan are timed
+between the boundaries of `phase_sim_s` (the frames of a scan are rendered, with their true masks, inside it);
+estimate is the perception of the scan's frames and both estimators; wipe runs from the wiping's first look
+(`wipe: look`) through its strokes and retracts; score is the final look (the last `wipe: look`), the true α and
+the building of this record against the truth (mist F-scores, normal errors, force statistics). They add up to
+`wall_time_s` but for the scan's planning and the record's first lines. `render_ms_per_frame` and
+`capture_ms_per_frame` are the medians of what the trial's frames carry in `meta` (`render_ms`, `capture_ms`:
+the twin's camera sets them; a hardware camera does not: None).
 """
 
 from __future__ import annotations
@@ -24,6 +33,9 @@ from wiper_sim.robot.devices import Devices, Truth
 RESULT_KEYS = ("scenario", "seed", "status", "material", "background", "azimuth_true_deg", "elevation_true_deg",
                "azimuth_est_deg", "elevation_est_deg", "normal_error_deg", "mist_fscore", "alpha_pct",
                "alpha_true_pct", "force_in_band_frac", "force_max_n", "sim_time_s", "wall_time_s")
+# The phases of `record["phase_wall_s"]`, in the order a trial runs them (reference_scan only with
+# scan.reference = "scan"; a trial that stops early has only the phases it reached).
+PHASES = ("approach", "reference_scan", "spray", "scan", "estimate", "wipe", "score")
 
 
 @dataclass
@@ -103,6 +115,35 @@ def _force_trace_record(wiping, rate_hz: float = 20.0) -> dict | None:
             "fn_true_n": [round(float(trace.fn_true_n[i]), 3) for i in keep]}
 
 
+def _trial_frames(outcome: TrialOutcome) -> list:
+    """Every frame the trial took and kept: the start-pose reference, the dry scan's, the scan's, the looks."""
+    frames = []
+    if outcome.vapor is not None:
+        frames += [outcome.vapor.reference, *outcome.vapor.references, *(a.frame for a in outcome.vapor.analyses)]
+    if outcome.wiping is not None:
+        w = outcome.wiping
+        frames += [look.frame for look in (w.initial, *w.looks, w.final) if look is not None]
+    seen, out = set(), []
+    for f in frames:
+        if id(f) not in seen:
+            seen.add(id(f))
+            out.append(f)
+    return out
+
+
+def _camera_timings(outcome: TrialOutcome) -> dict:
+    """Median wall ms per frame of the camera's render and of its whole capture, from the frames' `meta`."""
+    out = {}
+    frames = _trial_frames(outcome)
+    for key, name in (("render_ms", "render_ms_per_frame"), ("capture_ms", "capture_ms_per_frame")):
+        values = [float(v) for v in ((f.meta or {}).get(key) for f in frames)
+                  if isinstance(v, (int, float)) and math.isfinite(v)]
+        out[name] = float(np.median(values)) if values else None
+        if key == "render_ms":
+            out["render_frames"] = len(values)
+    return out
+
+
 def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray,
                    truth: Truth | None = None) -> TrialOutcome:
     from wiper_sim.trial.wiping import run_wiping
@@ -115,9 +156,12 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
         az_true, el_true = truth.angles_deg()
         record.update(azimuth_true_deg=az_true, elevation_true_deg=el_true)
     outcome = TrialOutcome(record, world_T_stage=world_T_stage)
+    phase_wall: dict[str, float] = {}
     try:
         vapor = run_active_vapor(devices, scenario, world_T_stage)
         outcome.vapor = vapor
+        phase_wall.update(vapor.wall_s)
+        score_w = time.perf_counter()
         estimate = vapor.estimate_model if vapor.estimate_model.valid else vapor.estimate_paper
         record["estimator"] = "model" if vapor.estimate_model.valid else "paper"
         record["estimates"] = _estimate_record(vapor)
@@ -137,6 +181,7 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
                 record["estimates"][name]["normal_error_deg"] = angle_between_deg(est.normal, true_normal) \
                     if est.valid else None
             record["normal_error_deg"] = angle_between_deg(estimate.normal, true_normal) if estimate.valid else None
+        phase_wall["score"] = time.perf_counter() - score_w
 
         if scenario.wipe.normal_error_deg is not None:
             if truth is None:
@@ -152,8 +197,11 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
                                f"{vapor.estimate_paper.reason}")
         wiping = run_wiping(devices, scenario, world_T_stage, wipe_normal, truth)
         outcome.wiping = wiping
+        score_w = time.perf_counter()
         record.update(wiping.record())
         record["force_trace"] = _force_trace_record(wiping)
+        phase_wall["wipe"] = wiping.wall_s["wipe"]
+        phase_wall["score"] += wiping.wall_s["score"] + time.perf_counter() - score_w
     except TrialRefused as exc:
         record["status"] = f"refused: {exc}"
     except Exception as exc:  # a trial that breaks is recorded, never lost; the sweep goes on
@@ -161,6 +209,8 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
         record["traceback"] = traceback.format_exc(limit=8)
     record["sim_time_s"] = devices.clock.now() - sim0
     record["wall_time_s"] = time.perf_counter() - wall0
+    record["phase_wall_s"] = {k: round(phase_wall[k], 4) for k in PHASES if k in phase_wall} or None
+    record.update(_camera_timings(outcome))
     for key in RESULT_KEYS:
         record.setdefault(key, None)
     return outcome

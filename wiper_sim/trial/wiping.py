@@ -29,6 +29,7 @@ Safety: an estimated F_n above `force_limit_n` stops the motion and retracts alo
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -186,6 +187,9 @@ class WipingResult:
     contact_depth_mm: float | None = None
     min_blueness: float | None = None
     control: str = "cartesian_impedance"
+    # Wall seconds: "wipe" from the first look through the strokes and the retract, "score" the final look
+    # (from the last `wipe: look` report) and the true α.
+    wall_s: dict = field(default_factory=dict)
 
     @property
     def alpha_pct(self) -> float | None:
@@ -475,7 +479,7 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     """
     plane = EstimatedPlane.from_normal(world_T_stage, normal_stage)
     w = scenario.wipe
-    t0 = devices.clock.now()
+    t0, w0 = devices.clock.now(), time.perf_counter()
     wiper = _Wiper(devices, scenario, plane, truth)
     devices.report("wipe: look", 0.0)
     initial = wiper.look()
@@ -503,6 +507,7 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     result.min_blueness = wiper.min_blueness
     result.contact_depth_mm = None if wiper.contact_depth_m is None else wiper.contact_depth_m * 1000.0
     devices.report("wipe: look", 1.0)
+    w1 = time.perf_counter()
     if final is None:  # the closed loop's last look is the final one when nothing was wiped after it
         final = wiper.look()
         result.looks.append(final)
@@ -510,6 +515,7 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     result.sim_time_s = devices.clock.now() - t0
     if truth is not None:
         result.alpha_true_pct = truth.ink_alpha_pct()
+    result.wall_s = {"wipe": w1 - w0, "score": time.perf_counter() - w1}
     return result
 
 
