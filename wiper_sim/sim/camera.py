@@ -8,6 +8,7 @@ silently — FACTS.md).
 
 from __future__ import annotations
 
+import time
 from typing import Callable
 
 import cv2
@@ -101,6 +102,11 @@ class SimCamera:
     composed with the hand-eye error; the true focal length, principal point and lens distortion) and the true mist
     mask of every frame, cast through that same true camera, is kept aside for scoring only in `truth_masks`
     (keyed by the frame's `meta["index"]`). With the ideal profile true and nominal coincide.
+
+    Each frame's `meta` also carries what it cost this computer, in wall milliseconds: `render_ms`, the MuJoCo
+    render (decal uploads, scene update, render and readback), and `capture_ms`, the whole capture (the render, the
+    lens, the motion blur, the sensor or webcam pipeline and the true mist mask). A trial takes their medians; a
+    hardware camera has none.
     """
 
     def __init__(self, world: SimWorld, truth_mask_fn: Callable[[np.ndarray, CameraIntrinsics, np.ndarray], np.ndarray]
@@ -263,10 +269,13 @@ class SimCamera:
         return np.repeat(np.repeat(occluded_small, 4, axis=0), 4, axis=1)[: cfg.height, : cfg.width]
 
     def _capture(self) -> Frame:
+        t0 = time.perf_counter()
         site_pose = self._site_pose()  # the nominal camera, where the arm truly has it
         errors = self.reality.camera
         world_T_cam = errors.true_camera(site_pose)  # the true camera: what renders, blurs and is scored
+        t_render = time.perf_counter()
         image = self.renderer.render(self.camera_id)
+        render_ms = (time.perf_counter() - t_render) * 1000.0
         image = errors.distort_image(image)
         image, velocity = self._blur(image, world_T_cam, errors.intrinsics)
         image = self._sensor(image, velocity)
@@ -280,6 +289,8 @@ class SimCamera:
                 self.truth_masks[self._index] = self._rolling_mask(errors.distort_mask(mask), velocity)
             else:  # no visible mist anywhere: the true mask is empty, no need to cast rays
                 self.truth_masks[self._index] = np.zeros((self.config.height, self.config.width), bool)
+        frame.meta["render_ms"] = round(render_ms, 3)
+        frame.meta["capture_ms"] = round((time.perf_counter() - t0) * 1000.0, 3)
         self._index += 1
         return frame
 
