@@ -87,3 +87,18 @@ def test_errors(plain_start):
         segment("diff", image, SegmentContext())
     with pytest.raises(ValueError, match="HxWx3 uint8"):
         segment("diff", image[..., 0], ctx)
+
+
+def test_grabcut_masks_do_not_depend_on_opencvs_random_state():
+    """GrabCut's k-means draws from OpenCV's global generator: the mask must not change with what used it before
+    (a replay runs perception after other draws than the live run did)."""
+    import cv2
+
+    image = _case("plain", 10.0, 0.0)[0]
+    rect = expected_cross_rect(INTRINSICS, camera_pose(0.0), WORLD_T_STAGE, 50.0)
+    masks = []
+    for seed in (1, 2, 3):
+        cv2.setRNGSeed(seed)
+        cv2.randn(np.empty((64, 64), np.float32), 0.0, 1.0)
+        masks.append(segment_grabcut(image, rect, iterations=2, scale=0.25))
+    assert masks[0].any() and all(np.array_equal(masks[0], m) for m in masks[1:])

@@ -31,6 +31,8 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from wiper_sim.perception.segment import grabcut
+
 METHODS = ("color", "grabcut")
 RED_WEIGHT = 0.8
 """Red enters the blueness at this weight: ink over red or orange looks purple, B close to R, yet clearly ink."""
@@ -185,7 +187,7 @@ def _grabcut(rgb8, colour, strong, iterations: int, ring_px: int = 15) -> np.nda
     bgr = cv2.cvtColor(np.ascontiguousarray(rgb8[y0:y1, x0:x1]), cv2.COLOR_RGB2BGR)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     try:
-        cv2.grabCut(bgr, gc, None, bgd, fgd, max(int(iterations), 1), cv2.GC_INIT_WITH_MASK)
+        grabcut(bgr, gc, None, bgd, fgd, max(int(iterations), 1), cv2.GC_INIT_WITH_MASK)
     except cv2.error:
         return colour  # GrabCut needs samples of both classes; the colour mask stands
     out = np.zeros_like(colour)

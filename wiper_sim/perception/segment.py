@@ -122,6 +122,17 @@ def _check_rect(rect, shape) -> Rect:
 # ------------------------------------------------------------------------------------------------ GrabCut
 
 
+GRABCUT_RNG_SEED = 0x6C0FFEE
+
+
+def grabcut(*args) -> None:
+    """cv2.grabCut with OpenCV's global random generator seeded first. GrabCut's colour models start from a k-means
+    that draws from that generator, so without a seed the mask depends on whatever used it before (the twin's
+    sensor noise, another trial in the process) and a replay would not give the live run's masks."""
+    cv2.setRNGSeed(GRABCUT_RNG_SEED)
+    cv2.grabCut(*args)
+
+
 def segment_grabcut(image: np.ndarray, rect: Rect, iterations: int = 3, scale: float = 1.0) -> np.ndarray:
     """The paper's segmentation: cv2.grabCut initialised with `rect` (x, y, w, h px, full-resolution coordinates).
 
@@ -135,7 +146,7 @@ def segment_grabcut(image: np.ndarray, rect: Rect, iterations: int = 3, scale: f
     r = (r[0], r[1], max(r[2], 2), max(r[3], 2))
     mask = np.zeros(small.shape[:2], np.uint8)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    cv2.grabCut(cv2.cvtColor(small, cv2.COLOR_RGB2BGR), mask, r, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_RECT)
+    grabcut(cv2.cvtColor(small, cv2.COLOR_RGB2BGR), mask, r, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_RECT)
     fg = ((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)).astype(np.float32)
     return _upsample_mask(fg, image.shape[:2])
 
@@ -435,7 +446,7 @@ def segment_diff_grabcut(image: np.ndarray, reference: np.ndarray, context: Segm
     gmask = np.ascontiguousarray(gc[y0:y1, x0:x1])
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     try:
-        cv2.grabCut(crop, gmask, None, bgd, fgd, int(context.grabcut_iterations), cv2.GC_INIT_WITH_MASK)
+        grabcut(crop, gmask, None, bgd, fgd, int(context.grabcut_iterations), cv2.GC_INIT_WITH_MASK)
     except cv2.error:
         return _upsample_mask(seed.astype(np.float32), image.shape[:2])
     out = np.zeros(seed.shape, np.float32)
