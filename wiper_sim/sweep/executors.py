@@ -18,7 +18,6 @@ import copy
 import importlib
 import multiprocessing
 import os
-import pickle
 import random
 import signal
 import socket
@@ -131,16 +130,14 @@ def timeout_status(limit_s: float) -> str:
 
 
 def _worker_main(conn, threads: int) -> None:
-    """A pool worker: receive a pickled trial, say it started, run it, send its record; until the pipe closes."""
+    """A pool worker: receive a trial, say it started, run it, send its record; until the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the sweep, which stops its workers
     _init_worker(threads)
     while True:
         try:
-            payload = conn.recv_bytes()
+            trial_fn, scenario, tid, name, params = conn.recv()  # imports the trial function's module
         except (EOFError, OSError):  # the sweep is done, or gone
             return
-        try:
-            trial_fn, scenario, tid, name, params = pickle.loads(payload)  # imports the trial function's module
         except Exception as exc:  # e.g. that module cannot be imported here
             reply = ("unreadable", f"{type(exc).__name__}: {exc}")
         else:
@@ -175,10 +172,11 @@ class _Worker:
     def worker(self) -> str:
         return f"{socket.gethostname()}:{self.proc.pid}"
 
-    def give(self, t: Trial, payload: bytes, limit: float | None) -> bool:
-        """Hand it a trial; False when it died while idle (the trial was not sent)."""
+    def give(self, t: Trial, message: tuple, limit: float | None) -> bool:
+        """Hand it a trial; False when it died while idle (the trial was not sent). A message that cannot be sent
+        to another process (a trial function defined inside a function) raises before anything is sent."""
         try:
-            self.conn.send_bytes(payload)
+            self.conn.send(message)
         except OSError:
             self.stop()
             return False
@@ -275,11 +273,11 @@ def run_pool(trials: list[Trial], workers: int, trial_fn: TrialFn | None, on_rec
                     pool.append(idle)
                 t = queue.popleft()
                 try:
-                    payload = pickle.dumps((trial_fn, t.scenario, t.id, t.name, t.params))
+                    sent = idle.give(t, (trial_fn, t.scenario, t.id, t.name, t.params), limits.get(t.id) or None)
                 except Exception as exc:  # e.g. a trial function defined inside a function
                     on_record(died_record(t, "error: trial could not run in its worker", exc))
                     continue
-                if idle.give(t, payload, limits.get(t.id) or None):
+                if sent:
                     stillborn = 0
                     continue
                 queue.appendleft(t)  # it died while idle: another worker runs the trial
