@@ -14,17 +14,10 @@ from hypothesis import strategies as st  # noqa: E402
 from wiper_sim.geometry import CameraIntrinsics, make_pose  # noqa: E402
 from wiper_sim.record import MCAP_MAGIC, LogError, RunLog, RunLogReader  # noqa: E402
 from wiper_sim.robot.interfaces import Frame  # noqa: E402
+from log_clocks import TickingClock  # noqa: E402
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
-
-class _Clock:
-    def __init__(self):
-        self.t = 0.0
-
-    def now(self) -> float:
-        self.t += 0.01
-        return self.t
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +25,7 @@ def valid_log(tmp_path_factory) -> bytes:
     """A small valid log: two chunks (events flush), every kind of message, three 16x12 PNG frames."""
     path = tmp_path_factory.mktemp("fuzz") / "valid.mcap"
     rng = np.random.default_rng(0)
-    with RunLog(path, _Clock(), chunk_size=2048) as log:
+    with RunLog(path, TickingClock(0.01), chunk_size=2048) as log:
         log.scenario({"name": "fuzz", "seed": 1})
         log.event("phase_start", phase="scan")
         log.camera_info(CameraIntrinsics.from_fovy(16, 12, 60.0), 30.0)

@@ -14,6 +14,7 @@ import pytest
 
 pytest.importorskip("mcap")
 
+from log_clocks import TickingClock  # noqa: E402
 from wiper_sim.geometry import CameraIntrinsics, make_pose  # noqa: E402
 from wiper_sim.record import LogError, RunLog, RunLogReader  # noqa: E402
 from wiper_sim.robot.interfaces import Frame  # noqa: E402
@@ -21,14 +22,6 @@ from wiper_sim.robot.interfaces import Frame  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 INTRINSICS = CameraIntrinsics.from_fovy(64, 48, 60.0)
 
-
-class _Clock:
-    def __init__(self):
-        self.t = 0.0
-
-    def now(self) -> float:
-        self.t += 1e-3
-        return self.t
 
 
 def _image(k: int) -> np.ndarray:
@@ -56,7 +49,7 @@ def _last_chunk(path: Path) -> tuple[int, int]:
 
 def test_a_log_cut_inside_a_chunk_gives_back_the_complete_messages_before_the_cut(tmp_path):
     path = tmp_path / "full.mcap"
-    with RunLog(path, _Clock()) as log:
+    with RunLog(path, TickingClock()) as log:
         log.event("start")
         _write_samples(log, 4000, frames_every=100)  # one chunk of ~1 MiB: several zstd blocks
     full = RunLogReader(path)
@@ -123,7 +116,7 @@ def test_a_killed_writer_leaves_a_log_that_reads_up_to_its_last_flush(tmp_path):
 
 def test_messages_come_in_log_time_order_across_chunks(tmp_path):
     path = tmp_path / "order.mcap"
-    with RunLog(path, _Clock(), chunk_size=256) as log:  # many chunks
+    with RunLog(path, TickingClock(), chunk_size=256) as log:  # many chunks
         for k in range(60):
             log.write("/run/event", {"name": f"e{k}", "data": {}}, t_s=(60 - k) // 2)  # backwards, ties in pairs
     reader = RunLogReader(path)
@@ -135,11 +128,11 @@ def test_messages_come_in_log_time_order_across_chunks(tmp_path):
 
 def test_a_log_that_changes_under_an_open_reader_is_refused(tmp_path):
     path = tmp_path / "changing.mcap"
-    with RunLog(path, _Clock()) as log:
+    with RunLog(path, TickingClock()) as log:
         _write_samples(log, 10, frames_every=5)
     reader = RunLogReader(path)
     sample = reader.data().frames[0]
-    with RunLog(path, _Clock(), overwrite=True) as log:
+    with RunLog(path, TickingClock(), overwrite=True) as log:
         _write_samples(log, 30)
     with pytest.raises(LogError, match="has changed since it was opened"):
         list(reader.messages())

@@ -27,20 +27,13 @@ pytest.importorskip("mcap")
 from wiper_sim.geometry import CameraIntrinsics, make_pose  # noqa: E402
 from wiper_sim.record import RunLog, RunLogReader  # noqa: E402
 from wiper_sim.robot.interfaces import Frame  # noqa: E402
+from log_clocks import TickingClock  # noqa: E402
 
 N_FRAMES, HEIGHT, WIDTH = 240, 480, 640  # 0.92 MB of noise a frame, about 225 MB of log
 MIN_LOG_MB = 200
 READ_BUDGET_MB = 100
 MB = 1 << 20
 
-
-class _Clock:
-    def __init__(self):
-        self.t = 0.0
-
-    def now(self) -> float:
-        self.t += 1e-3
-        return self.t
 
 
 def _image(k: int) -> np.ndarray:
@@ -78,7 +71,7 @@ def big_log(tmp_path_factory):
     path = tmp_path_factory.mktemp("streaming") / "big.mcap"
     intrinsics = CameraIntrinsics.from_fovy(WIDTH, HEIGHT, 60.0)
     t0 = time.perf_counter()
-    with RunLog(path, _Clock(), png_level=0) as log:
+    with RunLog(path, TickingClock(), png_level=0) as log:
         log.scenario({"name": "streaming", "frames": N_FRAMES})
         log.camera_info(intrinsics, 30.0)
         for k in range(N_FRAMES):
