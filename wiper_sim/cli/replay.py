@@ -109,7 +109,8 @@ def _replay(reader, target: Path) -> int:
 
 
 def _replay_twin(reader, target: Path) -> int:
-    from wiper_sim.app.replay import log_scenario, replay_twin
+    from wiper_sim.app.replay import log_scenario
+    from wiper_sim.app.replay_twin import replay_twin
 
     log_scenario(reader)
     report = replay_twin(reader.path, reader)
