@@ -27,14 +27,26 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 import time
 from collections.abc import Mapping
 
 import numpy as np
 
 from wiper_sim.geometry import invert
-from wiper_sim.robot.interfaces import TCP_NAMES, CartesianStiffness, ControlMode
+from wiper_sim.hardware.arm_frames import (  # noqa: F401 - transform_wrench re-exported
+    check_target,
+    flange_T,
+    tool_frames,
+    transform_wrench,
+)
+from wiper_sim.hardware.rosbridge import (  # noqa: F401 - re-exported: the adapter's errors live there
+    ControlModeError,
+    RosbridgeLink,
+    RosConnectionError,
+    RosMessageError,
+    RosServiceError,
+)
+from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode
 
 LOGGER = logging.getLogger(__name__)
 
@@ -43,22 +55,6 @@ BASE_FRAME_ID = "iiwa_link_0"
 STIFFNESS_XYZ_MAX = 5000.0
 STIFFNESS_ABC_MAX = 300.0
 DAMPING_RANGE = (0.1, 1.0)
-
-
-class RosConnectionError(ConnectionError):
-    """rosbridge unreachable or the connection was lost; names the URL."""
-
-
-class ControlModeError(RuntimeError):
-    """The robot refused a control mode switch; carries its error text."""
-
-    def __init__(self, message: str, robot_error: str):
-        super().__init__(message)
-        self.robot_error = robot_error
-
-
-class RosMessageError(ValueError):
-    """A ROS message without the fields its type must have; names the topic and field."""
 
 
 # -- conversions -------------------------------------------------------------------------------------------------
@@ -143,14 +139,6 @@ def axes_from_msg(msg: dict, field: str, topic: str = "?") -> np.ndarray:
         raise RosMessageError(f"{topic}: needs {field}.a1..a7 ({exc!r}) in {msg!r}") from exc
 
 
-def transform_wrench(wrench_a: np.ndarray, a_T_b: np.ndarray) -> np.ndarray:
-    """A wrench at frame a's origin in a's axes, expressed at frame b's origin in b's axes (rigid body)."""
-    r, p = a_T_b[:3, :3], a_T_b[:3, 3]
-    force_a, torque_a = np.asarray(wrench_a[:3], float), np.asarray(wrench_a[3:], float)
-    torque_about_b = torque_a - np.cross(p, force_a)
-    return np.concatenate([r.T @ force_a, r.T @ torque_about_b])
-
-
 def cartesian_impedance_request(stiffness: CartesianStiffness, max_path_deviation_m=(0.05, 0.05, 0.05),
                                 max_path_deviation_rad=(0.5, 0.5, 0.5), max_cartesian_velocity_m_per_s=(0.3,) * 3,
                                 max_cartesian_velocity_rad_per_s=(1.0,) * 3, nullspace_stiffness=100.0,
@@ -184,13 +172,6 @@ def cartesian_impedance_request(stiffness: CartesianStiffness, max_path_deviatio
 
 
 # -- the adapter -------------------------------------------------------------------------------------------------
-class _Latest:
-    def __init__(self):
-        self.msg = None
-        self.t = -math.inf
-        self.count = 0
-
-
 class IiwaRosArm:
     """Arm over iiwa_stack through rosbridge (roslibpy). Connects on construction; `close()` when done.
 
@@ -211,136 +192,41 @@ class IiwaRosArm:
                  flange_T_tcp: dict | None = None, reported_tcp: str = "flange", world_T_base: np.ndarray | None = None,
                  publish_rate_hz: float = 50.0, max_state_age_s: float = 0.5, reconnect_timeout_s: float = 5.0,
                  state_pose_type: str = "iiwa_msgs/CartesianPose", transport: str | None = None, **impedance_limits):
-        import roslibpy
-
-        self._roslibpy = roslibpy
-        self.url = f"ws://{host}:{port}"
         self.ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
         self.timeout_s = float(timeout_s)
         self.publish_rate_hz = float(publish_rate_hz)
-        self.max_state_age_s = float(max_state_age_s)
-        self.reconnect_timeout_s = float(reconnect_timeout_s)
         self._impedance_limits = impedance_limits
-        self._flange_T_tcp = {"flange": np.eye(4)}
-        for name, pose in (flange_T_tcp or {}).items():
-            pose = np.asarray(pose, dtype=float)
-            if pose.shape != (4, 4):
-                raise ValueError(f"flange_T_tcp[{name!r}] must be 4x4, got {pose.shape}")
-            self._flange_T_tcp[name] = pose
+        self._flange_T_tcp = tool_frames(flange_T_tcp)
         if reported_tcp not in self._flange_T_tcp:
             raise ValueError(f"reported_tcp {reported_tcp!r} has no flange_T_tcp entry")
         self._reported_tcp = reported_tcp
         self._world_T_base = np.eye(4) if world_T_base is None else np.asarray(world_T_base, dtype=float)
-        self._cond = threading.Condition()
-        self._latest: dict[str, _Latest] = {}
-        self._connected = False
-        self._closed = False
-        self._lost_since: float | None = None
         self.mode = ControlMode.POSITION
-
-        self._ros = roslibpy.Ros(host=host, port=int(port), transport=transport)
-        self._ros.on("close", self._on_close)
-        try:
-            self._ros.run(timeout=self.timeout_s)
-        except Exception as exc:  # roslibpy.core.RosTimeoutError
-            self._give_up_reconnecting()
-            raise RosConnectionError(f"rosbridge at {self.url} not reachable within {self.timeout_s} s: {exc}") from exc
-        self._connected = True
-
-        self._subscribers = {}
+        self._link = RosbridgeLink(host, port, timeout_s, max_state_age_s, reconnect_timeout_s, transport,
+                                   owner="IiwaRosArm")
+        self.url = self._link.url
         for relative, msg_type in (("state/CartesianPose", state_pose_type),
                                    ("state/CartesianWrench", "iiwa_msgs/CartesianWrench"),
                                    ("state/JointPosition", "iiwa_msgs/JointPosition"),
                                    ("state/ExternalJointTorque", "iiwa_msgs/JointTorque"),
                                    ("state/DestinationReached", "std_msgs/Time")):
-            name = self.topic(relative)
-            self._latest[name] = _Latest()
-            topic = roslibpy.Topic(self._ros, name, msg_type, queue_length=1)
-            topic.subscribe(lambda msg, _name=name: self._on_state(_name, msg))
-            self._subscribers[name] = topic
-        self._publishers = {
-            rel: roslibpy.Topic(self._ros, self.topic(rel), "geometry_msgs/PoseStamped", queue_size=1)
-            for rel in ("command/CartesianPose", "command/CartesianPoseLin")
-        }
-        for topic in self._publishers.values():
-            topic.advertise()
-        self._configure = roslibpy.Service(self._ros, self.topic("configuration/ConfigureControlMode"),
-                                           "iiwa_msgs/ConfigureControlMode")
+            self._link.subscribe(self.topic(relative), msg_type)
+        for relative in ("command/CartesianPose", "command/CartesianPoseLin"):
+            self._link.advertise(self.topic(relative), "geometry_msgs/PoseStamped")
 
     # -- plumbing --------------------------------------------------------------------------------------------
     def topic(self, relative: str) -> str:
         return f"{self.ns}/{relative}"
 
-    def _on_close(self, *_):
-        with self._cond:
-            if self._connected:
-                self._lost_since = time.monotonic()
-            self._connected = False
-            self._cond.notify_all()
-        if not self._closed:
-            LOGGER.warning("rosbridge connection to %s lost; roslibpy reconnects", self.url)
+    @property
+    def max_state_age_s(self) -> float:
+        return self._link.max_state_age_s
 
-    def _on_state(self, name: str, msg: dict) -> None:
-        with self._cond:
-            latest = self._latest[name]
-            latest.msg, latest.t = msg, time.monotonic()
-            latest.count += 1
-            self._cond.notify_all()
-
-    def _give_up_reconnecting(self) -> None:
-        factory = getattr(self._ros, "factory", None)
-        for method in ("stopTrying", "stop_trying"):
-            if hasattr(factory, method):
-                try:
-                    getattr(factory, method)()
-                except Exception:  # noqa: BLE001
-                    pass
-
-    def _check_connection(self, what: str) -> None:
-        """Called with self._cond held: wait for a reconnect, or raise naming what was being waited for."""
-        if self._closed:
-            raise RosConnectionError(f"IiwaRosArm for {self.url} is closed ({what})")
-        if self._connected:
-            return
-        lost = self._lost_since or time.monotonic()
-        while True:
-            if self._ros.is_connected:  # roslibpy reconnected (it re-sends subscriptions by itself)
-                self._connected, self._lost_since = True, None
-                return
-            remaining = lost + self.reconnect_timeout_s - time.monotonic()
-            if remaining <= 0:
-                raise RosConnectionError(
-                    f"rosbridge connection to {self.url} lost while waiting for {what}; not back after "
-                    f"{self.reconnect_timeout_s} s"
-                )
-            self._cond.wait(min(remaining, 0.05))
-
-    def _fresh(self, name: str, newer_than: float = -math.inf, timeout_s: float | None = None) -> dict:
-        """The latest message on `name`, received after `newer_than` and within max_state_age_s."""
-        timeout_s = self.timeout_s if timeout_s is None else timeout_s
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                self._check_connection(f"topic {name}")
-                latest = self._latest[name]
-                now = time.monotonic()
-                if latest.msg is not None and latest.t > newer_than and now - latest.t <= self.max_state_age_s:
-                    return latest.msg
-                if now >= deadline:
-                    age = "never received" if latest.msg is None else f"last message {now - latest.t:.2f} s ago"
-                    raise TimeoutError(f"no fresh message on topic {name} from {self.url} within {timeout_s} s "
-                                       f"({age})")
-                self._cond.wait(min(deadline - now, 0.05))
-
-    def _flange_T(self, tcp: str) -> np.ndarray:
-        try:
-            return self._flange_T_tcp[tcp]
-        except KeyError:
-            raise KeyError(f"unknown tcp {tcp!r}: this arm knows {sorted(self._flange_T_tcp)} "
-                           f"(pass flange_T_tcp for {[n for n in TCP_NAMES if n not in self._flange_T_tcp]})") from None
+    def _fresh(self, name: str, **kwargs) -> dict:
+        return self._link.fresh(name, **kwargs)
 
     def _reported_T_tcp(self, tcp: str) -> np.ndarray:
-        return invert(self._flange_T(self._reported_tcp)) @ self._flange_T(tcp)
+        return invert(flange_T(self._flange_T_tcp, self._reported_tcp)) @ flange_T(self._flange_T_tcp, tcp)
 
     # -- Arm ---------------------------------------------------------------------------------------------------
     def tool_pose(self, tcp: str = "flange") -> np.ndarray:
@@ -353,11 +239,7 @@ class IiwaRosArm:
     def servo(self, world_T_tcp: np.ndarray, duration_s: float, tcp: str = "flange", linear: bool = False) -> None:
         """Publish the set-point (PoseStamped in iiwa_link_0, metres) and hold it for duration_s, re-publishing at
         publish_rate_hz and checking that the robot's state stays fresh; `linear` uses command/CartesianPoseLin."""
-        world_T_tcp = np.asarray(world_T_tcp, dtype=float)
-        if world_T_tcp.shape != (4, 4) or not np.all(np.isfinite(world_T_tcp)):
-            raise ValueError(f"world_T_tcp must be a finite 4x4 matrix, got shape {world_T_tcp.shape}")
-        if duration_s < 0:
-            raise ValueError(f"duration_s {duration_s} must be >= 0")
+        world_T_tcp = check_target(world_T_tcp, duration_s)
         base_T_reported = invert(self._world_T_base) @ world_T_tcp @ invert(self._reported_T_tcp(tcp))
         relative = "command/CartesianPoseLin" if linear else "command/CartesianPose"
         message = {"header": {"seq": 0, "stamp": {"secs": 0, "nsecs": 0}, "frame_id": BASE_FRAME_ID},
@@ -366,11 +248,9 @@ class IiwaRosArm:
         end = time.monotonic() + float(duration_s)
         period = 1.0 / self.publish_rate_hz
         while True:
-            with self._cond:
-                self._check_connection(f"publishing on {self.topic(relative)}")
             now = time.time()
             message["header"]["stamp"] = {"secs": int(now), "nsecs": int((now % 1.0) * 1e9)}
-            self._publishers[relative].publish(self._roslibpy.Message(message))
+            self._link.publish(self.topic(relative), message)
             self._fresh(state)  # the robot is alive (raises TimeoutError naming the topic)
             remaining = end - time.monotonic()
             if remaining <= 0:
@@ -383,14 +263,8 @@ class IiwaRosArm:
 
     def wait_destination_reached(self, timeout_s: float | None = None) -> None:
         """Wait for the next message on state/DestinationReached."""
-        name = self.topic("state/DestinationReached")
-        with self._cond:
-            since = time.monotonic()
-        saved, self.max_state_age_s = self.max_state_age_s, math.inf
-        try:
-            self._fresh(name, newer_than=since, timeout_s=timeout_s)
-        finally:
-            self.max_state_age_s = saved
+        self._fresh(self.topic("state/DestinationReached"), newer_than=time.monotonic(), timeout_s=timeout_s,
+                    max_age_s=math.inf)
 
     def wrench(self, tcp: str = "wiper") -> np.ndarray:
         """External wrench (N, N·m) from state/CartesianWrench, moved to and expressed in the tcp frame."""
@@ -421,13 +295,9 @@ class IiwaRosArm:
                 "joint_damping": {f"a{i}": 0.7 for i in range(1, 8)},
             }
         name = self.topic("configuration/ConfigureControlMode")
-        with self._cond:
-            self._check_connection(f"service {name}")
         try:
-            response = self._configure.call(self._roslibpy.ServiceRequest(request), timeout=self.timeout_s)
-        except self._roslibpy.core.RosTimeoutError as exc:
-            raise TimeoutError(f"no answer from service {name} at {self.url} within {self.timeout_s} s") from exc
-        except self._roslibpy.core.ServiceException as exc:
+            response = self._link.call(name, "iiwa_msgs/ConfigureControlMode", request)
+        except RosServiceError as exc:
             raise ControlModeError(f"service {name} failed: {exc}", str(exc)) from exc
         if not isinstance(response, Mapping) or "success" not in response:
             raise RosMessageError(f"service {name}: answer without 'success': {response!r}")
@@ -445,24 +315,14 @@ class IiwaRosArm:
 
     def close(self) -> None:
         """Stop (best effort), unsubscribe, unadvertise and close the connection (the reactor keeps running)."""
-        if self._closed:
+        if self._link.closed:
             return
         try:
-            if self._connected:
+            if self._link.connected:
                 self.stop()
         except Exception as exc:  # noqa: BLE001 - closing must go on
             LOGGER.warning("IiwaRosArm %s: stop on close failed: %s", self.url, exc)
-        self._closed = True
-        for topic in self._subscribers.values():
-            topic.unsubscribe()
-        for topic in self._publishers.values():
-            topic.unadvertise()
-        try:
-            if self._connected:
-                self._ros.close(timeout=self.timeout_s)
-        except Exception as exc:  # noqa: BLE001
-            LOGGER.warning("IiwaRosArm %s: close failed: %s", self.url, exc)
-        self._give_up_reconnecting()
+        self._link.close()
 
     def __enter__(self) -> IiwaRosArm:
         return self
