@@ -1,11 +1,6 @@
 """A local rosbridge v2 server playing the iiwa_stack side of a KUKA LBR iiwa, for adapter tests.
 
-A real WebSocket server (the `websockets` library, asyncio in a background thread, bound to 127.0.0.1 on a free
-port) speaking the rosbridge v2 JSON protocol as roslibpy uses it:
-- client -> server: `advertise`, `unadvertise`, `publish`, `subscribe`, `unsubscribe`, `call_service`
-  (roslibpy sends nothing else on connect; it re-sends its subscribe/advertise messages after a reconnect);
-- server -> client: `publish` (topic data), `service_response` (id, service, values, result),
-  `status` (level error) for protocol errors, as rosbridge does.
+The server, its protocol and its test controls are tests/fakes/rosbridge_server.py's `RosbridgeServer`.
 
 It integrates the commanded Cartesian pose (moving toward it at a limited speed), publishes the iiwa_stack state
 topics at `rate_hz`, answers `configuration/ConfigureControlMode` (or refuses with a configurable error text), and
@@ -16,14 +11,13 @@ Everything it saw is kept in `received` and every protocol violation in `errors`
 
 from __future__ import annotations
 
-import asyncio
-import json
 import math
-import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from fakes.rosbridge_server import RosbridgeServer
 
 IIWA_STATE_TYPES = {
     "state/CartesianPose": "iiwa_msgs/CartesianPose",
@@ -102,97 +96,24 @@ class FakeIiwaState:
     arrived: bool = True
 
 
-class FakeIiwaRosbridge:
+class FakeIiwaRosbridge(RosbridgeServer):
     """Start with `with FakeIiwaRosbridge() as bridge:`; connect to `bridge.host`, `bridge.port`."""
+
+    STATE_TYPES = IIWA_STATE_TYPES
+    COMMAND_TYPES = IIWA_COMMAND_TYPES
+    STACK = "iiwa_stack"
 
     def __init__(self, namespace: str = "/iiwa", rate_hz: float = 100.0, max_speed_m_per_s: float = 0.5,
                  max_rot_rad_per_s: float = 1.5, host: str = "127.0.0.1"):
-        self.ns = namespace.rstrip("/")
-        self.rate_hz = rate_hz
+        super().__init__(namespace, rate_hz, host)
         self.max_speed = max_speed_m_per_s
         self.max_rot = max_rot_rad_per_s
-        self.host = host
-        self.port = 0
         self.state = FakeIiwaState()
-        self.lock = threading.Lock()
-        self.received: list[dict] = []
-        self.errors: list[str] = []
         self.commands: list[tuple[str, np.ndarray]] = []
-        self.service_requests: list[dict] = []
         self.mode_error: str | None = None  # answer ConfigureControlMode with success false and this text
-        self.service_delay_s = 0.0
-        self.publishing = True
-        self.accepting = True
-        self.connections = 0
-        self._clients: set = set()
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._thread: threading.Thread | None = None
-        self._ready = threading.Event()
-        self._stop_future = None
         self._seq = 0
 
-    # -- names -----------------------------------------------------------------------------------------------
-    def topic(self, relative: str) -> str:
-        return f"{self.ns}/{relative}"
-
-    # -- life cycle --------------------------------------------------------------------------------------------
-    def start(self) -> FakeIiwaRosbridge:
-        self._thread = threading.Thread(target=self._run, name="fake-rosbridge", daemon=True)
-        self._thread.start()
-        if not self._ready.wait(5.0):
-            raise RuntimeError("fake rosbridge did not start within 5 s")
-        return self
-
-    def stop(self) -> None:
-        if self._loop is not None and self._stop_future is not None:
-            self._loop.call_soon_threadsafe(self._stop_future.set_result, None)
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-
-    def __enter__(self) -> FakeIiwaRosbridge:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-    def _run(self) -> None:
-        asyncio.run(self._main())
-
-    async def _main(self) -> None:
-        import websockets
-        from websockets.asyncio.server import serve
-
-        self._loop = asyncio.get_running_loop()
-        self._stop_future = self._loop.create_future()
-
-        def process_request(connection, request):
-            if not self.accepting:
-                return connection.respond(503, "fake rosbridge refuses connections\n")
-            return None
-
-        async with serve(self._handle, self.host, 0, process_request=process_request, ping_interval=None,
-                         compression=None) as server:
-            self.port = server.sockets[0].getsockname()[1]
-            ticker = asyncio.create_task(self._tick())
-            self._ready.set()
-            await self._stop_future
-            ticker.cancel()
-            for ws in list(self._clients):
-                ws.transport.abort()
-        del websockets
-
-    # -- test controls ------------------------------------------------------------------------------------------
-    def drop_connections(self, refuse_for_s: float = 0.0) -> None:
-        """Abort every client's TCP connection; refuse new ones for `refuse_for_s` (math.inf: for good)."""
-        def _drop():
-            if refuse_for_s > 0:
-                self.accepting = False
-                if math.isfinite(refuse_for_s):
-                    self._loop.call_later(refuse_for_s, setattr, self, "accepting", True)
-            for ws in list(self._clients):
-                ws.transport.abort()
-        self._loop.call_soon_threadsafe(_drop)
-
+    # -- test controls ----------------------------------------------------------------------------------------
     def set_wrench(self, force_flange_n, torque_flange_nm=(0.0, 0.0, 0.0)) -> None:
         """The external wrench the robot estimates, at the flange origin, in flange axes (as iiwa_stack sends)."""
         with self.lock:
@@ -206,68 +127,7 @@ class FakeIiwaRosbridge:
             pose[:3, 3] = self.state.position_m
             return pose
 
-    def wait_connected(self, n: int = 1, timeout_s: float = 5.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while len(self._clients) < n:
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"fewer than {n} rosbridge clients after {timeout_s} s")
-            time.sleep(0.01)
-
     # -- protocol ---------------------------------------------------------------------------------------------
-    async def _handle(self, ws) -> None:
-        self._clients.add(ws)
-        self.connections += 1
-        ws.subscriptions = {}
-        ws.advertised = {}
-        try:
-            async for raw in ws:
-                try:
-                    message = json.loads(raw)
-                except json.JSONDecodeError as exc:
-                    await self._status(ws, f"invalid JSON: {exc}")
-                    continue
-                self.received.append(message)
-                await self._dispatch(ws, message)
-        except Exception:  # noqa: BLE001 - an aborted connection ends the handler
-            pass
-        finally:
-            self._clients.discard(ws)
-
-    async def _status(self, ws, text: str) -> None:
-        self.errors.append(text)
-        await ws.send(json.dumps({"op": "status", "level": "error", "msg": text}))
-
-    async def _dispatch(self, ws, m: dict) -> None:
-        op = m.get("op")
-        topic = m.get("topic", "")
-        if op == "subscribe":
-            relative = topic[len(self.ns) + 1:] if topic.startswith(self.ns + "/") else None
-            expected = IIWA_STATE_TYPES.get(relative)
-            if expected is None:
-                return await self._status(ws, f"subscribe: unknown topic {topic}")
-            if m.get("type") not in (None, expected):
-                return await self._status(ws, f"subscribe: {topic} is {expected}, not {m.get('type')}")
-            ws.subscriptions[topic] = m.get("id")
-        elif op == "unsubscribe":
-            ws.subscriptions.pop(topic, None)
-        elif op == "advertise":
-            relative = topic[len(self.ns) + 1:] if topic.startswith(self.ns + "/") else None
-            expected = IIWA_COMMAND_TYPES.get(relative)
-            if expected is None or m.get("type") != expected:
-                return await self._status(ws, f"advertise: {topic} with type {m.get('type')} is not a command "
-                                              f"topic of iiwa_stack")
-            ws.advertised[topic] = m.get("type")
-        elif op == "unadvertise":
-            ws.advertised.pop(topic, None)
-        elif op == "publish":
-            if topic not in ws.advertised:
-                return await self._status(ws, f"publish on {topic} without advertise")
-            self._command(topic, m.get("msg"))
-        elif op == "call_service":
-            asyncio.ensure_future(self._service(ws, m))
-        else:
-            await self._status(ws, f"unsupported op {op!r}")
-
     def _command(self, topic: str, msg) -> None:
         try:
             pose = msg["pose"]
@@ -294,18 +154,11 @@ class FakeIiwaRosbridge:
             pose4[:3, 3] = p
             self.commands.append((topic, pose4))
 
-    async def _service(self, ws, m: dict) -> None:
-        service = m.get("service", "")
-        self.service_requests.append(m)
-        if self.service_delay_s:
-            await asyncio.sleep(self.service_delay_s)
+    def _answer(self, service: str, args: dict):
         if service != self.topic(CONFIGURE_SERVICE):
-            # rosbridge answers an unknown service with result false and a string
-            return await self._send(ws, {"op": "service_response", "id": m.get("id"), "service": service,
-                                         "values": f"Service {service} does not exist", "result": False})
-        success, error = self._configure(m.get("args") or {})
-        await self._send(ws, {"op": "service_response", "id": m.get("id"), "service": service,
-                              "values": {"success": success, "error": error}, "result": True})
+            return None
+        success, error = self._configure(args)
+        return {"success": success, "error": error}
 
     def _configure(self, args: dict) -> tuple[bool, str]:
         if self.mode_error is not None:
@@ -329,27 +182,7 @@ class FakeIiwaRosbridge:
             self.state.control_mode = mode
         return True, ""
 
-    async def _send(self, ws, message: dict) -> None:
-        try:
-            await ws.send(json.dumps(message))
-        except Exception:  # noqa: BLE001 - the client went away
-            pass
-
     # -- the robot ---------------------------------------------------------------------------------------------
-    async def _tick(self) -> None:
-        dt = 1.0 / self.rate_hz
-        while True:
-            await asyncio.sleep(dt)
-            reached = self._integrate(dt)
-            if not self.publishing:
-                continue
-            messages = self._state_messages(reached)
-            for ws in list(self._clients):
-                for relative, msg in messages.items():
-                    topic = self.topic(relative)
-                    if topic in ws.subscriptions:
-                        await self._send(ws, {"op": "publish", "topic": topic, "msg": msg})
-
     def _integrate(self, dt: float) -> bool:
         with self.lock:
             s = self.state
