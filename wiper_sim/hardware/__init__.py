@@ -1,4 +1,4 @@
-"""The physical cell behind the trial interfaces: the iiwa over ROS, the humidifier over serial, the camera over
+"""The physical cell behind the trial interfaces: the iiwa over ROS (iiwa_stack or lbr_fri_ros2_stack), the humidifier over serial, the camera over
 OpenCV, and the safety guards. Each adapter imports its hardware library (pyserial, roslibpy, cv2) only when
 constructed, so `import wiper_sim.hardware` works without the `hardware` extra.
 """
@@ -14,7 +14,7 @@ from wiper_sim.hardware.safety import (
 
 __all__ = [
     "DryRunArm", "HardwareNotEnabledError", "SafeArm", "SafetyError", "SafetyLimits", "require_hardware_flag",
-    "SerialHumidifier", "IiwaRosArm", "OpenCvCamera",
+    "SerialHumidifier", "IiwaRosArm", "LbrFriRos2Arm", "OpenCvCamera",
 ]
 
 
@@ -27,6 +27,10 @@ def __getattr__(name):
         from wiper_sim.hardware.iiwa_ros import IiwaRosArm
 
         return IiwaRosArm
+    if name == "LbrFriRos2Arm":
+        from wiper_sim.hardware.lbr_fri_ros2 import LbrFriRos2Arm
+
+        return LbrFriRos2Arm
     if name == "OpenCvCamera":
         from wiper_sim.hardware.camera import OpenCvCamera
 

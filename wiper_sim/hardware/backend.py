@@ -1,4 +1,4 @@
-"""The physical cell as a trial's Devices: the iiwa over rosbridge (behind SafeArm), the serial humidifier and
+"""The physical cell as a trial's Devices: the iiwa over rosbridge (iiwa_stack or lbr_fri_ros2_stack, behind SafeArm), the serial humidifier and
 the gripper camera (posed by the arm's "camera" TCP), with a wall clock. See docs/hardware.md.
 
 `HardwareBackend.from_config(path, enable=True)` opens them from the cell YAML (hardware/cell.py);
@@ -31,8 +31,28 @@ class WallClock:
         time.sleep(max(0.0, float(duration_s)))
 
 
+def robot_arm(config: CellConfig):
+    """The raw arm of the cell's `robot.stack`: IiwaRosArm (iiwa_stack, ROS 1) or LbrFriRos2Arm (lbr_fri_ros2)."""
+    robot = config.robot
+    common = dict(host=str(robot.get("host", "localhost")), port=int(robot.get("port", 9090)),
+                  timeout_s=float(robot.get("timeout_s", 2.0)),
+                  flange_T_tcp={k: v for k, v in config.tools.items() if k != "flange"},
+                  world_T_base=robot.get("world_T_base"))
+    if robot.get("stack", "iiwa_stack") == "lbr_fri_ros2":
+        from wiper_sim.hardware.lbr_fri_ros2 import LbrFriRos2Arm
+        from wiper_sim.robot.interfaces import ControlMode
+
+        return LbrFriRos2Arm(namespace=str(robot.get("namespace", "/lbr")),
+                             control_mode=ControlMode(robot.get("control_mode", "position")),
+                             command_controller=str(robot.get("command_controller",
+                                                              "lbr_joint_position_command_controller")), **common)
+    from wiper_sim.hardware.iiwa_ros import IiwaRosArm
+
+    return IiwaRosArm(namespace=str(robot.get("namespace", "/iiwa")), **common)
+
+
 class HardwareBackend:
-    """The real cell's devices: `.arm` (SafeArm over IiwaRosArm), `.humidifier`, `.camera`, `.clock`, and the
+    """The real cell's devices: `.arm` (SafeArm over IiwaRosArm or LbrFriRos2Arm, by robot.stack), `.humidifier`, `.camera`, `.clock`, and the
     config (`.config`). Construct with `from_config(path)`, only after `require_hardware_flag`; `close()` after."""
 
     def __init__(self, config: CellConfig, arm, humidifier, camera, clock, raw_arm=None):
@@ -46,15 +66,10 @@ class HardwareBackend:
         config = CellConfig.load(path)
         from wiper_sim.hardware.camera import OpenCvCamera
         from wiper_sim.hardware.humidifier_serial import SerialHumidifier
-        from wiper_sim.hardware.iiwa_ros import IiwaRosArm
 
         if "port" not in config.humidifier:
             raise CellConfigError(config.source, "humidifier.port", None, "the humidifier's serial port is required")
-        robot = config.robot
-        raw = IiwaRosArm(str(robot.get("host", "localhost")), int(robot.get("port", 9090)),
-                         str(robot.get("namespace", "/iiwa")), float(robot.get("timeout_s", 2.0)),
-                         flange_T_tcp={k: v for k, v in config.tools.items() if k != "flange"},
-                         world_T_base=robot.get("world_T_base"))
+        raw = robot_arm(config)
         humidifier = camera = None
         try:
             arm = SafeArm(raw, config.limits)

@@ -2,8 +2,11 @@
 
 The cell YAML (every section optional except where a real device needs it; lengths m, angles rad unless named):
 
-    robot:      {host: 172.31.1.147, port: 9090, namespace: /iiwa, timeout_s: 2.0,
+    robot:      {stack: iiwa_stack, host: 172.31.1.147, port: 9090, namespace: /iiwa, timeout_s: 2.0,
                  world_T_base: <4x4>}            # default identity: the robot base is the world origin
+                # stack: iiwa_stack (ROS 1, default) | lbr_fri_ros2 (ROS 2; namespace default /lbr, and
+                #        control_mode: position | joint_impedance | cartesian_impedance, the LBRServer's FRI mode;
+                #        command_controller: lbr_joint_position_command_controller | forward_position_controller)
     tools:      {nozzle: <4x4>, camera: <4x4>, wiper: <4x4>}   # flange_T_tcp; defaults: NOMINAL_FLANGE_T_TCP
     humidifier: {port: /dev/ttyACM0, baudrate: 115200, watchdog_ms: 1000, timeout_s: 0.5}
     camera:     {device: 0, width: 1280, height: 720, fps: 30, intrinsics: {fx: , fy: , cx: , cy: }}
@@ -41,7 +44,9 @@ _NOMINAL_FLANGE_T_TCP = {
 # The dry run's virtual start: the flange 0.35 m in front of a stage at x = 0.9 m, the tool's z toward it, y down.
 DEFAULT_DRY_START = make_pose(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]), (0.55, 0.0, 0.65))
 
-_SECTIONS = {"robot": {"host", "port", "namespace", "timeout_s", "world_T_base"},
+STACKS = ("iiwa_stack", "lbr_fri_ros2")
+_LBR_ONLY = ("control_mode", "command_controller")
+_SECTIONS = {"robot": {"stack", "host", "port", "namespace", "timeout_s", "world_T_base", *_LBR_ONLY},
              "tools": set(TOOLS),
              "humidifier": {"port", "baudrate", "watchdog_ms", "timeout_s", "keepalive_s"},
              "camera": {"device", "width", "height", "fps", "intrinsics"},
@@ -79,6 +84,27 @@ def _number(source: str, key: str, value, lo: float | None = 0.0, integer: bool 
         kind = "an integer" if integer else "a number"
         raise CellConfigError(source, key, value, f"must be {kind}" + (f" above {lo:g}" if lo is not None else ""))
     return value
+
+
+def _robot_stack(source: str, robot: dict) -> str:
+    """robot.stack (default iiwa_stack), checked with the keys only lbr_fri_ros2 knows."""
+    from wiper_sim.hardware.lbr_fri_ros2 import COMMAND_CONTROLLERS
+    from wiper_sim.robot.interfaces import ControlMode
+
+    stack = robot.get("stack", "iiwa_stack")
+    if stack not in STACKS:
+        raise CellConfigError(source, "robot.stack", stack, "unknown ROS stack; allowed: " + ", ".join(STACKS))
+    for key in _LBR_ONLY:
+        if key in robot and stack != "lbr_fri_ros2":
+            raise CellConfigError(source, f"robot.{key}", robot[key], "only with robot.stack: lbr_fri_ros2")
+    modes = [m.value for m in ControlMode]
+    if "control_mode" in robot and robot["control_mode"] not in modes:
+        raise CellConfigError(source, "robot.control_mode", robot["control_mode"],
+                              "the LBRServer's FRI control mode; allowed: " + ", ".join(modes))
+    if "command_controller" in robot and robot["command_controller"] not in COMMAND_CONTROLLERS:
+        raise CellConfigError(source, "robot.command_controller", robot["command_controller"],
+                              "allowed: " + ", ".join(sorted(COMMAND_CONTROLLERS)))
+    return stack
 
 
 @dataclass
@@ -125,6 +151,7 @@ class CellConfig:
             cfg.robot["world_T_base"] = _pose(source, "robot.world_T_base", cfg.robot["world_T_base"])
         if "port" in cfg.robot:
             _number(source, "robot.port", cfg.robot["port"], integer=True)
+        cfg.robot["stack"] = _robot_stack(source, cfg.robot)
         cfg.tools = nominal_flange_T_tcp()
         for tcp, value in data.get("tools", {}).items():
             cfg.tools[tcp] = _pose(source, f"tools.{tcp}", value)
