@@ -29,10 +29,14 @@ Numbers (KUKA FRI, friClientIf.h): session IDLE 0, MONITORING_WAIT 1, MONITORING
 COMMANDING_ACTIVE 4; control mode POSITION 0, CART_IMP 1, JOINT_IMP 2, NO_CONTROL 3; client command mode
 NO_COMMAND_MODE 0, JOINT_POSITION 1 (POSITION in FRI 1.x), WRENCH 2, TORQUE 3, CARTESIAN_POSE 4.
 
-Not verified against a running stack: the exact namespacing of the controller_manager services under `/lbr` (they
-follow the controller_manager node's namespace, which lbr_bringup puts under `robot_name`); the frame of the wrench
-is read from the stack's ft_estimator.cpp (rotated into the chain tip), not measured. Wrench and torque commands
-(`command/wrench`, `command/torque`) are not used: they need the WRENCH / TORQUE client command modes.
+Where the names come from (lbr-stack/lbr_fri_ros2_stack and lbr_fri_idl): LBRState.msg, the controllers of
+lbr_ros2_control/config/lbr_controllers.yaml and its docs (`command/joint_position`, `state`), lbr_bringup's
+ros2_control.py (controller_manager and spawners in the `robot_name` namespace, default `lbr`; `ctrl` choices),
+hardware.launch.py (joint_state_broadcaster, force_torque_broadcaster, lbr_state_broadcaster), ft_estimator.cpp (the
+wrench rotated into the chain tip). Not verified against a running stack: the rosbridge JSON of the int8 fields and
+float64[7] arrays (taken to be numbers and lists, as rosbridge converts them), and that joint_states carries
+velocities. Wrench and torque commands (`command/wrench`, `command/torque`) are not used: they need the WRENCH /
+TORQUE client command modes.
 
 Timeouts and lost connections behave as in iiwa_ros.IiwaRosArm (hardware/rosbridge.py): `TimeoutError` naming the
 topic or service, `RosConnectionError` naming `ws://host:port` after `reconnect_timeout_s`.
