@@ -44,3 +44,29 @@ def test_pose_latency_pairs_an_older_pose():
     for paired, true, speed in _frames_on_an_arc(1000 * latency_s):
         lag_m = float(np.linalg.norm(paired[:3, 3] - true[:3, 3]))
         assert lag_m == pytest.approx(speed * latency_s, rel=0.05)
+
+
+def test_advance_pose_turns_back_for_negative_times():
+    """A pose moved back in time turns back too (a pose extrapolated dt earlier once kept its orientation, so the
+    motion blur and the rolling shutter saw an orbit about the cross as a ~200 px/s sweep of the image)."""
+    from wiper_sim.geometry import axis_angle, make_pose
+    from wiper_sim.sim.camera import advance_pose
+    from wiper_sim.sim.optics import image_motion_px
+    from wiper_sim.geometry import CameraIntrinsics
+
+    centre = np.array([0.9, 0.0, 0.45])
+    omega = np.array([0.0, 0.0, -0.45])  # rad/s about the vertical through the centre: an azimuth orbit
+    # A camera 0.114 m from the centre, looking at it (CV camera: z forward).
+    forward = np.array([1.0, 0.0, 0.0])
+    down = np.array([0.0, 0.0, -1.0])
+    rotation = np.column_stack([np.cross(down, forward), down, forward])
+    position = centre - 0.114 * forward
+    world_T_cam = make_pose(rotation, position)
+    velocity = np.concatenate([omega, np.cross(omega, position - centre)])
+    back, ahead = advance_pose(world_T_cam, velocity, -0.006), advance_pose(world_T_cam, velocity, 0.006)
+    np.testing.assert_allclose(back[:3, :3], axis_angle(omega, -0.45 * 0.006) @ rotation, atol=1e-12)
+    np.testing.assert_allclose(advance_pose(ahead, velocity, -0.006), world_T_cam, atol=1e-9)
+    k = CameraIntrinsics.from_fovy(1280, 720, 43.3)
+    # The orbit's centre stays put in the image: under 1 px/s, where the one-sided rotation gave ~200 px/s.
+    velocity_px_s = image_motion_px(back, ahead, k, 0.114) / 0.012
+    assert np.abs(velocity_px_s).max() < 1.0

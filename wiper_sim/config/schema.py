@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from wiper_sim.config.fields import param
+from wiper_sim.config.calibration import CalibrationConfig
 from wiper_sim.config.reality import RealityConfig, reality_errors
 
 # Photos that ship inside scikit-image's wheel (CC0 / public domain), so nothing downloads at run time.
@@ -253,6 +254,7 @@ class Scenario:
     ink: InkConfig = field(default_factory=InkConfig)
     wipe: WipeConfig = field(default_factory=WipeConfig)
     reality: RealityConfig = field(default_factory=RealityConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     source: str = field(default="<defaults>", metadata={"internal": True})
     sweep: dict | None = field(default=None, metadata={"internal": True})
 

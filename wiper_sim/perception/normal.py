@@ -38,8 +38,9 @@ from scipy.optimize import least_squares
 
 from wiper_sim.geometry import CameraIntrinsics, angles_from_normal, invert, normal_from_angles
 from wiper_sim.perception.cross import HALVES, CrossMeasurement
-from wiper_sim.perception.parallax import (ModelFitSettings, PairResiduals, angle_sigmas_deg, coarse_search, refine,
-                                           select_pairs)
+from wiper_sim.perception.error_budget import (CalibrationReport, calibration_budget, fit_covariance,
+                                               normal_sigma_deg)
+from wiper_sim.perception.parallax import ModelFitSettings, PairResiduals, coarse_search, refine, select_pairs
 from wiper_sim.perception.pose_track import PoseTrack
 
 
@@ -332,7 +333,7 @@ class _Screened:
 
 def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarray, intrinsics: CameraIntrinsics,
                    settings: ModelFitSettings = ModelFitSettings(), *, arm_length_mm: float = 50.0,
-                   r_mm: float = 100.0) -> Estimate:
+                   r_mm: float = 100.0, calibration: CalibrationReport = CalibrationReport()) -> Estimate:
     """The plate normal from the parallax of the mist's grain across the scan (a projective model fit).
 
     The mist lies on the plate; the plate passes through the cross centre, which the robot sprayed at the stage
@@ -371,12 +372,14 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
     pairs = _choose_pairs(observations, screened, settings, settings.max_pairs)
     if isinstance(pairs, Estimate):
         return pairs
-    track = _pose_track(observations, screened) if settings.fit_pose_latency else None
+    needs_track = (settings.fit_pose_latency or calibration.rolling_shutter_ms > 0.0
+                   or calibration.timestamp_jitter_ms > 0.0)
+    track = _pose_track(observations, screened) if needs_track else None
     if isinstance(track, Estimate):
         return track
-    est = _fit_pairs(observations, world_T_stage, intrinsics, screened, pairs, track, settings)
+    est = _fit_pairs(observations, world_T_stage, intrinsics, screened, pairs, track, settings, calibration)
     if est.valid and _needs_more_pairs(est, len(pairs), settings):
-        est = _refit_with_more_pairs(observations, world_T_stage, intrinsics, screened, track, settings)
+        est = _refit_with_more_pairs(observations, world_T_stage, intrinsics, screened, track, settings, calibration)
     return _judge_fit(est, settings) if est.valid else est
 
 
@@ -426,21 +429,23 @@ def _choose_pairs(observations, screened: _Screened, settings: ModelFitSettings,
 
 
 def _pose_track(observations, screened: _Screened) -> PoseTrack | Estimate:
-    """The scan's recorded camera track for the pose-latency fit, or an invalid Estimate when the frames carry no
-    times."""
+    """The scan's recorded camera track (for the pose-latency fit, the rolling shutter's image velocity and the
+    time stamps' error budget), or an invalid Estimate when the frames carry no times."""
     timed = [(o.t_s, o.world_T_cam) for o in observations if np.isfinite(o.t_s)]
     if len(timed) < 2:
-        return _invalid("model", "pose latency fit needs frame times (t_s): the observations carry none",
+        return _invalid("model", "the pose-latency fit, the rolling-shutter correction and the time-stamp budget "
+                        "need frame times (t_s): the observations carry none",
                         len(screened.textured), details={"frame_reasons": screened.reasons})
     return PoseTrack([t for t, _ in timed], [pose for _, pose in timed])
 
 
 def _fit_pairs(observations, world_T_stage, intrinsics, screened: _Screened, pairs, track,
-               settings: ModelFitSettings) -> Estimate:
-    """The texture fit of `pairs`: coarse search, then the robust refinement; a valid Estimate not yet judged
+               settings: ModelFitSettings, calibration: CalibrationReport) -> Estimate:
+    """The texture fit of `pairs`: coarse search, then the robust refinement, then its 1-sigma (the fit's own
+    clustered covariance plus the calibration's budget, error_budget.py); a valid Estimate not yet judged
     (`_judge_fit`), or an invalid one when the refinement fails."""
     residuals = PairResiduals(observations, pairs, intrinsics, world_T_stage, settings.fit_offset,
-                              settings.fit_pose_latency, track)
+                              settings.fit_pose_latency, track, readout_s=calibration.rolling_shutter_ms / 1000.0)
     a0, e0, latency0 = coarse_search(residuals, screened.psis, settings)
     a0, e0 = np.deg2rad([a0, e0])
     scale_px = residuals.scale_px()
@@ -450,16 +455,21 @@ def _fit_pairs(observations, world_T_stage, intrinsics, screened: _Screened, pai
         return _invalid("model", f"texture fit failed: {exc}", len(screened.textured))
     theta, phi = float(sol.x[0]), float(sol.x[1])
     r = sol.fun
-    sd_deg, unc = angle_sigmas_deg(sol)
+    fit = fit_covariance(residuals, sol.x, scale_px)
+    budget = calibration_budget(residuals, fit, calibration, world_T_stage[:3, 3])
+    sd_az, sd_el, unc = normal_sigma_deg(fit.covariance + sum(budget.values(), np.zeros_like(fit.covariance)), phi)
     textured, crosses = screened.textured, screened.crosses
     details = {"pairs": len(pairs), "frames_with_cross": len(crosses), "frames_textured": len(textured),
                "frames_blob_only": len(set(textured) - set(crosses)),
                "view_span_deg": screened.span_deg, "coarse_deg": [float(np.rad2deg(a0)), float(np.rad2deg(e0))],
                "rms": float(np.sqrt(np.mean(r ** 2))), "frame_reasons": screened.reasons, "nfev": int(sol.nfev),
                "plane_offset_mm": float(residuals.unpack(sol.x)[2]),
-               "pose_latency_ms": float(residuals.unpack(sol.x)[3])}
+               "pose_latency_ms": float(residuals.unpack(sol.x)[3]),
+               "uncertainty_budget_deg": {"statistical": normal_sigma_deg(fit.covariance, phi)[2],
+                                          **{k: normal_sigma_deg(v, phi)[2] for k, v in budget.items()}},
+               "rolling_shutter_corrected_ms": calibration.rolling_shutter_ms}
     return Estimate(theta, phi, normal_from_angles(theta, phi), unc, len(textured), "model", True, "", (),
-                    float(sd_deg[0]), float(sd_deg[1]), details)
+                    sd_az, sd_el, details)
 
 
 def _needs_more_pairs(est: Estimate, n_pairs: int, settings: ModelFitSettings) -> bool:
@@ -472,12 +482,12 @@ def _needs_more_pairs(est: Estimate, n_pairs: int, settings: ModelFitSettings) -
 
 
 def _refit_with_more_pairs(observations, world_T_stage, intrinsics, screened: _Screened, track,
-                           settings: ModelFitSettings) -> Estimate:
+                           settings: ModelFitSettings, calibration: CalibrationReport) -> Estimate:
     """The fit redone on up to max_pairs_uncertain pairs (not yet judged), or an invalid Estimate."""
     pairs = _choose_pairs(observations, screened, settings, settings.max_pairs_uncertain)
     if isinstance(pairs, Estimate):
         return pairs
-    return _fit_pairs(observations, world_T_stage, intrinsics, screened, pairs, track, settings)
+    return _fit_pairs(observations, world_T_stage, intrinsics, screened, pairs, track, settings, calibration)
 
 
 def _judge_fit(est: Estimate, settings: ModelFitSettings) -> Estimate:

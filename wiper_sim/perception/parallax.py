@@ -11,6 +11,7 @@ ms (fitted in units of `LATENCY_UNIT_MS`). The observations are `normal.ViewObse
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import cv2
@@ -20,6 +21,7 @@ from scipy.optimize import least_squares
 from wiper_sim.geometry import CameraIntrinsics, invert, normal_from_angles
 
 LATENCY_UNIT_MS = 10.0  # the latency is fitted in units of 10 ms: finite-difference steps that move the poses
+_RS_VELOCITY_HALF_STEP_S = 0.005  # s: the image velocity for the rolling shutter is a central difference over 10 ms
 
 
 @dataclass(frozen=True)
@@ -86,26 +88,73 @@ def _shift(x, y):
     return np.array([[1.0, 0.0, x], [0.0, 1.0, y], [0.0, 0.0, 1.0]])
 
 
+@dataclass
+class _FrameData:
+    """One textured frame of the fit: its recorded pose (world_T_cam, m) and time (s; NaN if unknown), the band-
+    passed grain (crop, its mask of textured pixels and shape), the crop's shifts into and out of the scaled image."""
+
+    world_T_cam: np.ndarray
+    t_s: float
+    values: np.ndarray
+    mask: np.ndarray
+    values_masked: np.ndarray
+    to_image: np.ndarray
+    from_image: np.ndarray
+
+
 class PairResiduals:
     """The residuals of the frame pairs for a parameter vector x: (theta, phi) rad, then the plane offset (mm) if
     `fit_offset`, then the latency (units of LATENCY_UNIT_MS) if `fit_pose_latency` (then `track`, a
-    `pose_track.PoseTrack` of the scan, re-reads the frames' poses at t + latency)."""
+    `pose_track.PoseTrack` of the scan, re-reads the frames' poses at t + latency).
+
+    `readout_s`: the camera's rolling-shutter readout time (the nominal one, from its data sheet; 0: a global
+    shutter). Row y of a frame is then read (y - y_c) * readout / H after its middle row, while the image moves; the
+    residuals undo that shear with each frame's image velocity at the cross (from `track`, for the plane under
+    test), so a rolling shutter does not look like a tilt of the plate.
+
+    `with_changes` gives the same pairs seen through a perturbed calibration (poses, intrinsics, readout), for the
+    error budget (error_budget.py)."""
 
     def __init__(self, observations: list, pairs: list[tuple[int, int]], intrinsics: CameraIntrinsics,
-                 world_T_stage: np.ndarray, fit_offset: bool, fit_pose_latency: bool, track=None):
+                 world_T_stage: np.ndarray, fit_offset: bool, fit_pose_latency: bool, track=None,
+                 readout_s: float = 0.0):
         scale = observations[pairs[0][0]].texture.scale
+        self.intrinsics, self.scale = intrinsics, scale
         self.k = scaled_intrinsics(intrinsics, scale).matrix
+        self.k_full = intrinsics.matrix
         self.centre_w = world_T_stage[:3, 3]
         self.stage_r = world_T_stage[:3, :3]
         self.fit_offset, self.fit_pose_latency, self.track = fit_offset, fit_pose_latency, track
-        self.data = []
-        for i, j in pairs:
-            ti, tj = observations[i].texture, observations[j].texture
-            mj = tj.values != 0.0
-            self.data.append((observations[i].world_T_cam, observations[j].world_T_cam, ti.values, tj.values[mj],
-                              _shift(*ti.origin_px), _shift(-tj.origin_px[0], -tj.origin_px[1]), mj,
-                              tj.values.shape, observations[i].t_s, observations[j].t_s))
+        if readout_s > 0.0 and track is None:
+            raise ValueError("rolling-shutter compensation needs the scan's pose track (frames with times)")
+        self.readout_s = float(readout_s)
+        self.pairs = list(pairs)
+        self.frames: dict[int, _FrameData] = {}
+        for k in sorted({f for pair in pairs for f in pair}):
+            t = observations[k].texture
+            mask = t.values != 0.0
+            self.frames[k] = _FrameData(observations[k].world_T_cam, observations[k].t_s, t.values, mask,
+                                        t.values[mask], _shift(*t.origin_px), _shift(-t.origin_px[0], -t.origin_px[1]))
         self.n_free = 2 + int(fit_offset) + int(fit_pose_latency)
+        self.time_offsets_s: dict[int, float] = {}  # frame -> s: its pose read this much later (error budget)
+        self.pose_map = None  # world_T_cam -> world_T_cam applied to every frame's pose (error budget)
+
+    def with_changes(self, pose_map=None, time_offsets_s: dict | None = None,
+                     intrinsics: CameraIntrinsics | None = None, readout_s: float | None = None) -> "PairResiduals":
+        """A copy sharing the frames' grain, with every pose passed through `pose_map` (world_T_cam -> world_T_cam),
+        some frames' poses read later on the track (`time_offsets_s`: frame index -> s), other intrinsics or
+        another readout time (s)."""
+        if time_offsets_s and self.track is None:
+            raise ValueError("time offsets need the scan's pose track (frames with times)")
+        other = copy.copy(self)
+        other.pose_map = pose_map if pose_map is not None else self.pose_map
+        other.time_offsets_s = dict(time_offsets_s) if time_offsets_s is not None else self.time_offsets_s
+        if intrinsics is not None:
+            other.intrinsics = intrinsics
+            other.k, other.k_full = scaled_intrinsics(intrinsics, self.scale).matrix, intrinsics.matrix
+        if readout_s is not None:
+            other.readout_s = float(readout_s)
+        return other
 
     def unpack(self, x):
         """(theta rad, phi rad, plane offset mm, pose latency ms) of a parameter vector (0 for what is not fitted)."""
@@ -113,25 +162,90 @@ class PairResiduals:
         latency_ms = x[self.n_free - 1] * LATENCY_UNIT_MS if self.fit_pose_latency and len(x) == self.n_free else 0.0
         return x[0], x[1], offset_mm, latency_ms
 
-    def __call__(self, x, subset=None):
-        """The residuals of every pair (or of `subset`, entries of `self.data`), concatenated."""
+    def _pose(self, k: int, latency_s: float, dt_s: float = 0.0) -> np.ndarray:
+        """Frame k's pose: the recorded one, or the track's at its time + latency + dt + its budget offset."""
+        frame = self.frames[k]
+        later_s = latency_s + dt_s + self.time_offsets_s.get(k, 0.0)
+        pose = self.track.at(frame.t_s + later_s) if later_s != 0.0 else frame.world_T_cam
+        return self.pose_map(pose) if self.pose_map is not None else pose
+
+    def _readout_shear(self, k: int, latency_s: float, world_T_cam: np.ndarray, point_w, n_w) -> np.ndarray:
+        """The 3x3 map, in the scaled image, from frame k's observed (rolling-shutter) pixels to where a global
+        shutter at the middle row's time would show them: the image velocity of the point where the optical axis
+        meets the plane under test, from the track around the frame's time."""
+        cam_axis, origin = world_T_cam[:3, 2], world_T_cam[:3, 3]
+        denom = float(n_w @ cam_axis)
+        if abs(denom) < 1e-9:
+            return np.eye(3)
+        point = origin + (float(n_w @ (point_w - origin)) / denom) * cam_axis
+        h = _RS_VELOCITY_HALF_STEP_S
+        uv = []
+        for dt in (-h, h):
+            cam_T_world = invert(self._pose(k, latency_s, dt))
+            p = cam_T_world[:3, :3] @ point + cam_T_world[:3, 3]
+            q = self.k_full @ (p / p[2])
+            uv.append(q[:2])
+        vx, vy = (uv[1] - uv[0]) / (2.0 * h)
+        height = self.intrinsics.height
+        line_s, yc = self.readout_s / height, (height - 1) / 2.0
+        observed_to_global = np.array([[1.0, -vx * line_s, vx * line_s * yc],
+                                       [0.0, 1.0 - vy * line_s, vy * line_s * yc], [0.0, 0.0, 1.0]])
+        s = self.scale
+        to_scaled = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
+        return to_scaled @ observed_to_global @ np.linalg.inv(to_scaled)
+
+    def pair_homographies(self, x, subset=None) -> list[np.ndarray]:
+        """For each pair (or each of `subset`, indices into `self.pairs`), the 3x3 map from frame i's crop to frame
+        j's crop for the plane of `x`."""
         theta_x, phi_x, offset_mm, latency_ms = self.unpack(x)
         n_w = self.stage_r @ normal_from_angles(theta_x, phi_x)
         point_w = self.centre_w + (offset_mm / 1000.0) * n_w
+        latency_s = latency_ms / 1000.0
+        poses, shears = {}, {}
         out = []
-        for w_T_i, w_T_j, vi, vj, to_i, from_j, mj, shape, t_i, t_j in (self.data if subset is None else subset):
-            if latency_ms != 0.0:
-                w_T_i, w_T_j = self.track.at(t_i + latency_ms / 1000.0), self.track.at(t_j + latency_ms / 1000.0)
-            h = from_j @ plane_homography(self.k, w_T_i, w_T_j, point_w, n_w) @ to_i
-            warped = cv2.warpPerspective(vi, h, (shape[1], shape[0]), flags=cv2.INTER_LINEAR)[mj]
+        for p in (range(len(self.pairs)) if subset is None else subset):
+            i, j = self.pairs[p]
+            for k in (i, j):
+                if k not in poses:
+                    poses[k] = self._pose(k, latency_s)
+                    if self.readout_s > 0.0:
+                        shears[k] = self._readout_shear(k, latency_s, poses[k], point_w, n_w)
+            h = plane_homography(self.k, poses[i], poses[j], point_w, n_w)
+            if self.readout_s > 0.0:
+                h = np.linalg.inv(shears[j]) @ h @ shears[i]
+            out.append(self.frames[j].from_image @ h @ self.frames[i].to_image)
+        return out
+
+    def pair_residuals(self, x, subset=None) -> list[np.ndarray]:
+        """Each pair's residual vector (over frame j's textured pixels): frame i's grain warped onto frame j, times
+        the pair's least-squares gain, minus frame j's."""
+        index = range(len(self.pairs)) if subset is None else subset
+        out = []
+        for p, h in zip(index, self.pair_homographies(x, subset)):
+            i, j = self.pairs[p]
+            fi, fj = self.frames[i], self.frames[j]
+            shape = fj.values.shape
+            warped = cv2.warpPerspective(fi.values, h, (shape[1], shape[0]), flags=cv2.INTER_LINEAR)[fj.mask]
             den = float(warped @ warped)
-            g = float(warped @ vj) / den if den > 0 else 0.0
-            out.append(g * warped - vj)  # where frame i has no texture, warped = 0: the residual is -vj
-        return np.concatenate(out)
+            g = float(warped @ fj.values_masked) / den if den > 0 else 0.0
+            out.append(g * warped - fj.values_masked)  # where frame i has no texture, warped = 0: the residual is -vj
+        return out
+
+    def __call__(self, x, subset=None):
+        """The residuals of every pair (or of `subset`, indices into `self.pairs`), concatenated."""
+        return np.concatenate(self.pair_residuals(x, subset))
+
+    def pair_sizes(self) -> list[int]:
+        """The number of residuals of each pair (frame j's textured pixels)."""
+        return [int(self.frames[j].values_masked.size) for _, j in self.pairs]
+
+    def pairs_with_frame(self, k: int) -> list[int]:
+        """Indices of the pairs frame k belongs to."""
+        return [p for p, pair in enumerate(self.pairs) if k in pair]
 
     def scale_px(self) -> float:
         """The robust loss's scale: the median absolute grain of the pairs' later frames (+1e-6)."""
-        return float(np.median(np.abs(np.concatenate([d[3] for d in self.data])))) + 1e-6
+        return float(np.median(np.abs(np.concatenate([self.frames[j].values_masked for _, j in self.pairs])))) + 1e-6
 
 
 def coarse_search(residuals: PairResiduals, psis: np.ndarray, settings: ModelFitSettings):
@@ -140,7 +254,7 @@ def coarse_search(residuals: PairResiduals, psis: np.ndarray, settings: ModelFit
     The grain is band-passed at ~2 px, and 10 deg of tilt moves it by ~1.5 px over a pair's baseline: a 10-deg
     grid finds the basin; a 5-deg grid around its best point narrows it. `psis` (N, 2) rad: the textured views'
     directions (the latency search scans elevation only where they span over 2 deg)."""
-    few = residuals.data[::3]
+    few = list(range(0, len(residuals.pairs), 3))
     grid = [(a, e) for a in np.arange(-60.0, 60.1, 10.0) for e in (-20.0, 0.0, 20.0)]
     _, a0, e0 = min((float(np.sum(residuals(np.deg2rad([a, e]), few) ** 2)), a, e) for a, e in grid)
     grid = [(a0 + da, e0 + de) for da in (-5.0, 0.0, 5.0) for de in (-10.0, -5.0, 0.0, 5.0, 10.0)]
@@ -176,19 +290,3 @@ def refine(residuals: PairResiduals, a0, e0, latency0: float, scale_px: float, s
         x0, x_scale, lo, hi = x0 + [latency0 / LATENCY_UNIT_MS], x_scale + [1.0], lo + [-bound], hi + [bound]
     return least_squares(residuals, x0, diff_step=2e-3, x_scale=x_scale, loss="soft_l1", f_scale=scale_px,
                          bounds=(lo, hi), max_nfev=40 + 20 * (residuals.n_free - 2))
-
-
-def angle_sigmas_deg(sol) -> tuple[np.ndarray, float]:
-    """(1-sigma of (theta, phi) in deg, 1-sigma of the normal in deg) of a fit, from its Jacobian: the naive
-    covariance inflated for the band-passed grain's pixels, correlated over about (2 sigma)^2 px."""
-    phi = float(sol.x[1])
-    r = sol.fun
-    dof = max(len(r) - len(sol.x), 1)
-    s2 = float(r @ r) / dof
-    corr_px = 4.0 * 2.0**2
-    try:
-        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2 * corr_px
-        sd_deg = np.rad2deg(np.sqrt(np.clip(np.diag(cov)[:2], 0.0, None)))
-    except np.linalg.LinAlgError:
-        sd_deg = np.array([np.inf, np.inf])
-    return sd_deg, float(np.hypot(sd_deg[0] * np.cos(phi), sd_deg[1]))

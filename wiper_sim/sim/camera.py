@@ -26,6 +26,18 @@ from wiper_sim.sim.world import SimWorld
 VELOCITY_WINDOW_S = 0.002
 
 
+def advance_pose(world_T_x: np.ndarray, velocity: np.ndarray, dt_s: float) -> np.ndarray:
+    """The pose `dt_s` seconds later (earlier for dt_s < 0) under a constant world-frame velocity
+    (angular rad/s, then linear m/s, at the frame's origin: mj_objectVelocity's layout)."""
+    out = world_T_x.copy()
+    omega = velocity[:3]
+    angle = float(np.linalg.norm(omega)) * dt_s  # signed: a negative dt turns back
+    if abs(angle) > 1e-12:
+        out[:3, :3] = axis_angle(omega, angle) @ world_T_x[:3, :3]
+    out[:3, 3] = world_T_x[:3, 3] + velocity[3:] * dt_s
+    return out
+
+
 class DecalBoard:
     """The decal textures of a world: who draws each one and how often it has changed."""
 
@@ -178,13 +190,7 @@ class SimCamera:
         return pose
 
     def _pose_offset(self, pose: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
-        out = pose.copy()
-        omega = velocity[:3]
-        angle = np.linalg.norm(omega) * dt
-        if angle > 1e-12:
-            out[:3, :3] = axis_angle(omega, angle) @ pose[:3, :3]
-        out[:3, 3] = pose[:3, 3] + velocity[3:] * dt
-        return out
+        return advance_pose(pose, velocity, dt)
 
     def _site_velocity(self) -> np.ndarray:
         velocity = np.zeros(6)  # world frame: angular then linear, at the site

@@ -7,6 +7,7 @@ own commanded geometry (r, 2l); it never learns the plate's true pose here.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -15,6 +16,7 @@ import numpy as np
 from wiper_sim.config import Scenario
 from wiper_sim.geometry import invert
 from wiper_sim.perception.cross import CrossMeasurement, measure_cross
+from wiper_sim.perception.error_budget import CalibrationReport
 from wiper_sim.perception.normal import (Estimate, ModelFitSettings, ScanTimingError, ViewObservation,
                                          check_scan_timing, estimate_model, estimate_paper)
 from wiper_sim.perception.segment import MistTexture, SegmentContext, expected_cross_rect, mist_texture, segment
@@ -251,5 +253,7 @@ def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame
     # start pose, so "the turn from the initial direction" would offset the paper's elevation by that toe-in.
     paper = estimate_paper(paper_observations, world_T_stage, arm_length_mm=two_l, r_mm=r)
     fit = ModelFitSettings(fit_pose_latency=scenario.scan.fit_pose_latency)
-    model = estimate_model(observations, world_T_stage, reference.intrinsics, fit, arm_length_mm=two_l, r_mm=r)
+    calibration = CalibrationReport(**dataclasses.asdict(scenario.calibration))
+    model = estimate_model(observations, world_T_stage, reference.intrinsics, fit, arm_length_mm=two_l, r_mm=r,
+                           calibration=calibration)
     return analyses, paper, model
