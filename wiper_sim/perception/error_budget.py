@@ -25,7 +25,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from wiper_sim.geometry import axis_angle, make_pose
-from wiper_sim.perception.parallax import PairResiduals
 
 # Central-difference steps of the parameters: theta, phi (rad), plane offset (mm), latency (units of 10 ms).
 JACOBIAN_STEPS = (1e-3, 1e-3, 0.05, 0.05)
@@ -77,14 +76,16 @@ def _weights(r: np.ndarray, scale: float) -> np.ndarray:
     return 1.0 / np.sqrt(1.0 + (r / scale) ** 2)
 
 
-def fit_covariance(residuals: PairResiduals, x: np.ndarray, loss_scale: float) -> FitCovariance:
-    """The clustered sandwich covariance of the fit at `x` (see the module docstring)."""
+def fit_covariance(residuals, x: np.ndarray, loss_scale: float) -> FitCovariance:
+    """The clustered sandwich covariance of the fit at `x` (see the module docstring). `residuals`: a
+    parallax.PairResiduals (clusters: frame pairs) or an endpoints.EndpointResiduals (clusters: frames)."""
     x = np.asarray(x, float)
     base = residuals.pair_residuals(x)
+    steps = getattr(residuals, "jacobian_steps", JACOBIAN_STEPS)
     columns = []
     for m in range(len(x)):
         step = np.zeros_like(x)
-        step[m] = JACOBIAN_STEPS[min(m, len(JACOBIAN_STEPS) - 1)]
+        step[m] = steps[min(m, len(steps) - 1)]
         plus, minus = residuals.pair_residuals(x + step), residuals.pair_residuals(x - step)
         columns.append([(a - b) / (2.0 * step[m]) for a, b in zip(plus, minus)])
     jacobians = [np.column_stack([col[p] for col in columns]) for p in range(len(base))]
@@ -114,7 +115,7 @@ def _rigid(rotation_vector_rad=(0.0, 0.0, 0.0), translation_m=(0.0, 0.0, 0.0)) -
     return make_pose(axis_angle(rv, angle) if angle > 0.0 else np.eye(3), np.asarray(translation_m, float))
 
 
-def calibration_budget(residuals: PairResiduals, fit: FitCovariance, report: CalibrationReport,
+def calibration_budget(residuals, fit: FitCovariance, report: CalibrationReport,
                        pivot_world_m: np.ndarray) -> dict[str, np.ndarray]:
     """For each source of `report`, the covariance (n_free, n_free) its stated 1-sigma adds to the fit's
     parameters, to first order. `pivot_world_m`: the point the arm's rotation error turns about (the middle of the

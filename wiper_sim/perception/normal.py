@@ -36,8 +36,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from wiper_sim.geometry import CameraIntrinsics, angles_from_normal, invert, normal_from_angles
-from wiper_sim.perception.cross import HALVES, CrossMeasurement
+from wiper_sim.geometry import CameraIntrinsics, angles_from_normal, normal_from_angles
+from wiper_sim.perception.cross import CrossMeasurement
+from wiper_sim.perception.endpoints import HALF_ORDER, EndpointResiduals, endpoint_frames, initial_guess
 from wiper_sim.perception.error_budget import (CalibrationReport, calibration_budget, fit_covariance,
                                                normal_sigma_deg)
 from wiper_sim.perception.parallax import ModelFitSettings, PairResiduals, coarse_search, refine, select_pairs
@@ -192,105 +193,49 @@ def estimate_paper(observations: list[ViewObservation], world_T_stage: np.ndarra
                     0.5 * np.rad2deg(el_step) if np.isfinite(el_step) else 0.0, details)
 
 
-def _triangulate(origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-    """Least-squares point closest to all rays (origins, unit dirs)."""
-    a = np.zeros((3, 3))
-    b = np.zeros(3)
-    for o, d in zip(origins, dirs):
-        p = np.eye(3) - np.outer(d, d)
-        a += p
-        b += p @ o
-    return np.linalg.lstsq(a, b, rcond=None)[0]
-
-
 def estimate_endpoints(observations: list[ViewObservation], world_T_stage: np.ndarray, intrinsics: CameraIntrinsics,
                        arm_length_mm: float = 50.0, r_mm: float = 100.0, min_frames: int = 3,
-                       max_extrapolation_deg: float = 5.0, max_uncertainty_deg: float = 3.0) -> Estimate:
-    """Projective fit of the plate normal to the centre and endpoints of every valid frame (see module docstring).
-
-    Used by `estimate_model` when the observations carry no mist texture (e.g. masks without images)."""
+                       max_extrapolation_deg: float = 5.0, max_uncertainty_deg: float = 3.0, drying_order: int = 2,
+                       calibration: CalibrationReport = CalibrationReport()) -> Estimate:
+    """The mask-only model (endpoints.py): the projective fit of every valid frame's centre and half-arm tips, with
+    each half-arm drying in time (a polynomial of `drying_order`; 0 when the frames carry no times); its 1-sigma
+    is the frame-clustered sandwich plus the calibration's budget, as the grain fit's. Used by `estimate_model`
+    when the observations carry no mist texture or the grain does not register; flagged "evidence:mask_ends"."""
     method = "model_endpoints"
-    frames = []
-    for o in observations:
-        m = o.measurement
-        if m.centre_px is None or not (m.h_valid or m.v_valid or any(not c for c in m.cut.values())):
-            continue
-        cam_T_stage = invert(o.world_T_cam) @ world_T_stage
-        # Which stage direction each image half points to (the camera's roll is known from its pose).
-        stage_R_cam = cam_T_stage[:3, :3].T
-        right_is_py = stage_R_cam[1, 0] >= 0.0  # camera x vs stage y
-        down_is_mz = stage_R_cam[2, 1] <= 0.0   # camera y vs stage z
-        obs = [("c", m.centre_px)]
-        for s in HALVES:
-            if s in m.endpoints_px and not m.cut.get(s, True):
-                obs.append((s, m.endpoints_px[s]))
-        if len(obs) >= 3:
-            frames.append((cam_T_stage, obs, right_is_py, down_is_mz, viewpoint_angles(o.world_T_cam, world_T_stage)))
+    frames = endpoint_frames(observations, world_T_stage, viewpoint_angles)
     n_valid = len(frames)
     if not observations or n_valid == 0:
         return _invalid(method, f"all {len(observations)} frames invalid (no measured cross)")
     if n_valid < min_frames:
         return _invalid(method, f"too few valid frames: {n_valid} < {min_frames}", n_valid)
-
-    # Initial guess: centre from the centre rays; half-lengths from the commanded 2l; normal 0 (or the paper's).
-    origins, dirs = [], []
-    for cam_T_stage, obs, *_ in frames:
-        stage_T_cam = invert(cam_T_stage)
-        u, v = obs[0][1]
-        ray = np.array([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, 1.0])
-        origins.append(stage_T_cam[:3, 3])
-        dirs.append(stage_T_cam[:3, :3] @ ray / np.linalg.norm(ray))
-    c0 = _triangulate(np.array(origins), np.array(dirs))
-    h0 = arm_length_mm / 2000.0
-    psis = np.array([f[4] for f in frames])
-    x0 = np.concatenate([[float(np.median(psis[:, 0])), 0.0], c0, [h0] * 4])
-    k = intrinsics
-
-    def points(x):
-        th, ph = x[0], x[1]
-        n = normal_from_angles(th, ph)
-        c = x[2:5]
-        a_h = np.array([-n[1] / n[0], 1.0, 0.0])
-        a_v = np.array([-n[2] / n[0], 0.0, 1.0])
-        return c, a_h, a_v, x[5:9]
-
-    def residuals(x):
-        c, a_h, a_v, hl = points(x)
-        res = []
-        for cam_T_stage, obs, right_is_py, down_is_mz, _ in frames:
-            sh = 1.0 if right_is_py else -1.0
-            sv = -1.0 if down_is_mz else 1.0
-            tips = {"c": c, "right": c + sh * hl[0] * a_h, "left": c - sh * hl[1] * a_h,
-                    "down": c + sv * hl[2] * a_v, "up": c - sv * hl[3] * a_v}
-            for name, uv in obs:
-                p = cam_T_stage[:3, :3] @ tips[name] + cam_T_stage[:3, 3]
-                z = max(p[2], 1e-6)
-                res.append(k.fx * p[0] / z + k.cx - uv[0])
-                res.append(k.fy * p[1] / z + k.cy - uv[1])
-        return np.array(res)
-
+    timed = [f for f in frames if np.isfinite(f["t_s"])]
+    order = drying_order if len(timed) == len(frames) and len(frames) > 3 * (drying_order + 1) else 0
+    track = None
+    if len(timed) >= 2:
+        track = PoseTrack([f["t_s"] for f in timed], [f["world_T_cam"] for f in timed])
+    residuals = EndpointResiduals(frames, world_T_stage, intrinsics, order, track)
+    x0 = initial_guess(frames, world_T_stage, intrinsics, arm_length_mm, order)
+    n_coeff = 4 * (order + 1)
     lim = np.deg2rad(75.0)
-    lo = np.concatenate([[-lim, -lim], c0 - 0.05, [1e-4] * 4])
-    hi = np.concatenate([[lim, lim], c0 + 0.05, [0.2] * 4])
+    lo = np.concatenate([[-lim, -lim], x0[2:5] - 0.05, np.tile([1e-4] + [-0.2] * order, 4)])
+    hi = np.concatenate([[lim, lim], x0[2:5] + 0.05, np.tile([0.2] + [0.2] * order, 4)])
     sol = least_squares(residuals, np.clip(x0, lo + 1e-9, hi - 1e-9), bounds=(lo, hi), loss="soft_l1",
-                        f_scale=3.0, x_scale=np.concatenate([[0.1, 0.1], [0.005] * 3, [0.005] * 4]))
+                        f_scale=3.0, x_scale=np.concatenate([[0.1, 0.1], [0.005] * 3, [0.005] * n_coeff]))
     if not sol.success:
         return _invalid(method, f"model fit did not converge: {sol.message}", n_valid)
     theta, phi = float(sol.x[0]), float(sol.x[1])
     r = sol.fun
-    dof = max(len(r) - len(sol.x), 1)
-    s2 = float(r @ r) / dof
-    try:
-        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2
-        sd = np.sqrt(np.clip(np.diag(cov)[:2], 0.0, None))
-    except np.linalg.LinAlgError:
-        sd = np.array([np.inf, np.inf])
-    sd_deg = np.rad2deg(sd)
-    unc = float(np.hypot(sd_deg[0] * np.cos(phi), sd_deg[1]))
+    fit = fit_covariance(residuals, sol.x, 3.0)
+    budget = calibration_budget(residuals, fit, calibration, world_T_stage[:3, 3])
+    sd_az, sd_el, unc = normal_sigma_deg(fit.covariance + sum(budget.values(), np.zeros_like(fit.covariance)), phi)
+    half_now = residuals.half_lengths_m(sol.x, 0.0)
     details = {"rms_px": float(np.sqrt(np.mean(r**2))), "centre_stage_m": sol.x[2:5].tolist(),
-               "half_lengths_mm": dict(zip(("right", "left", "down", "up"), (1000 * sol.x[5:9]).tolist()))}
-    est = Estimate(theta, phi, normal_from_angles(theta, phi), unc, n_valid, method, True, "", (),
-                   float(sd_deg[0]), float(sd_deg[1]), details)
+               "half_lengths_mm": dict(zip(HALF_ORDER, (1000 * half_now).tolist())), "drying_order": order,
+               "uncertainty_budget_deg": {"statistical": normal_sigma_deg(fit.covariance, phi)[2],
+                                          **{k: normal_sigma_deg(v, phi)[2] for k, v in budget.items()}}}
+    est = Estimate(theta, phi, normal_from_angles(theta, phi), unc, n_valid, method, True, "",
+                   ("evidence:mask_ends",), sd_az, sd_el, details)
+    psis = np.array([f["psi"] for f in frames])
     span = np.rad2deg([psis[:, 0].min(), psis[:, 0].max()])
     if not (span[0] - max_extrapolation_deg <= np.rad2deg(theta) <= span[1] + max_extrapolation_deg):
         est.valid = False
@@ -300,7 +245,7 @@ def estimate_endpoints(observations: list[ViewObservation], world_T_stage: np.nd
         est.valid = False
         est.reason = f"fit too uncertain: {unc:.1f} deg > {max_uncertainty_deg} deg (rms {details['rms_px']:.1f} px)"
     if np.rad2deg(np.ptp(psis[:, 1])) < 2.0:
-        est.flags = ("elevation_from_azimuth_scan_parallax",)
+        est.flags = est.flags + ("elevation_from_azimuth_scan_parallax",)
     return est
 
 
@@ -366,7 +311,7 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
     too short or too fast), the fit fails or lands beyond `max_abs_deg`, or its 1-sigma uncertainty exceeds
     `max_uncertainty_deg`.
     """
-    screened = _screen_frames(observations, world_T_stage, intrinsics, settings, arm_length_mm, r_mm)
+    screened = _screen_frames(observations, world_T_stage, intrinsics, settings, arm_length_mm, r_mm, calibration)
     if isinstance(screened, Estimate):
         return screened
     pairs = _choose_pairs(observations, screened, settings, settings.max_pairs)
@@ -380,11 +325,20 @@ def estimate_model(observations: list[ViewObservation], world_T_stage: np.ndarra
     est = _fit_pairs(observations, world_T_stage, intrinsics, screened, pairs, track, settings, calibration)
     if est.valid and _needs_more_pairs(est, len(pairs), settings):
         est = _refit_with_more_pairs(observations, world_T_stage, intrinsics, screened, track, settings, calibration)
-    return _judge_fit(est, settings) if est.valid else est
+    est = _judge_fit(est, settings) if est.valid else est
+    if est.valid:
+        est.flags = est.flags + ("evidence:grain",)
+    elif est.details.get("grain_explained", 1.0) < settings.min_grain_explained:
+        # No grain to register (a film without texture, or one too faint or fine for the camera): the arms' ends.
+        fallback = estimate_endpoints(observations, world_T_stage, intrinsics, arm_length_mm, r_mm,
+                                      settings.min_frames, settings.max_extrapolation_deg, calibration=calibration)
+        fallback.details["grain_fit"] = est.reason
+        return fallback
+    return est
 
 
 def _screen_frames(observations, world_T_stage, intrinsics, settings: ModelFitSettings, arm_length_mm: float,
-                   r_mm: float) -> _Screened | Estimate:
+                   r_mm: float, calibration: CalibrationReport) -> _Screened | Estimate:
     """The scan's frames checked in order (frames, crosses, textures, cross frames, textured frames, span): an
     invalid Estimate naming the first check that fails, `estimate_endpoints`' result for a scan without textures,
     else what the fit needs of the frames."""
@@ -399,7 +353,7 @@ def _screen_frames(observations, world_T_stage, intrinsics, settings: ModelFitSe
                         details={"frame_reasons": reasons})
     if not any(o.texture is not None for o in observations):
         return estimate_endpoints(observations, world_T_stage, intrinsics, arm_length_mm, r_mm, settings.min_frames,
-                                  settings.max_extrapolation_deg)
+                                  settings.max_extrapolation_deg, calibration=calibration)
     if len(crosses) < settings.min_cross_frames:
         return _invalid(method, f"only {len(crosses)} of {len(observations)} frames show a cross "
                         f"(< {settings.min_cross_frames}; others: {why})", len(crosses),
@@ -459,7 +413,10 @@ def _fit_pairs(observations, world_T_stage, intrinsics, screened: _Screened, pai
     budget = calibration_budget(residuals, fit, calibration, world_T_stage[:3, 3])
     sd_az, sd_el, unc = normal_sigma_deg(fit.covariance + sum(budget.values(), np.zeros_like(fit.covariance)), phi)
     textured, crosses = screened.textured, screened.crosses
-    details = {"pairs": len(pairs), "frames_with_cross": len(crosses), "frames_textured": len(textured),
+    grain_power = sum(float(residuals.frames[j].values_masked @ residuals.frames[j].values_masked)
+                      for _, j in residuals.pairs)
+    details = {"grain_explained": 1.0 - float(r @ r) / grain_power if grain_power > 0 else 0.0,
+               "pairs": len(pairs), "frames_with_cross": len(crosses), "frames_textured": len(textured),
                "frames_blob_only": len(set(textured) - set(crosses)),
                "view_span_deg": screened.span_deg, "coarse_deg": [float(np.rad2deg(a0)), float(np.rad2deg(e0))],
                "rms": float(np.sqrt(np.mean(r ** 2))), "frame_reasons": screened.reasons, "nfev": int(sol.nfev),
@@ -496,6 +453,10 @@ def _judge_fit(est: Estimate, settings: ModelFitSettings) -> Estimate:
     if abs(np.rad2deg(theta)) > settings.max_abs_deg or abs(np.rad2deg(phi)) > settings.max_abs_deg:
         est.valid, est.reason = False, (f"texture fit ran to the bounds (azimuth {np.rad2deg(theta):.1f}, elevation "
                                         f"{np.rad2deg(phi):.1f} deg): no consistent plane")
+    elif est.details["grain_explained"] < settings.min_grain_explained:
+        est.valid, est.reason = False, (f"the mist's grain does not register between views: the fitted plane "
+                                        f"explains {100 * est.details['grain_explained']:.0f} % of its variance "
+                                        f"(< {100 * settings.min_grain_explained:.0f} %)")
     elif not np.isfinite(unc) or unc > settings.max_uncertainty_deg:
         est.valid, est.reason = False, (f"fit too uncertain: {unc:.1f} deg > {settings.max_uncertainty_deg} deg "
                                         f"({est.details['pairs']} pairs)")

@@ -41,6 +41,7 @@ class ModelFitSettings:
     max_latency_ms: float = 100.0  # ms: bound of that latency (and the span of its coarse search)
     max_pairs: int = 32  # frame pairs fitted at first
     max_pairs_uncertain: int = 96  # frame pairs of the refit of a fit whose 1-sigma exceeds max_uncertainty_deg / 2
+    min_grain_explained: float = 0.15  # the least share of the grain's variance the fitted plane must explain
 
 
 def scaled_intrinsics(k: CameraIntrinsics, s: float) -> CameraIntrinsics:
