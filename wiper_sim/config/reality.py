@@ -24,6 +24,14 @@ from wiper_sim.config.fields import param
 
 PROFILES = ("ideal", "realistic")
 WEBCAM_PROFILES = ("ideal", "realistic")
+MIST_GRAINS = ("static", "physical")
+# The physical mist's realistic values (docs/reality.md, "The mist's appearance"): the deposit's eddy grain, relative
+# std of the film thickness (turbulent concentration fluctuations averaged over the nozzle's dwell), and the
+# Henyey-Greenstein asymmetry of water droplets of a few µm in visible light (Mie theory).
+MIST_GRAIN_AMPLITUDE = 0.03
+MIST_FORWARD_SCATTERING_G = 0.8
+# Keys that describe the mist's appearance, not an error of the cell: `is_ideal` reads them by their modes.
+MIST_KEYS = ("mist_grain", "mist_grain_amplitude", "mist_forward_scattering_g")
 # The realistic principal-point spread is given for the paper's 1280-px-wide image and scales with camera.width.
 REFERENCE_WIDTH_PX = 1280
 # The realistic readout fills this share of the frame period (25 ms at 30 fps; docs/reality.md).
@@ -81,6 +89,21 @@ class RealityConfig:
         None, choices=WEBCAM_PROFILES,
         doc="the webcam's image pipeline (sim/webcam.py: vignetting, auto exposure, shot/read noise, auto white "
             "balance, MJPEG); ideal keeps camera.noise_std's Gaussian noise; unset: the profile's")
+    mist_grain: str | None = param(
+        None, choices=MIST_GRAINS,
+        doc="the mist's grain and brightness: static = a fixed speckle on the film grid's cells and a fixed colour "
+            "shade (the twin as it was); physical = the deposit's eddy-scale thickness variation, a continuous "
+            "field in plate mm, and a brightness that follows the film's local opacity as it dries (sim/mist_grain.py); "
+            "unset: the profile's (ideal static, realistic physical)")
+    mist_grain_amplitude: float | None = param(
+        None, lo=0.0, hi=0.5,
+        doc="relative std of the physical grain's film thickness (the plume's eddies averaged over the nozzle's "
+            "dwell; 0 = no grain); used with mist_grain = physical only; unset: 0.03 under both profiles")
+    mist_forward_scattering_g: float | None = param(
+        None, lo=0.0, hi=0.95,
+        doc="Henyey-Greenstein asymmetry g of the mist's droplets: the decal's brightness follows the phase function "
+            "of the angle between each light and the rendering camera (0 = isotropic: no view dependence); unset: "
+            "the profile's (ideal 0, realistic 0.8)")
 
 
 SOURCE_KEYS = tuple(f.name for f in dataclasses.fields(RealityConfig) if f.name != "profile")
@@ -89,7 +112,8 @@ SOURCE_KEYS = tuple(f.name for f in dataclasses.fields(RealityConfig) if f.name 
 def profile_values(profile: str, camera: Any) -> dict:
     """Every source's value under `profile`, for a camera config with `width` and `fps`."""
     if profile == "ideal":
-        return {**{k: 0.0 for k in SOURCE_KEYS}, "webcam": "ideal"}
+        return {**{k: 0.0 for k in SOURCE_KEYS}, "webcam": "ideal", "mist_grain": "static",
+                "mist_grain_amplitude": MIST_GRAIN_AMPLITUDE}
     if profile == "realistic":
         frame_ms = 1000.0 / float(camera.fps)
         return {
@@ -104,6 +128,9 @@ def profile_values(profile: str, camera: Any) -> dict:
             "timestamp_jitter_ms": frame_ms,
             "rolling_shutter_ms": READOUT_FRACTION * frame_ms,
             "webcam": "realistic",
+            "mist_grain": "physical",
+            "mist_grain_amplitude": MIST_GRAIN_AMPLITUDE,
+            "mist_forward_scattering_g": MIST_FORWARD_SCATTERING_G,
         }
     raise ValueError(f"reality.profile = {profile!r}: allowed: {', '.join(PROFILES)}")
 
@@ -115,8 +142,11 @@ def resolve_reality(reality: RealityConfig, camera: Any) -> RealityConfig:
 
 
 def is_ideal(reality: RealityConfig) -> bool:
-    """Every source off (a resolved config): the twin behaves as it did before the profile existed."""
-    return all(getattr(reality, k) == 0.0 for k in SOURCE_KEYS if k != "webcam") and reality.webcam == "ideal"
+    """Every source off (a resolved config): the twin behaves as it did before the profile existed. The mist's
+    grain amplitude is a property of the physical grain, not an error: a static grain is ideal whatever it is."""
+    errors = (k for k in SOURCE_KEYS if k != "webcam" and k not in MIST_KEYS)
+    return (all(getattr(reality, k) == 0.0 for k in errors) and reality.webcam == "ideal"
+            and reality.mist_grain == "static" and reality.mist_forward_scattering_g == 0.0)
 
 
 def reality_errors(scenario: Any) -> list[tuple[str, Any, str]]:

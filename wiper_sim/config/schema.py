@@ -127,6 +127,16 @@ class MistConfig:
     grain_size_mm: float = param(2.0, unit="mm", lo=0.05, hi=20.0, doc="size of a speckle (droplet cluster)")
     unevenness_std: float = param(0.08, lo=0.0, hi=0.5, doc="relative spread of the slow unevenness of the deposit")
     unevenness_scale_mm: float = param(15.0, unit="mm", lo=1.0, hi=200.0, doc="length scale of that unevenness")
+    eddy_scale_fraction: float = param(
+        0.4, lo=0.05, hi=2.0,
+        doc="physical grain (reality.mist_grain = physical): its correlation length, the plume's eddy (integral) "
+            "scale, as a fraction of the plume's half-width at half maximum at the plate (spray.distance_mm); a "
+            "round jet's integral scale is about 0.4 of its half-width (docs/reality.md): 2.7 mm at r = 100 mm")
+    grain_cutoff_mm: float = param(
+        0.4, unit="mm", lo=0.05, hi=20.0,
+        doc="physical grain: the smallest scale the deposit carries, the plume's Kolmogorov scale "
+            "eddy scale x Re^(-3/4) (Re ~ 14 at the plate: 0.4 mm); the grain has no power at wavenumbers above "
+            "1/cutoff rad/mm (wavelengths under 2 pi cutoff, 2.5 mm)")
 
 
 @dataclass

@@ -17,6 +17,7 @@ from wiper_sim.sim.arm import SimArm
 from wiper_sim.sim.camera import SimCamera, SimRenderer, decal_board
 from wiper_sim.sim.humidifier import SimHumidifier
 from wiper_sim.sim.mist_decal import MistDecal
+from wiper_sim.sim.mist_light import ViewShading
 from wiper_sim.sim.mist_truth import TrueMask
 from wiper_sim.sim.reality import reality_of
 from wiper_sim.sim.world import SimWorld
@@ -75,7 +76,12 @@ class MistLayer:
         self.decal = MistDecal(mist)
         self.truth_mask = TrueMask(mist)
         self.board = decal_board(world)
-        self.board.register("mist_decal", lambda: self.decal.rgba(double_draw_correction=True))
+        if self.decal.view_dependent:  # forward scattering: shaded per frame for the camera being rendered
+            self.shading = ViewShading(world, mist)
+            self.board.register("mist_decal", lambda camera_world_m: self.decal.rgba(
+                double_draw_correction=True, shade=self.shading.factor(camera_world_m)), view_dependent=True)
+        else:
+            self.board.register("mist_decal", lambda: self.decal.rgba(double_draw_correction=True))
         self._wet = False
         self._ticks = 0
         world.add_hook("mist", self._tick)

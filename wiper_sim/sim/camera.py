@@ -27,25 +27,37 @@ VELOCITY_WINDOW_S = 0.002
 
 
 class DecalBoard:
-    """The decal textures of a world: who draws each one and how often it has changed."""
+    """The decal textures of a world: who draws each one and how often it has changed.
+
+    A view-dependent decal (`register(..., view_dependent=True)`: the mist's forward scattering) is drawn for the
+    camera being rendered: its source takes that camera's world position (m), and a renderer uploads it again
+    whenever its version or the camera's position has moved since its last upload."""
 
     def __init__(self, world: SimWorld):
         self.world = world
         self.versions: dict[str, int] = {}
-        self.sources: dict[str, Callable[[], np.ndarray]] = {}
+        self.sources: dict[str, Callable[..., np.ndarray]] = {}
+        self.view_dependent: dict[str, bool] = {}
 
-    def register(self, geom_name: str, rgba_source: Callable[[], np.ndarray]) -> None:
+    def register(self, geom_name: str, rgba_source: Callable[..., np.ndarray], view_dependent: bool = False) -> None:
         self.sources[geom_name] = rgba_source
+        self.view_dependent[geom_name] = bool(view_dependent)
         self.versions[geom_name] = self.versions.get(geom_name, 0) + 1
 
     def touch(self, geom_name: str) -> None:
         self.versions[geom_name] += 1
 
-    def write(self, geom_name: str) -> int:
-        """Copy the current texture into model.tex_data; returns the texture id."""
+    def write(self, geom_name: str, camera_world_m: np.ndarray | None = None) -> int:
+        """Copy the current texture (a view-dependent one: as seen from `camera_world_m`) into model.tex_data;
+        returns the texture id."""
         model = self.world.model
         tex = self.world.cell.decal_textures[geom_name]
-        rgba = self.sources[geom_name]()
+        if self.view_dependent.get(geom_name):
+            if camera_world_m is None:
+                raise ValueError(f"decal {geom_name}: a view-dependent decal needs the rendering camera's position")
+            rgba = self.sources[geom_name](camera_world_m)
+        else:
+            rgba = self.sources[geom_name]()
         adr = model.tex_adr[tex]
         expected = model.tex_height[tex] * model.tex_width[tex] * model.tex_nchannel[tex]
         if rgba.size != expected:
@@ -72,19 +84,29 @@ class SimRenderer:
         self._uploaded: dict[str, int] = {}
         self.board = decal_board(world)
 
-    def _upload_decals(self) -> None:
+    def _camera_position(self, camera: str | int) -> np.ndarray:
+        """World position (m) of the MJCF camera about to render (its true pose: the reality profile moves it)."""
+        cam = self.world.model.camera(camera).id if isinstance(camera, str) else int(camera)
+        return np.array(self.world.data.cam_xpos[cam], float)
+
+    def _upload_decals(self, camera: str | int) -> None:
         if self.segmentation:
             return
+        view = None
         for name, version in self.board.versions.items():
-            if self._uploaded.get(name) == version:
+            stamp = version
+            if self.board.view_dependent.get(name):
+                view = self._camera_position(camera) if view is None else view
+                stamp = (version, tuple(view))
+            if self._uploaded.get(name) == stamp:
                 continue
-            tex = self.board.write(name)
+            tex = self.board.write(name, view)
             self.renderer._gl_context.make_current()
             mujoco.mjr_uploadTexture(self.world.model, self.renderer._mjr_context, tex)
-            self._uploaded[name] = version
+            self._uploaded[name] = stamp
 
     def render(self, camera: str | int) -> np.ndarray:
-        self._upload_decals()
+        self._upload_decals(camera)
         self.renderer.update_scene(self.world.data, camera=camera)
         return self.renderer.render()
 

@@ -23,7 +23,8 @@ The model (constants in `HumidifierConfig` and `MistConfig`, calibrated once by 
   cross-section into the flux through the plate (u: droplet direction from the nozzle, n: plate normal,
   a: spray axis); on an oblique plate that elongates and weakens the footprint. Every quantity is evaluated from
   the cell's own position, so on a tilted plate the far side of the footprint is farther, weaker and beyond the
-  range it gets nothing. The deposit is modulated by a fixed droplet speckle drawn from the trial's seed.
+  range it gets nothing. The deposit is modulated by a fixed grain drawn from the trial's seed (mist_grain.py):
+  the static speckle on the grid's cells, or the physical eddy grain, a continuous field in plate mm.
 - Plume air. The plume is saturated air: near its footprint the film does not dry. A coarse field ψ (0..1) is set
   to saturation·exp(-|x - aim|²/2R²) under the live plume and decays with time constant τ once it moves on; the
   film dries at the room's rate times (1 - ψ).
@@ -47,6 +48,7 @@ from wiper_sim.geometry import CameraIntrinsics
 from wiper_sim.sim import psychrometrics
 from wiper_sim.sim.mist_checks import MistError, check_grid, check_pose, check_section
 from wiper_sim.sim.mist_decal import MistDecal
+from wiper_sim.sim.mist_grain import MistAppearance, physical_grain, unevenness_field
 from wiper_sim.sim.mist_truth import TrueMask
 
 PLUME_CUTOFF_SIGMAS = 3.5  # the plume's profile is cut (smoothly, to 0) at 3.5 σ from its ring (0.2 % of it)
@@ -72,7 +74,8 @@ def _box_blur(field: np.ndarray, radius: int) -> np.ndarray:
 
 
 def speckle_field(n: int, cell_mm: float, cfg: MistConfig, rng: np.random.Generator) -> np.ndarray:
-    """The deposit's multiplicative grain (n, n), mean 1: droplet speckle times a slow unevenness.
+    """The static model's multiplicative grain (n, n), mean 1: droplet speckle times a slow unevenness
+    (`reality.mist_grain = static`; the physical one is mist_grain.physical_grain).
 
     The speckle is white Gaussian noise box-blurred over `grain_size_mm`, rescaled to relative std `grain_std`; the unevenness
     is a coarse Gaussian field at `unevenness_scale_mm`, bilinearly upsampled, relative std `unevenness_std`.
@@ -81,15 +84,7 @@ def speckle_field(n: int, cell_mm: float, cfg: MistConfig, rng: np.random.Genera
     raw = _box_blur(rng.standard_normal((n, n)), radius)
     raw = (raw - raw.mean()) / max(raw.std(), 1e-12)
     speckle = np.clip(1.0 + cfg.grain_std * raw, 0.05, None)
-    coarse_n = max(2, int(math.ceil(n * cell_mm / cfg.unevenness_scale_mm)) + 1)
-    coarse = rng.standard_normal((coarse_n, coarse_n))
-    pos = np.linspace(0.0, coarse_n - 1.0, n)
-    k = np.minimum(pos.astype(int), coarse_n - 2)
-    w = pos - k
-    rows = coarse[k] * (1 - w)[:, None] + coarse[k + 1] * w[:, None]
-    smooth = rows[:, k] * (1 - w)[None, :] + rows[:, k + 1] * w[None, :]
-    smooth = (smooth - smooth.mean()) / max(smooth.std(), 1e-12)
-    uneven = np.clip(1.0 + cfg.unevenness_std * smooth, 0.2, None)
+    uneven = unevenness_field(n, cell_mm, cfg, rng)
     grain = speckle * uneven
     return (grain / grain.mean()).astype(np.float32)
 
@@ -113,14 +108,19 @@ class MistField:
 
     Build with `MistField(plate_size_mm, rng, mist=MistConfig(), humidifier=HumidifierConfig(), room=RoomConfig())`
     or `MistField.from_scenario(scenario, rng)`. `rng` (np.random.Generator, from the trial's seed) draws the
-    speckle once; everything after is deterministic.
+    grain once; everything after is deterministic. `appearance` (mist_grain.MistAppearance; default: the static
+    grain, isotropic) chooses the grain model and how the decal shades the mist.
     """
 
     def __init__(self, plate_size_mm: float, rng: np.random.Generator, mist: MistConfig | None = None,
-                 humidifier: HumidifierConfig | None = None, room: RoomConfig | None = None):
+                 humidifier: HumidifierConfig | None = None, room: RoomConfig | None = None,
+                 appearance: MistAppearance | None = None):
         self.mist = mist if mist is not None else MistConfig()
         self.humidifier = humidifier if humidifier is not None else HumidifierConfig()
         room = room if room is not None else RoomConfig()
+        self.appearance = appearance if appearance is not None else MistAppearance()
+        if not isinstance(self.appearance, MistAppearance):
+            raise MistError(f"appearance = {appearance!r}: allowed: a mist_grain.MistAppearance")
         check_section(self.mist, "mist")
         check_section(self.humidifier, "humidifier")
         if not isinstance(rng, np.random.Generator):
@@ -133,7 +133,11 @@ class MistField:
         self.x_mm = -self.size_mm / 2 + centres  # x of column j
         self.y_mm = self.size_mm / 2 - centres  # y of row i
         self.film_um = np.zeros((self.n, self.n), np.float32)
-        self.grain = speckle_field(self.n, self.cell_mm, self.mist, rng)
+        if self.appearance.grain == "static":
+            self.grain = speckle_field(self.n, self.cell_mm, self.mist, rng)
+        else:
+            self.grain = physical_grain(self.x_mm, self.y_mm, self.cell_mm, self.mist, self.humidifier,
+                                        self.appearance, rng)
         self._wet = None  # (i0, i1, j0, j1): the window holding every wet cell
         self._init_plume_field()
         self._decal: MistDecal | None = None  # for rgba_texture(), made on its first call
@@ -142,8 +146,10 @@ class MistField:
 
     @classmethod
     def from_scenario(cls, scenario, rng: np.random.Generator) -> MistField:
-        """The field for a scenario's plate, mist, humidifier and room sections."""
-        return cls(scenario.plate.size_mm, rng, scenario.mist, scenario.humidifier, scenario.room)
+        """The field for a scenario's plate, mist, humidifier and room sections, with the appearance its
+        reality keys, spray distance and plate give (mist_grain.MistAppearance.from_scenario)."""
+        return cls(scenario.plate.size_mm, rng, scenario.mist, scenario.humidifier, scenario.room,
+                   MistAppearance.from_scenario(scenario))
 
     # ----------------------------------------------------------------------------------------- room
 

@@ -1,0 +1,124 @@
+"""The mist's brightness as seen from one camera: forward scattering by its droplets (Henyey-Greenstein).
+
+Pure numpy (it reads the MuJoCo model's light arrays but imports no MuJoCo). The renderer lights the mist decal
+as a Lambertian surface: each light's diffuse colour times cos(incidence), plus the ambient and the headlight.
+Water droplets of a few µm scatter visible light mostly forward (Mie theory: asymmetry g ≈ 0.8 – 0.87 for radii of
+1 – 10 µm; cloud droplets 0.85, Hansen & Travis 1974), so the mist's radiance toward the camera follows the phase
+function p(θ) of the scattering angle θ between a light's direction of travel and the direction to the camera.
+`ViewShading.factor` is, per texel of the wet window, the ratio of that radiance to the Lambertian one the renderer
+computes for the same lights; the decal's colour is multiplied by it (mist_decal.py), per rendered frame, for the
+camera being rendered (its true pose: the MJCF camera the renderer draws from).
+
+- Each scene light l (MuJoCo's `light_*`, spot cone and attenuation included) reaches a texel with the Lambertian
+  weight w_l = diffuse_l cos(i_l) (what the renderer draws) and scatters toward the camera with 4π p(θ_l) (1 for an
+  isotropic scatterer). Paths that meet the plate's reflection (light → plate → droplet → camera, and light →
+  droplet → plate → camera) scatter at θ'_l, the angle between the mirrored direction of travel and the view, with
+  the plate's reflectance ρ (mirror: its reflectance; glass: 0.08).
+- The ambient light and MuJoCo's headlight stand for the room's diffuse light (the real cell has no lamp at the
+  camera): light from every direction, whose phase average is that of an isotropic scatterer, factor 1.
+- factor = (A + Σ_l w_l 4π [p(θ_l) + ρ p(θ'_l)]) / (A + Σ_l w_l), with A the ambient and the headlight's weight.
+
+4π p_HG(θ) = (1 - g²) / (1 + g² - 2 g cos θ)^(3/2): at g = 0.8, 2.8 at 30°, 0.17 at 90°, 0.06 at 180°.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def hg_phase(cos_theta, g: float) -> np.ndarray:
+    """Henyey-Greenstein phase function times 4π (1 for every angle when g = 0) at cos(scattering angle)."""
+    c = np.asarray(cos_theta, np.float64)
+    return (1.0 - g * g) / np.power(1.0 + g * g - 2.0 * g * c, 1.5)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def scatter_factor(points_world: np.ndarray, normal_world: np.ndarray, camera_world: np.ndarray, lights: list[dict],
+                   ambient: float, headlight: float, g: float, reflectance: float) -> np.ndarray:
+    """The brightness factor (the module docstring) at `points_world` (..., 3) m on a surface of unit normal
+    `normal_world` (toward the camera's side), seen from `camera_world` (3,) m.
+
+    `lights`: dicts with `directional` (bool), `pos` and `dir` (3,) world (dir: where it shines), `diffuse` (grey
+    weight), `cutoff_deg` and `exponent` (a spot's cone; cutoff >= 90: none), `attenuation` (3,). `ambient`: the
+    ambient weight; `headlight`: the headlight's diffuse weight (both isotropic here)."""
+    p = np.asarray(points_world, np.float64)
+    n = np.asarray(normal_world, np.float64)
+    view = _unit(np.asarray(camera_world, np.float64) - p)  # toward the camera
+    iso = ambient + headlight * np.maximum(view @ n, 0.0)  # the headlight's Lambertian weight, counted as diffuse
+    num = np.array(iso, np.float64, copy=True)
+    den = np.array(iso, np.float64, copy=True)
+    mirror_view = view - 2.0 * (view @ n)[..., None] * n  # the view direction reflected in the plate
+    for light in lights:
+        if light["directional"]:
+            travel = np.broadcast_to(_unit(np.asarray(light["dir"], np.float64)), p.shape)
+            strength = np.ones(p.shape[:-1])
+        else:
+            offset = p - np.asarray(light["pos"], np.float64)
+            dist = np.linalg.norm(offset, axis=-1)
+            travel = offset / np.maximum(dist, 1e-12)[..., None]
+            a0, a1, a2 = light["attenuation"]
+            strength = 1.0 / np.maximum(a0 + a1 * dist + a2 * dist * dist, 1e-12)
+            if light["cutoff_deg"] < 90.0:
+                spot = travel @ _unit(np.asarray(light["dir"], np.float64))
+                inside = spot >= math.cos(math.radians(light["cutoff_deg"]))
+                strength = strength * np.where(inside, np.maximum(spot, 0.0) ** light["exponent"], 0.0)
+        weight = light["diffuse"] * strength * np.maximum(-(travel @ n), 0.0)  # Lambert: lit from the front
+        cos_direct = np.einsum("...k,...k->...", travel, view)
+        cos_mirror = np.einsum("...k,...k->...", travel, mirror_view)
+        num += weight * (hg_phase(cos_direct, g) + reflectance * hg_phase(cos_mirror, g))
+        den += weight
+    return (num / np.maximum(den, 1e-12)).astype(np.float32)
+
+
+def model_lights(model, data) -> tuple[list[dict], float, float]:
+    """The scene's lights from a MuJoCo model and data (world frame, current state), their total ambient grey
+    weight, and the headlight's diffuse grey weight."""
+    lights = []
+    ambient = float(np.mean(model.vis.headlight.ambient)) if model.vis.headlight.active else 0.0
+    headlight = float(np.mean(model.vis.headlight.diffuse)) if model.vis.headlight.active else 0.0
+    for i in range(model.nlight):
+        if hasattr(model, "light_active") and not model.light_active[i]:
+            continue
+        ambient += float(np.mean(model.light_ambient[i]))
+        kind = int(model.light_type[i])  # mjtLightType: 0 spot, 1 directional, 2 point, 3 image
+        if kind == 3:
+            continue  # an image-based light has no single direction (the cell has none)
+        directional = kind == 1
+        lights.append({"directional": directional, "pos": np.array(data.light_xpos[i]),
+                       "dir": np.array(data.light_xdir[i]), "diffuse": float(np.mean(model.light_diffuse[i])),
+                       "cutoff_deg": float(model.light_cutoff[i]) if kind == 0 else 180.0, "exponent": float(model.light_exponent[i]),
+                       "attenuation": np.array(model.light_attenuation[i], float)})
+    return lights, ambient, headlight
+
+
+class ViewShading:
+    """The brightness factor over a MistField's wet window, for a camera position, in a world's scene.
+
+    `world`: a SimWorld (its model, data and `world_T_plate()`); `field`: the mist.MistField; `g` and
+    `reflectance` from its `appearance`."""
+
+    def __init__(self, world, field):
+        self.world = world
+        self.field = field
+        self.g = float(field.appearance.forward_scattering_g)
+        self.reflectance = float(field.appearance.plate_reflectance)
+
+    def factor(self, camera_world_m: np.ndarray) -> np.ndarray | None:
+        """(h, w) float32 over `field.wet_window`, or None for a dry plate."""
+        window = self.field.wet_window
+        if window is None:
+            return None
+        i0, i1, j0, j1 = window
+        world_T_plate = self.world.world_T_plate()
+        r, origin = world_T_plate[:3, :3], world_T_plate[:3, 3]
+        x = self.field.x_mm[j0:j1] * 1e-3
+        y = self.field.y_mm[i0:i1] * 1e-3
+        points = origin + y[:, None, None] * r[:, 1] + x[None, :, None] * r[:, 0]
+        lights, ambient, headlight = model_lights(self.world.model, self.world.data)
+        return scatter_factor(points, r[:, 2], np.asarray(camera_world_m, float), lights, ambient, headlight,
+                              self.g, self.reflectance)
