@@ -110,16 +110,19 @@ def test_the_profile_leaves_the_worlds_random_stream_alone():
     from wiper_sim.sim.backend import SimBackend
 
     states = []
-    for profile in ("ideal", "realistic"):
-        backend = SimBackend(load_scenario(None, [*SMALL, f"reality.profile={profile}"]))
+    # The mist's grain model is part of the profile (realistic: physical); with the static grain held, nothing differs.
+    for profile, grain in (("ideal", "static"), ("realistic", "static"), ("realistic", "physical")):
+        backend = SimBackend(load_scenario(None, [*SMALL, f"reality.profile={profile}", f"reality.mist_grain={grain}"]))
         states.append((backend.world.rng.bit_generator.state, backend.camera.rng.bit_generator.state,
                        float(backend.mist.grain.sum()), float(backend.ink.loose_um.sum())))
         backend.close()
     expected = np.random.default_rng(0)
     for _ in range(3):  # the mist's, the ink's and the camera's generators
         expected.integers(2**63)
-    assert states[0][0] == states[1][0] == expected.bit_generator.state
+    assert states[0][0] == states[1][0] == states[2][0] == expected.bit_generator.state
     assert states[0][1:] == states[1][1:]
+    # the physical grain draws from the mist's own generator only: the camera's and the ink's streams are as they were
+    assert states[2][1] == states[0][1] and states[2][3] == states[0][3] and states[2][2] != states[0][2]
 
 
 # --------------------------------------------------------------------------------------------- the twin

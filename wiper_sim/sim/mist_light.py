@@ -5,8 +5,8 @@ as a Lambertian surface: each light's diffuse colour times cos(incidence), plus 
 Water droplets of a few µm scatter visible light mostly forward (Mie theory: asymmetry g ≈ 0.8 – 0.87 for radii of
 1 – 10 µm; cloud droplets 0.85, Hansen & Travis 1974), so the mist's radiance toward the camera follows the phase
 function p(θ) of the scattering angle θ between a light's direction of travel and the direction to the camera.
-`ViewShading.factor` is, per texel of the wet window, the ratio of that radiance to the Lambertian one the renderer
-computes for the same lights; the decal's colour is multiplied by it (mist_decal.py), per rendered frame, for the
+`ViewShading.factor` is, per texel of the wet window, the ratio F of that radiance to the Lambertian one the renderer
+computes for the same lights, relative to a head-on view (below); the decal's colour is multiplied by it (mist_decal.py), per rendered frame, for the
 camera being rendered (its true pose: the MJCF camera the renderer draws from).
 
 - Each scene light l (MuJoCo's `light_*`, spot cone and attenuation included) reaches a texel with the Lambertian
@@ -16,7 +16,12 @@ camera being rendered (its true pose: the MJCF camera the renderer draws from).
   the plate's reflectance ρ (mirror: its reflectance; glass: 0.08).
 - The ambient light and MuJoCo's headlight stand for the room's diffuse light (the real cell has no lamp at the
   camera): light from every direction, whose phase average is that of an isotropic scatterer, factor 1.
-- factor = (A + Σ_l w_l 4π [p(θ_l) + ρ p(θ'_l)]) / (A + Σ_l w_l), with A the ambient and the headlight's weight.
+- F = (A + Σ_l w_l 4π [p(θ_l) + ρ p(θ'_l)]) / (A + Σ_l w_l), with A the ambient and the headlight's weight.
+- The decal's colour keeps its calibrated level where the plate is seen head-on: the factor is F(camera) /
+  F(reference), the reference camera on the plate's normal through its centre at the spray distance. The absolute
+  level of F alone would darken the mist below what the paper's photos show, because the light the droplets scatter
+  forward from behind (the wall through the glass, the mirror's image of the room) is not a MuJoCo light; the
+  phase function gives how the brightness changes with the viewing and lighting angles about that level.
 
 4π p_HG(θ) = (1 - g²) / (1 + g² - 2 g cos θ)^(3/2): at g = 0.8, 2.8 at 30°, 0.17 at 90°, 0.06 at 180°.
 """
@@ -107,6 +112,7 @@ class ViewShading:
         self.field = field
         self.g = float(field.appearance.forward_scattering_g)
         self.reflectance = float(field.appearance.plate_reflectance)
+        self.reference_distance_m = float(field.appearance.spray_distance_mm) / 1000.0
 
     def factor(self, camera_world_m: np.ndarray) -> np.ndarray | None:
         """(h, w) float32 over `field.wet_window`, or None for a dry plate."""
@@ -120,5 +126,8 @@ class ViewShading:
         y = self.field.y_mm[i0:i1] * 1e-3
         points = origin + y[:, None, None] * r[:, 1] + x[None, :, None] * r[:, 0]
         lights, ambient, headlight = model_lights(self.world.model, self.world.data)
-        return scatter_factor(points, r[:, 2], np.asarray(camera_world_m, float), lights, ambient, headlight,
+        reference = origin + self.reference_distance_m * r[:, 2]
+        seen = scatter_factor(points, r[:, 2], np.asarray(camera_world_m, float), lights, ambient, headlight,
                               self.g, self.reflectance)
+        head_on = scatter_factor(points, r[:, 2], reference, lights, ambient, headlight, self.g, self.reflectance)
+        return seen / head_on

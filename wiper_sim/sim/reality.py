@@ -183,6 +183,7 @@ class TrialReality:
     arm: ArmPoseError
     _jitter_rng: np.random.Generator
     frame_jitter_ms: list[float] = field(default_factory=list)
+    mist: dict = field(default_factory=dict)  # the mist's appearance settings (mist_record), for the record
 
     @classmethod
     def draw(cls, scenario: Scenario, pivot_world_m: np.ndarray) -> TrialReality:
@@ -193,7 +194,8 @@ class TrialReality:
         unit = reality_rng(scenario.seed, STREAM_TRIAL).standard_normal(16)
         camera = CameraErrors(cfg, nominal, unit[0:3], unit[3:6], unit[12:16])
         arm = ArmPoseError(cfg, scenario.seed, pivot_world_m, unit[6:9], unit[9:12])
-        return cls(cfg, scenario.seed, camera, arm, reality_rng(scenario.seed, STREAM_JITTER))
+        return cls(cfg, scenario.seed, camera, arm, reality_rng(scenario.seed, STREAM_JITTER),
+                   mist=mist_record(cfg, scenario))
 
     @property
     def ideal(self) -> bool:
@@ -241,7 +243,30 @@ class TrialReality:
             "frame_jitter_n": int(jitter.size),
             "frame_jitter_std_ms": float(jitter.std()) if jitter.size else 0.0,
             "frame_jitter_max_abs_ms": float(np.abs(jitter).max()) if jitter.size else 0.0,
+            "mist": dict(self.mist),
         }
+
+
+def mist_record(cfg: RealityConfig, scenario: Scenario) -> dict:
+    """The mist's appearance as the twin draws it (docs/reality.md, "The mist's appearance"): the grain model, and
+    for the physical grain its amplitude (relative std of the film thickness), correlation length and cut-off (mm);
+    the forward-scattering asymmetry g and the plate reflectance its mirrored paths use."""
+    from wiper_sim.sim.mist_grain import GLASS_REFLECTANCE, eddy_scale_mm
+
+    plate = scenario.plate
+    record = {"grain": cfg.mist_grain, "forward_scattering_g": float(cfg.mist_forward_scattering_g),
+              "plate_reflectance": float(plate.mirror_reflectance if plate.material == "mirror"
+                                         else GLASS_REFLECTANCE)}
+    if cfg.mist_grain == "physical":
+        record.update(grain_amplitude=float(cfg.mist_grain_amplitude),
+                      eddy_scale_mm=round(eddy_scale_mm(scenario.mist, scenario.humidifier,
+                                                        scenario.spray.distance_mm), 4),
+                      grain_cutoff_mm=float(scenario.mist.grain_cutoff_mm),
+                      unevenness_std=float(scenario.mist.unevenness_std))
+    else:
+        record.update(grain_std=float(scenario.mist.grain_std), grain_size_mm=float(scenario.mist.grain_size_mm),
+                      unevenness_std=float(scenario.mist.unevenness_std))
+    return record
 
 
 def reality_of(world) -> TrialReality:
