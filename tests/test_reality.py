@@ -25,7 +25,9 @@ SMALL = ["camera.width=640", "camera.height=360"]
 # smaller); a still camera, no noise and no webcam, so that a blob's centroid can be measured to a fraction of a px.
 LARGE = ["reality.profile=realistic", "reality.webcam=ideal", "camera.noise_std=0", "reality.hand_eye_rotation_deg=1",
          "reality.hand_eye_translation_mm=0.5", "reality.focal_error_pct=1", "reality.principal_point_error_px=4",
-         "reality.distortion_k1=0.05"]
+         "reality.distortion_k1=0.05",
+         # the static mist: a blob's centroid to a fraction of a px (the physical grain moves its thresholded edge)
+         "reality.mist_grain=static", "reality.mist_forward_scattering_g=0"]
 
 
 # --------------------------------------------------------------------------------------------- keys

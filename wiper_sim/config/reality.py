@@ -9,7 +9,9 @@ all and replays with the same values.
 
 Magnitudes are the 1-sigma spreads of zero-mean normal draws, fixed per trial and drawn from the trial's seed
 (sim/reality.py), except `timestamp_jitter_ms` (the full width of a zero-mean uniform, drawn for every frame),
-`rolling_shutter_ms` (the sensor's readout time) and `webcam` (the image pipeline's stages on or off).
+`rolling_shutter_ms` (the sensor's readout time) and `webcam` (the image pipeline's stages on or off). The mist's
+appearance keys (`mist_grain`, `mist_grain_amplitude`, `mist_forward_scattering_g`) describe the mist rather than an
+error: `is_ideal` reads their modes (static grain, isotropic scattering), not the grain's amplitude.
 
 The profile is `ideal` by default for now: the project turns it to `realistic` once its estimator is robust to it.
 """
