@@ -25,7 +25,9 @@ SMALL = ["camera.width=640", "camera.height=360"]
 # smaller); a still camera, no noise and no webcam, so that a blob's centroid can be measured to a fraction of a px.
 LARGE = ["reality.profile=realistic", "reality.webcam=ideal", "camera.noise_std=0", "reality.hand_eye_rotation_deg=1",
          "reality.hand_eye_translation_mm=0.5", "reality.focal_error_pct=1", "reality.principal_point_error_px=4",
-         "reality.distortion_k1=0.05"]
+         "reality.distortion_k1=0.05",
+         # the static mist: a blob's centroid to a fraction of a px (the physical grain moves its thresholded edge)
+         "reality.mist_grain=static", "reality.mist_forward_scattering_g=0"]
 
 
 # --------------------------------------------------------------------------------------------- keys
@@ -110,16 +112,19 @@ def test_the_profile_leaves_the_worlds_random_stream_alone():
     from wiper_sim.sim.backend import SimBackend
 
     states = []
-    for profile in ("ideal", "realistic"):
-        backend = SimBackend(load_scenario(None, [*SMALL, f"reality.profile={profile}"]))
+    # The mist's grain model is part of the profile (realistic: physical); with the static grain held, nothing differs.
+    for profile, grain in (("ideal", "static"), ("realistic", "static"), ("realistic", "physical")):
+        backend = SimBackend(load_scenario(None, [*SMALL, f"reality.profile={profile}", f"reality.mist_grain={grain}"]))
         states.append((backend.world.rng.bit_generator.state, backend.camera.rng.bit_generator.state,
                        float(backend.mist.grain.sum()), float(backend.ink.loose_um.sum())))
         backend.close()
     expected = np.random.default_rng(0)
     for _ in range(3):  # the mist's, the ink's and the camera's generators
         expected.integers(2**63)
-    assert states[0][0] == states[1][0] == expected.bit_generator.state
+    assert states[0][0] == states[1][0] == states[2][0] == expected.bit_generator.state
     assert states[0][1:] == states[1][1:]
+    # the physical grain draws from the mist's own generator only: the camera's and the ink's streams are as they were
+    assert states[2][1] == states[0][1] and states[2][3] == states[0][3] and states[2][2] != states[0][2]
 
 
 # --------------------------------------------------------------------------------------------- the twin
