@@ -33,11 +33,12 @@ SCAN_SWEEP_ACCEL_M_S2 = 4.0  # the default 0.5 m/s² makes 1.5 s the fastest sca
 GRABCUT_FRAMES_PER_RUN = 6
 
 
-def run_vapor(overrides: list[str], full_grabcut: bool = False) -> dict:
+def run_vapor(overrides: list[str], full_grabcut: bool = False, segmentation_scores: bool = True) -> dict:
     """One Active Vapor phase on the twin; returns the estimates, their errors and per-frame scores.
 
     GrabCut (the paper's segmentation) is scored on GRABCUT_FRAMES_PER_RUN frames at 0.25 scale, and with
-    `full_grabcut` also on the middle frame at full resolution."""
+    `full_grabcut` also on the middle frame at full resolution. Without `segmentation_scores` no frame is scored
+    (no F-scores, no GrabCut): only the estimates (benchmarks/reality.py)."""
     import cv2
 
     cv2.setNumThreads(1)
@@ -77,8 +78,11 @@ def run_vapor(overrides: list[str], full_grabcut: bool = False) -> dict:
                          "azimuth_deg": float(np.rad2deg(est.azimuth_rad)) if est.valid else None,
                          "elevation_deg": float(np.rad2deg(est.elevation_rad)) if est.valid else None,
                          "normal_error_deg": angle_between_deg(est.normal, true_normal) if est.valid else None,
-                         "uncertainty_deg": float(est.uncertainty_deg) if est.valid else None}
-        scored = [(a, backend.truth.mist_mask(a.frame)) for a in result.analyses]
+                         "uncertainty_deg": float(est.uncertainty_deg) if est.valid else None,
+                         "azimuth_std_deg": float(est.azimuth_std_deg) if est.valid else None,
+                         "elevation_std_deg": float(est.elevation_std_deg) if est.valid else None,
+                         "flags": list(est.flags)}
+        scored = [(a, backend.truth.mist_mask(a.frame)) for a in result.analyses] if segmentation_scores else []
         scored = [(a, t) for a, t in scored if t is not None and t.any()]
         out["fscores"] = [fscore(a.mask, t) for a, t in scored]
         out["perception_ms"] = [a.perception_ms for a in result.analyses]
