@@ -43,6 +43,12 @@
       <default class="ezg_collision">
         <geom group="3" contype="2" conaffinity="1" condim="3" rgba="0.9 0.3 0.3 0.4"/>
       </default>
+      <default class="ezg_tuft">
+        <joint type="slide" axis="0 0 1" range="-0.010 0.001" stiffness="185.19" springref="0" damping="1.25"
+               armature="0.002"/>
+        <geom type="sphere" group="3" contype="2" conaffinity="1" condim="3" friction="0.6 0.005 0.0001"
+              solref="0.01 1" solimp="0.9 0.95 0.002 0.5 2" material="ezg_sponge"/>
+      </default>
       <default class="ezg_knuckle">
         <joint range="0 1.94" damping="0.05" armature="0.005"/>
       </default>
@@ -119,13 +125,73 @@
         <!-- centre of the sponge's contact face, z out of the face (rigid on the flange: the unsqueezed face) -->
         <site name="wiper" pos="0 0 0.210" size="0.006" group="4" rgba="0 1 0 1"/>
         <body name="wiper_pad_body" pos="0 0 0.1975" gravcomp="1">
-          <inertial pos="0 0 0" mass="0.01" diaginertia="4e-6 2e-6 5e-6"/>
-          <joint name="wiper_pad_slide" type="slide" axis="0 0 1" range="-0.012 0.002" stiffness="2000"
+          <inertial pos="0 0 0" mass="0.006" diaginertia="2.5e-6 1.2e-6 3e-6"/>
+          <joint name="wiper_pad_slide" type="slide" axis="0 0 1" range="-0.004 0.001" stiffness="20000"
                  springref="0" damping="15" armature="0.05"/>
-          <geom name="wiper_pad" type="box" size="0.02 0.03 0.0125" group="3" contype="2" conaffinity="1"
-                condim="3" friction="0.6 0.005 0.0001" solref="0.01 1" solimp="0.9 0.95 0.002 0.5 2"
+          <!-- the sponge as drawn and as the ink layer sizes it: no contact of its own (the tufts touch) -->
+          <geom name="wiper_pad" type="box" size="0.02 0.03 0.0125" group="3" contype="0" conaffinity="0"
                 material="ezg_sponge"/>
-          <geom class="ezg_visual" type="box" size="0.02 0.03 0.0125" material="ezg_sponge"/>
+          <geom class="ezg_visual" type="box" size="0.02 0.03 0.0115" pos="0 0 -0.001" material="ezg_sponge"/>
+          <body name="wiper_tuft_1" pos="-0.01333 -0.0225 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_1_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_1" class="ezg_tuft" size="0.00667"/>
+          </body>
+          <body name="wiper_tuft_2" pos="0.00000 -0.0225 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_2_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_2" class="ezg_tuft" size="0.00667"/>
+          </body>
+          <body name="wiper_tuft_3" pos="0.01333 -0.0225 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_3_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_3" class="ezg_tuft" size="0.00667"/>
+          </body>
+          <body name="wiper_tuft_4" pos="-0.01333 -0.0075 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_4_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_4" class="ezg_tuft" size="0.00667"/>
+          </body>
+          <body name="wiper_tuft_5" pos="0.00000 -0.0075 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_5_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_5" class="ezg_tuft" size="0.00667"/>
+          </body>
+          <body name="wiper_tuft_6" pos="0.01333 -0.0075 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_6_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_6" class="ezg_tuft" size="0.00667"/>
+          </body>
+          <body name="wiper_tuft_7" pos="-0.01333 0.0075 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_7_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_7" class="ezg_tuft" size="0.00667"/>
+          </body>
+          <body name="wiper_tuft_8" pos="0.00000 0.0075 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_8_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_8" class="ezg_tuft" size="0.00667"/>
+          </body>
+          <body name="wiper_tuft_9" pos="0.01333 0.0075 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_9_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_9" class="ezg_tuft" size="0.00667"/>
+          </body>
+          <body name="wiper_tuft_10" pos="-0.01333 0.0225 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_10_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_10" class="ezg_tuft" size="0.00667"/>
+          </body>
+          <body name="wiper_tuft_11" pos="0.00000 0.0225 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_11_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_11" class="ezg_tuft" size="0.00667"/>
+          </body>
+          <body name="wiper_tuft_12" pos="0.01333 0.0225 0.00583" gravcomp="1">
+            <inertial pos="0 0 0" mass="0.0005" diaginertia="1e-8 1e-8 1e-8"/>
+            <joint name="wiper_tuft_12_slide" class="ezg_tuft"/>
+            <geom name="wiper_tuft_12" class="ezg_tuft" size="0.00667"/>
+          </body>
         </body>
       </body>
 
