@@ -7,7 +7,8 @@ paper: 3 mm glass, the wiping normal = the true normal turned by 5.8° (run.py's
   `run_wiping` is called directly on a fresh SimBackend. alpha_*_pct are the camera's α (the paper's score from
   the pixel counts), alpha_*_true_pct the ink field's own α. Paper: 52.2 % regulated, 45.2 % unregulated.
   force_in_band_frac / force_max_n: regulated, over the stroke ticks (the pad is meant to be on the plate), from
-  the joint-torque estimate; *_true from the contacts.
+  the joint-torque estimate; *_true, contact_dropout_frac_true and force_sawtooth_std_n from the pad-plate contacts
+  at every physics step, raw (the worst regulated seed).
 closed_loop: wipe.mode = closed_loop (regulated round trips, then look, plan strokes over what the camera still
   sees, repeat until α >= wipe.target_alpha_pct or wipe.stroke_budget extra strokes):
   - "turned_1deg": run_wiping with the true normal turned by 1° (seed 0);
@@ -31,7 +32,8 @@ import numpy as np
 
 SCENARIO = "scenarios/paper_glass.yaml"
 KEYS = ("alpha_pct", "alpha_true_pct", "alpha_camera_vs_true_abs_diff_pct", "force_in_band_frac",
-        "force_in_band_frac_true", "force_max_n", "force_mean_n", "contact_lost_frac_true", "strokes",
+        "force_in_band_frac_true", "force_max_n", "force_mean_n", "contact_lost_frac_true", "force_max_true_n",
+        "contact_dropout_frac_true", "force_sawtooth_std_n", "strokes",
         "extra_strokes", "safety_stop", "safety_reason", "wipe_sim_time_s")
 
 
@@ -83,6 +85,10 @@ def paper(seeds=(0, 1, 2)) -> dict:
         "force_in_band_frac": float(min(r["force_in_band_frac"] for r in reg)),
         "force_in_band_frac_true": float(min(r["force_in_band_frac_true"] for r in reg)),
         "force_max_n": float(max(r["force_max_n"] for r in reg)),
+        # The truth raw at every physics step (trial/wiping.py force_stats), worst over the regulated seeds.
+        "force_max_true_n": float(max(r["force_max_true_n"] for r in reg)),
+        "contact_dropout_frac_true": float(max(r["contact_dropout_frac_true"] for r in reg)),
+        "force_sawtooth_std_n": float(max(r["force_sawtooth_std_n"] for r in reg)),
         "alpha_camera_vs_true_abs_diff_pct": float(max(r["alpha_camera_vs_true_abs_diff_pct"]
                                                        for m in runs for r in runs[m])),
         "runs": runs,
@@ -123,10 +129,14 @@ def main() -> None:
         "command": "python benchmarks/wiping.py --json",
         "machine": _machine(),
         "control": f"Cartesian impedance {w.cartesian_stiffness_n_per_m:g} N/m, "
-                   f"{w.rotational_stiffness_nm_per_rad:g} N·m/rad (pad spring 2000 N/m in series)",
+                   f"{w.rotational_stiffness_nm_per_rad:g} N·m/rad (pad 2000 N/m flat in series: 12 sprung tufts)",
         "paper": paper_part,
         "force_in_band_frac": paper_part["force_in_band_frac"],
         "force_max_n": paper_part["force_max_n"],
+        "force_in_band_frac_true": paper_part["force_in_band_frac_true"],
+        "force_max_true_n": paper_part["force_max_true_n"],
+        "contact_dropout_frac_true": paper_part["contact_dropout_frac_true"],
+        "force_sawtooth_std_n": paper_part["force_sawtooth_std_n"],
         "alpha_camera_vs_true_abs_diff_pct": max(paper_part["alpha_camera_vs_true_abs_diff_pct"],
                                                  turned["alpha_camera_vs_true_abs_diff_pct"]),
         "closed_loop": {

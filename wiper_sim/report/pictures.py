@@ -67,20 +67,30 @@ def plot_cross_lengths(outcome, path: Path) -> Path | None:
     return _save_figure(plt, fig, path)
 
 
+MAX_PLOT_POINTS = 20000  # the per-step true force is decimated to at most this many points, for plotting only
+
+
 def plot_force_trace(outcome, path: Path) -> Path | None:
-    """F_n (estimated from the joint torques, and the true contact force) against time, with the band."""
+    """F_n against time with the band: the estimate from the joint torques per control tick, and the true pad-plate
+    contact force at every physics step (per tick where the truth gave no steps)."""
     wiping = outcome.wiping
     if wiping is None or not wiping.trace.t_s:
         return None
-    t, est, true = (np.asarray(x, dtype=float) for x in (wiping.trace.t_s, wiping.trace.fn_est_n,
-                                                         wiping.trace.fn_true_n))
+    trace = wiping.trace
+    t, est = (np.asarray(x, dtype=float) for x in (trace.t_s, trace.fn_est_n))
+    per_step = bool(trace.step_t_s)
+    t_true, true = (np.asarray(x, dtype=float) for x in ((trace.step_t_s, trace.step_fn_true_n) if per_step
+                                                          else (trace.t_s, trace.fn_true_n)))
+    every = max(1, int(np.ceil(t_true.size / MAX_PLOT_POINTS)))
     plt = _figure()
     fig, ax = plt.subplots(figsize=(6.4, 3.2), dpi=120)
     lo, hi = wiping.band_n
     ax.axhspan(lo, hi, color="tab:green", alpha=0.15, label=f"band {lo:g}-{hi:g} N")
     ax.axhline(wiping.force_limit_n, color="tab:red", lw=1, ls="--", label="safety limit")
-    ax.plot(t - t[0], true, lw=0.8, color="0.5", label="true contact force")
-    ax.plot(t - t[0], est, lw=1.0, label="estimated F_n (joint torques)")
+    label = "true contact force, per physics step" if per_step else "true contact force, per tick"
+    ax.plot(t_true[::every] - t[0], true[::every], lw=0.6, color="0.5", label=label + (
+        f" (every {every})" if every > 1 else ""))
+    ax.plot(t - t[0], est, lw=1.0, label="estimated F_n (joint torques), per tick")
     ax.set_xlabel("time in the wiping phase (s)")
     ax.set_ylabel("F_n (N)")
     ax.legend(fontsize=8, loc="upper right")

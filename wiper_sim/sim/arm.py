@@ -11,9 +11,16 @@ Poses at the interface are the arm's own (sim/reality.py): `tool_pose` reports `
 takes the tool truly to `D⁻¹ X`, D the reality profile's kinematic error (the identity when it is ideal). The
 physics, `solve_ik` and the ground-truth methods work on the true poses. The wrench, in the tcp frame, is left
 as the true kinematics give it (the error's rotation, a tenth of a degree, turns it by as little).
+
+Ground truth of the pad's contact (scoring only): at every physics step the arm records the pad-plate normal
+force (N), the sum over the contacts MuJoCo reports between the pad's contact geoms (the sprung tufts of
+assets/ezgripper/ezgripper.xml, every colliding geom under `wiper_pad_body`) and `plate_face`;
+`drain_true_pad_forces` hands the steps recorded since its last call to the truth (sim/backend.py).
 """
 
 from __future__ import annotations
+
+from collections import deque
 
 import mujoco
 import numpy as np
@@ -34,8 +41,90 @@ READY_QPOS = np.array([0.0, 0.40, 0.0, -1.81, 0.0, -0.64, -1.57])
 VELOCITY_LIMITS_DEG_S = np.array([85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0])
 
 
+PAD_BODY = "wiper_pad_body"
+PLATE_GEOM = "plate_face"
+TRUE_FORCE_STEPS_KEPT = 2_000_000  # undrained per-step truth older than this many steps is dropped (~67 min)
+
+
 class SimArmError(RuntimeError):
     pass
+
+
+def pad_contact_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """Ids of the pad's contact geoms: the colliding geoms of `wiper_pad_body`'s subtree (the tufts)."""
+    root = model.body(PAD_BODY).id
+    out = []
+    for g in range(model.ngeom):
+        if not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            continue
+        body = model.geom_bodyid[g]
+        while body > 0 and body != root:
+            body = model.body_parentid[body]
+        if body == root:
+            out.append(g)
+    return np.array(out, dtype=int)
+
+
+class PadContacts:
+    """The pad-plate contacts MuJoCo reports at the current step, read once per step for all who ask.
+
+    `read()` returns (pad geom id (K,), position world m (K, 3), normal force N (K,)), vectorised over
+    data.contact; the normal force is read from the constraint forces as mj_contactForce does (a pyramidal cone's
+    normal force is the sum of its 2(condim - 1) edge forces; an elliptic one's first row).
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData):
+        self.model, self.data = model, data
+        self.pad_geoms = pad_contact_geoms(model)
+        self.plate_geom = model.geom(PLATE_GEOM).id
+        self._is_pad = np.zeros(model.ngeom, dtype=bool)
+        self._is_pad[self.pad_geoms] = True
+        self._pyramidal = model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+        self._stamp: tuple | None = None
+        self._last = (np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0))
+
+    @classmethod
+    def of(cls, world: SimWorld) -> "PadContacts":
+        """The world's one reader (made on first use)."""
+        reader = getattr(world, "_pad_contacts", None)
+        if reader is None or reader.data is not world.data:
+            reader = cls(world.model, world.data)
+            world._pad_contacts = reader
+        return reader
+
+    def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        data = self.data
+        stamp = (data.time, data.ncon, data.nefc)
+        if stamp == self._stamp:
+            return self._last
+        self._stamp = stamp
+        ncon = data.ncon
+        empty = (np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0))
+        if ncon == 0:
+            self._last = empty
+            return empty
+        con = data.contact
+        geom = con.geom[:ncon]
+        pad1, pad2 = self._is_pad[geom[:, 0]], self._is_pad[geom[:, 1]]
+        sel = (pad1 & (geom[:, 1] == self.plate_geom)) | (pad2 & (geom[:, 0] == self.plate_geom))
+        if not sel.any():
+            self._last = empty
+            return empty
+        adr, dim = con.efc_address[:ncon][sel], con.dim[:ncon][sel]
+        force = np.zeros(adr.size)
+        live = adr >= 0
+        if self._pyramidal:
+            rows = np.maximum(2 * (dim - 1), 1)
+            if live.all() and (rows == rows[0]).all():  # the usual case: every tuft has condim 3
+                force = data.efc_force[adr[:, None] + np.arange(rows[0])].sum(axis=1)
+            else:
+                for k in np.flatnonzero(live):
+                    force[k] = data.efc_force[adr[k]:adr[k] + rows[k]].sum()
+        else:
+            force[live] = data.efc_force[adr[live]]
+        geoms = np.where(pad1[sel], geom[sel, 0], geom[sel, 1])
+        self._last = (geoms, con.pos[:ncon][sel], np.maximum(force, 0.0))
+        return self._last
 
 
 class SimArm:
@@ -78,6 +167,10 @@ class SimArm:
         # The momentum observer integrates the joint torques at every physics step (as the robot's controller
         # does at its own rate): per control tick the actuator torque changes too much within the tick.
         world.add_step_hook("arm_sensing", self._sense)
+        # Ground truth: the pad-plate normal force at every physics step (time s, force N).
+        self.pad_contacts = PadContacts.of(world)
+        self._true_pad_steps: deque = deque(maxlen=TRUE_FORCE_STEPS_KEPT)
+        world.add_step_hook("pad_truth", self._record_pad_force)
 
     # ------------------------------------------------------------------ set-up
     def _set_joint_impedance_gains(self) -> None:
@@ -280,6 +373,19 @@ class SimArm:
             total[:3] += force_world
             total[3:] += np.cross(arm, force_world)
         return np.concatenate([rotation.T @ total[:3], rotation.T @ total[3:]])
+
+    def true_pad_force(self) -> float:
+        """The pad-plate normal force now (N): the sum over MuJoCo's contacts of the pad's tufts with the plate."""
+        return float(self.pad_contacts.read()[2].sum())
+
+    def _record_pad_force(self, world: SimWorld, dt: float) -> None:
+        self._true_pad_steps.append((world.data.time, self.true_pad_force()))
+
+    def drain_true_pad_forces(self) -> np.ndarray:
+        """(N, 2): (time s, pad-plate normal force N) at each physics step since the last call, oldest first."""
+        steps = np.array(self._true_pad_steps, dtype=float).reshape(-1, 2)
+        self._true_pad_steps.clear()
+        return steps
 
     def _in_subtree(self, body: int, root: int) -> bool:
         model = self.world.model

@@ -61,6 +61,10 @@ class GroundTruth:
     def contact_wrench(self, tcp: str = "wiper") -> np.ndarray:
         return self._backend.arm.true_contact_wrench(tcp)
 
+    def contact_force_steps(self) -> np.ndarray:
+        """(N, 2): (time s, true pad-plate normal force N) at every physics step since the last call."""
+        return self._backend.arm.drain_true_pad_forces()
+
     def reality(self) -> dict:
         """The reality profile's drawn errors of this trial (sim/reality.py), JSON-ready."""
         return self._backend.reality.record()

@@ -206,12 +206,89 @@ class InkField:
             self._smear(strip, (wr0, wc0), window, shape, per_point_um_cells)
         return lifted_mm3
 
+    # ------------------------------------------------------------------------------------------ tiles
+
+    def tile_bounds(self, centres_plate_mm, patch_half_size_mm):
+        """Cell ranges of axis-aligned tiles (clipped to the plate, inclusive; empty: lo > hi), their unclipped cell
+        counts and whether they touch the plate: (r0, r1, c0, c1, cells, on), each (K,).
+
+        Args:
+            centres_plate_mm: (K, 2) tile centres, plate x, y (mm).
+            patch_half_size_mm: (2,) or (K, 2) half-sizes along plate x and y (mm, > 0).
+        """
+        points = np.asarray(centres_plate_mm, dtype=float).reshape(-1, 2)
+        half = np.broadcast_to(np.asarray(patch_half_size_mm, dtype=float), points.shape)
+        # As _index_bounds and _clip, in few array operations: this runs at every physics step.
+        size, cell, n = self.plate_size_mm / 2, self.cell_mm, self.n
+        lo = np.ceil((np.column_stack([points[:, 0] - half[:, 0] + size, size - points[:, 1] - half[:, 1]])) / cell
+                     - 0.5 - 1e-9).astype(int)                     # (c0, r0)
+        hi = np.floor((np.column_stack([points[:, 0] + half[:, 0] + size, size - points[:, 1] + half[:, 1]])) / cell
+                      - 0.5 + 1e-9).astype(int)                    # (c1, r1)
+        hi = np.maximum(hi, lo)
+        cells = np.prod(hi - lo + 1, axis=1).astype(float)
+        lo, hi = np.minimum(np.maximum(lo, 0), n), np.maximum(np.minimum(hi, n - 1), -1)
+        on = (lo <= hi).all(axis=1)
+        return lo[:, 1], hi[:, 1], lo[:, 0], hi[:, 0], cells, on
+
+    def preston_depth_um(self, normal_forces_n, cells, sliding_mm) -> np.ndarray:
+        """Preston's removal depth (µm of loose film) of tiles over one step: k (p - p_pickup)+ · s.
+
+        Args:
+            normal_forces_n: (K,) normal force carried by each tile (N, >= 0).
+            cells: (K,) the tiles' unclipped cell counts (tile_bounds), so p = F / (cells · cell²).
+            sliding_mm: (K,) sliding distance of each tile on the plate during the step (mm, >= 0).
+        """
+        cfg = self.config
+        area_mm2 = np.asarray(cells, dtype=float) * self.cell_mm ** 2
+        pressure_kpa = np.asarray(normal_forces_n, dtype=float) / area_mm2 * _KPA_PER_N_PER_MM2
+        return cfg.preston_k_um_per_kpa_mm * np.maximum(pressure_kpa - cfg.pickup_pressure_kpa, 0.0) * \
+            np.asarray(sliding_mm, dtype=float)
+
+    def remove_tiles(self, r0, r1, c0, c1, depth_um, directions) -> float:
+        """Lift a Preston budget `depth_um` (µm, per tile, summed over any number of steps) under each tile, loose
+        film first, the dried layer `dried_removal_ratio` times slower; lay `smear_fraction` of what each tile lifts
+        behind it (opposite to its unit sliding `directions` (K, 2), plate frame). Returns the volume lifted (mm³).
+
+        Budgets add: removing b1 then b2 under a cell lifts exactly what b1 + b2 at once does, so a caller may sum a
+        tile's per-physics-step depths while it covers the same cells and slides the same way, and apply them once.
+        """
+        r0, r1, c0, c1 = (np.asarray(v, dtype=int).reshape(-1) for v in (r0, r1, c0, c1))
+        depth = np.asarray(depth_um, dtype=float).reshape(-1)
+        direction = np.asarray(directions, dtype=float).reshape(-1, 2)
+        keep = (depth > 0) & (r0 <= r1) & (c0 <= c1)
+        if not keep.any():
+            return 0.0
+        r0, r1, c0, c1, depth, direction = r0[keep], r1[keep], c0[keep], c1[keep], depth[keep], direction[keep]
+        centres = np.column_stack([(c0 + c1 + 1) / 2.0 * self.cell_mm - self.plate_size_mm / 2,
+                                   self.plate_size_mm / 2 - (r0 + r1 + 1) / 2.0 * self.cell_mm])
+        half = np.column_stack([(c1 - c0 + 1), (r1 - r0 + 1)]) * self.cell_mm / 2.0
+        strip = self._smear_rects(centres, half, direction)
+        live = (strip[0] <= strip[1]) & (strip[2] <= strip[3])
+        wr0, wr1 = min(r0.min(), strip[0][live].min(initial=r0.min())), max(r1.max(), strip[1][live].max(initial=0))
+        wc0, wc1 = min(c0.min(), strip[2][live].min(initial=c0.min())), max(c1.max(), strip[3][live].max(initial=0))
+        shape = (wr1 - wr0 + 1, wc1 - wc0 + 1)
+        local = (r0 - wr0, r1 - wr0, c0 - wc0, c1 - wc0)
+        budget = _paint_rects(shape, *local, depth)
+        window = (slice(wr0, wr1 + 1), slice(wc0, wc1 + 1))
+        lifted_um = self._remove_budget(window, budget)
+        lifted_mm3 = float(lifted_um.sum()) * 1e-3 * self.cell_mm ** 2
+        self.lifted_volume_mm3 += lifted_mm3
+        if self.config.smear_fraction > 0 and lifted_mm3 > 0:
+            share = np.divide(lifted_um, budget, out=np.zeros(shape), where=budget > 0)
+            per_tile_um_cells = _rect_sums(share, *local) * depth
+            self._smear(strip, (wr0, wc0), window, shape, per_tile_um_cells)
+        return lifted_mm3
+
     def _remove(self, window, p_map, pv_map, dt_s) -> np.ndarray:
         """Apply Preston's law in the window; return the thickness lifted per cell (µm)."""
         cfg = self.config
         efficiency = np.divide(np.maximum(p_map - cfg.pickup_pressure_kpa, 0.0), p_map,
                                out=np.zeros_like(p_map), where=p_map > 0)
-        budget = cfg.preston_k_um_per_kpa_mm * efficiency * pv_map * dt_s
+        return self._remove_budget(window, cfg.preston_k_um_per_kpa_mm * efficiency * pv_map * dt_s)
+
+    def _remove_budget(self, window, budget) -> np.ndarray:
+        """Lift a removal budget (µm per cell) in the window, loose film first; return what was lifted (µm)."""
+        cfg = self.config
         loose = self.loose_um[window]
         dried = self.dried_um[window]
         from_loose = np.minimum(loose, budget)

@@ -1,123 +1,150 @@
-"""Glue between the ink field and the world: removal under the pad from MuJoCo's contacts, and the ink decal.
+"""Glue between the ink field and the world: removal under the pad at every physics step, and the ink decal.
 
-Every control tick the contacts between the wiping pad (`wiper_pad`) and the plate (`plate_face`) are read from
-MuJoCo; their normal forces add up to the pad's total contact force F (N). The pad in the MJCF is a rigid box on a
-sprung slide (2000 N/m): a tilted box touches the glass at a corner or an edge, while the real sponge (25 mm of
-foam) conforms and presses over much of its face. So the force is spread over the pad's face as a Winkler foam:
-the face is a grid of cells (PATCH_CELL_MM), each at its own gap g_i (mm) from the plate plane, taken from the
-pad's pose in MuJoCo; the foam's areal stiffness k_w (N/mm per mm²) is the slide spring's stiffness over the face
-area, so that a flat pad compresses as the slide does; cell i carries k_w A_i (c - g_i)+ with the compression c
-chosen so that the cells' forces sum to F. A flat pad presses uniformly; a pad tilted by 5.8° presses harder on
-its low side and may lift off its high side. Each cell's sliding velocity is the pad's rigid-body velocity at the
-cell, in the plate frame. The ink field applies its Preston-like removal under each cell (sim/ink.py).
+The pad (assets/ezgripper/ezgripper.xml) is a sponge whose face is a 3 x 4 bed of sprung sphere tufts, each on
+its own slide (185 N/m) behind a 20 kN/m backing: 2.0 N/mm for the whole pad pressed flat (5 N squeeze it
+2.5 mm), a 40 (x) x 60 (y) mm footprint of 12 tiles of 13.3 x 15 mm. Every tuft that touches the plate is one
+MuJoCo contact, so the contact patch is the set of touching tufts, as MuJoCo reports it at each step.
+
+At every physics step (a world step hook, independent of the control rate) the pad-plate contacts are read
+(sim/arm.py `pad_plate_contacts`: position, normal force). Tuft k's tile, axis-aligned in the plate frame and
+centred on its contact point, carries its normal force F_k over the tile's area A_k, p_k = F_k / A_k; it slides
+by s_k (mm), the plate-plane displacement of its contact point since the previous step. Preston's law gives the
+step's removal depth k_P (p_k - p_pickup)+ s_k (µm; ink constants in InkConfig, sim/ink.py).
+
+Painting the 1 mm ink grid every 2 ms step would cost more than the physics, so each step only stores its
+contacts; at the end of a control tick every step's tiles, each with its own depth, go to the ink field in one
+call (InkField.remove_tiles). Budgets add exactly (removing b1 then b2 lifts what b1 + b2 does), so the removal
+is the per-step integral whatever the control rate; only the smear laid behind a tile lands at the end of the
+tick rather than step by step (within 2 to 20 ms).
 """
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 
+from wiper_sim.sim.arm import PadContacts
 from wiper_sim.sim.camera import decal_board
 from wiper_sim.sim.world import SimWorld
 
-PATCH_CELL_MM = 5.0
-"""Edge of a footprint cell of the pad's face (mm): 8 x 12 cells for the 40 x 60 mm pad."""
 
-
-def winkler_forces(gaps_mm: np.ndarray, total_n: float, stiffness_n_per_mm: np.ndarray) -> np.ndarray:
-    """Forces (N) of a bed of springs pressed so that they sum to `total_n`.
-
-    Args:
-        gaps_mm: (N,) gap of each spring's free end to the surface (mm, < 0 where the rigid face is behind it).
-        total_n: the total normal force (N, >= 0).
-        stiffness_n_per_mm: (N,) stiffness of each spring (N/mm, > 0), k_w times the cell's area.
-
-    Returns:
-        (N,) forces k_i (c - g_i)+ with c such that they sum to total_n (all zero when total_n is 0).
-    """
-    gaps = np.asarray(gaps_mm, dtype=float)
-    k = np.broadcast_to(np.asarray(stiffness_n_per_mm, dtype=float), gaps.shape)
-    if total_n <= 0.0 or gaps.size == 0:
-        return np.zeros_like(gaps)
-    order = np.argsort(gaps)
-    g, ks = gaps[order], k[order]
-    k_cum, kg_cum = np.cumsum(ks), np.cumsum(ks * g)
-    # With the m lowest cells in contact: F = c K_m - KG_m, valid while c <= the next gap.
-    c_all = (total_n + kg_cum) / k_cum
-    nxt = np.append(g[1:], np.inf)
-    m = int(np.argmax(c_all <= nxt))
-    c = c_all[m]
-    return np.maximum(c - gaps, 0.0) * k
+def tuft_grid(positions_pad_mm: np.ndarray) -> tuple[int, int]:
+    """Columns (along pad x) and rows (along pad y) of a grid of tuft centres (N, 2) in the pad frame (mm)."""
+    pts = np.asarray(positions_pad_mm, dtype=float).reshape(-1, 2)
+    nx = len(np.unique(np.round(pts[:, 0], 3)))
+    ny = len(np.unique(np.round(pts[:, 1], 3)))
+    if nx * ny != len(pts):
+        raise ValueError(f"the pad's {len(pts)} tufts do not form a grid ({nx} x {ny} distinct x, y)")
+    return nx, ny
 
 
 class InkLayer:
     def __init__(self, world: SimWorld, rng: np.random.Generator):
         from wiper_sim.sim.ink import InkField
 
+        import mujoco
+
         scenario = world.scenario
         self.world = world
         self.ink = InkField(scenario.plate.size_mm, scenario.mist.grid_mm, scenario.ink, rng)
-        model = world.model
+        model, data = world.model, world.data
         cell = world.cell
-        self.pad_geom = cell.ids["geom:wiper_pad"]
+        self.pad_geom = cell.ids["geom:wiper_pad"]  # the sponge's box: its frame and face size
         self.plate_geom = cell.ids["geom:plate_face"]
-        half = model.geom_size[self.pad_geom] * 1000.0  # (x, y, z) half-sizes, mm
-        nx, ny = (max(1, int(round(2 * h / PATCH_CELL_MM))) for h in half[:2])
-        self.patch_half_mm = np.array([half[0] / nx, half[1] / ny])
-        xs = (np.arange(nx) + 0.5) * 2 * self.patch_half_mm[0] - half[0]
-        ys = (np.arange(ny) + 0.5) * 2 * self.patch_half_mm[1] - half[1]
-        gx, gy = np.meshgrid(xs, ys)
-        # Face cell centres in the pad geom's frame (m); the face is the geom's +z side.
-        self.face_points_geom = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, half[2])]) / 1000.0
-        slide = model.joint("wiper_pad_slide").id
-        face_area_mm2 = 4.0 * half[0] * half[1]
-        foam_n_per_mm3 = model.jnt_stiffness[slide] / 1000.0 / face_area_mm2
-        self.cell_stiffness_n_per_mm = foam_n_per_mm3 * 4.0 * self.patch_half_mm[0] * self.patch_half_mm[1]
+        self.contacts = PadContacts.of(world)
+        self.tuft_geoms = self.contacts.pad_geoms
+        n = len(self.tuft_geoms)
+        if n == 0:
+            raise ValueError("the pad has no contact geoms under wiper_pad_body")
+        self._tuft_of = np.full(model.ngeom, -1, dtype=int)
+        self._tuft_of[self.tuft_geoms] = np.arange(n)
+        mujoco.mj_kinematics(model, data)
+        r_pad = data.geom_xmat[self.pad_geom].reshape(3, 3)
+        tufts_pad_mm = (data.geom_xpos[self.tuft_geoms] - data.geom_xpos[self.pad_geom]) @ r_pad * 1000.0
+        nx, ny = tuft_grid(tufts_pad_mm[:, :2])
+        face_half_mm = model.geom_size[self.pad_geom][:2] * 1000.0
+        self.footprint_mm = 2.0 * face_half_mm
+        self.tile_half_pad_mm = face_half_mm / np.array([nx, ny])
+        self._plate_body = model.body("plate").id
+        self._tile_half_mm = self.tile_half_plate_mm()  # refreshed every control tick (the pad turns slowly)
         self.board = decal_board(world)
         self.board.register("ink_decal", self.ink.rgba_texture)
+        self.step_force_n = 0.0
         self.contact_force_n = 0.0
         self.in_contact = False
-        self._buf = np.zeros(6)
-        self._vel = np.zeros(6)
+        self.lifted_steps = 0
+        # The steps of the current tick: each tuft's contact point (plate mm, NaN out of contact) and force (N).
+        self._prev_xy = np.full((n, 2), np.nan)  # the last step of the previous tick
+        self._steps = 0
+        self._xy = np.full((world.steps_per_tick, n, 2), np.nan)
+        self._force = np.zeros((world.steps_per_tick, n))
+        world.add_step_hook("ink", self._step)
         world.add_hook("ink", self._tick)
 
-    def contact_force(self) -> float:
-        """Total normal force (N) of MuJoCo's pad-plate contacts now."""
-        model, data = self.world.model, self.world.data
-        total = 0.0
-        for i in range(data.ncon):
-            contact = data.contact[i]
-            if {contact.geom1, contact.geom2} != {self.pad_geom, self.plate_geom}:
-                continue
-            mujoco.mj_contactForce(model, data, i, self._buf)
-            total += max(self._buf[0], 0.0)
-        return total
+    # ------------------------------------------------------------------ per physics step
+    def tile_half_plate_mm(self) -> np.ndarray:
+        """Half-sizes (mm) along plate x and y of a tuft's tile, its pad-frame tile turned into the plate frame."""
+        data = self.world.data
+        r_plate = self.world.world_T_plate()[:3, :3]
+        r_pad = data.geom_xmat[self.pad_geom].reshape(3, 3)
+        plate_R_pad = np.abs((r_plate.T @ r_pad)[:2, :2])
+        return plate_R_pad @ self.tile_half_pad_mm
 
-    def pad_contacts(self, total_n: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The pad's pressing face cells: (points in the plate frame mm (K, 2), normal forces N (K,), sliding
-        velocities relative to the plate mm/s (K, 2)); cells that carry no force are left out."""
-        model, data = self.world.model, self.world.data
-        total = self.contact_force() if total_n is None else total_n
-        if total <= 0.0:
-            return np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2))
-        world_T_plate = self.world.world_T_plate()
-        r_plate, o_plate = world_T_plate[:3, :3], world_T_plate[:3, 3]
-        r_geom = data.geom_xmat[self.pad_geom].reshape(3, 3)
-        points_world = data.geom_xpos[self.pad_geom] + self.face_points_geom @ r_geom.T
-        local_mm = (points_world - o_plate) @ r_plate * 1000.0
-        forces = winkler_forces(local_mm[:, 2], total, self.cell_stiffness_n_per_mm)
-        on = forces > 0.0
-        pad_body = model.geom_bodyid[self.pad_geom]
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, pad_body, self._vel, 0)
-        v_world = self._vel[3:] + np.cross(self._vel[:3], points_world[on] - data.xpos[pad_body])
-        # The plate holds still on its stage; its own sway is negligible against the pad's 50 mm/s.
-        v_plate = v_world @ r_plate * 1000.0
-        return local_mm[on, :2], forces[on], v_plate[:, :2]
+    def pad_contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The touching tufts now: (tuft index (K,), contact points in the plate frame mm (K, 2), normal forces
+        N (K,)); several contacts of one tuft are merged (forces summed, point force-weighted)."""
+        data = self.world.data
+        geoms, pos_world, force = self.contacts.read()
+        if geoms.size == 0:
+            return np.zeros(0, dtype=int), np.zeros((0, 2)), np.zeros(0)
+        r_plate = data.xmat[self._plate_body].reshape(3, 3)
+        xy = ((pos_world - data.xpos[self._plate_body]) @ r_plate[:, :2]) * 1000.0
+        idx = self._tuft_of[geoms]
+        if np.unique(idx).size != idx.size:
+            uniq, inv = np.unique(idx, return_inverse=True)
+            f = np.bincount(inv, weights=force)
+            w = np.where(f[inv] > 0, force / np.where(f[inv] > 0, f[inv], 1.0), 1.0 / np.bincount(inv)[inv])
+            xy = np.column_stack([np.bincount(inv, weights=w * xy[:, 0]), np.bincount(inv, weights=w * xy[:, 1])])
+            idx, force = uniq, f
+        return idx, xy, force
+
+    def _step(self, world: SimWorld, dt: float) -> None:
+        idx, xy, force = self.pad_contacts()
+        self.step_force_n = float(force.sum())
+        if self._steps == len(self._force):  # more steps than a tick's (a caller stepping on its own): apply now
+            self.flush()
+        k = self._steps
+        self._xy[k] = np.nan
+        self._force[k] = 0.0
+        self._xy[k, idx] = xy
+        self._force[k, idx] = force
+        self._steps += 1
+
+    # ------------------------------------------------------------------ per control tick
+    def flush(self) -> float:
+        """Apply the stored steps' removal to the ink field; returns the volume lifted (mm³)."""
+        steps = self._steps
+        if steps == 0:
+            return 0.0
+        self._steps = 0
+        xy = self._xy[:steps]
+        previous = np.concatenate([self._prev_xy[None], xy[:-1]])
+        self._prev_xy = xy[-1].copy()
+        slide = xy - previous                       # NaN where the tuft was out of contact at either step
+        touching = (self._force[:steps] > 0) & np.isfinite(slide).all(axis=2)
+        if not touching.any():
+            return 0.0
+        slide, points, force = slide[touching], xy[touching], self._force[:steps][touching]
+        dist = np.hypot(slide[:, 0], slide[:, 1])
+        r0, r1, c0, c1, cells, on = self.ink.tile_bounds(points, self._tile_half_mm)
+        depth = np.where(on, self.ink.preston_depth_um(force, cells, dist), 0.0)
+        direction = np.divide(slide, dist[:, None], out=np.tile([1.0, 0.0], (len(dist), 1)),
+                              where=dist[:, None] > 0)
+        return self.ink.remove_tiles(r0, r1, c0, c1, depth, direction)
 
     def _tick(self, world: SimWorld, dt: float) -> None:
-        self.contact_force_n = self.contact_force()
-        self.in_contact = self.contact_force_n > 0.0
-        if self.in_contact:
-            points, forces, velocities = self.pad_contacts(self.contact_force_n)
-            self.ink.wipe(points, forces, velocities, self.patch_half_mm, dt)
+        self.contact_force_n = self.step_force_n
+        self.in_contact = self.step_force_n > 0.0
+        if self.flush() > 0.0:
+            self.lifted_steps += 1
             self.board.touch("ink_decal")
+        self._tile_half_mm = self.tile_half_plate_mm()

@@ -25,6 +25,7 @@ robot without regulation), and stiff enough to track the line. Modes:
   back-projected onto the estimated plane), wipe round trips over what is left, until the camera's α reaches
   `target_alpha_pct` or `stroke_budget` extra strokes (one-way passes) are used.
 Safety: an estimated F_n above `force_limit_n` stops the motion and retracts along the normal.
+Force statistics (WipingResult.force_stats): the estimate per tick, the truth raw at every physics step.
 """
 
 from __future__ import annotations
@@ -47,8 +48,8 @@ RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
 SETTLE_S = 0.3            # hold before a scoring photo
 STROKE_ACCEL_M_S2 = 0.5   # stroke speed ramps (as motion.DEFAULT_ACCEL_M_S2)
 MIN_NORMAL_X = 0.1        # a normal whose stage-x component is at most this does not face the robot
-CONTACT_LOST_N = 0.2      # true F_n below this (median over CONTACT_FILTER_TICKS ticks) is no contact
-CONTACT_FILTER_TICKS = 5  # MuJoCo's box contact drops out for single ticks; a lost contact lasts longer
+CONTACT_LOST_N = 0.2      # true F_n below this (per physics step, raw) is contact lost
+CONTACT_PHASES = ("press", "stroke")  # the press is commanded: a step with no pad contact is a dropout
 
 
 class WipingError(RuntimeError):
@@ -136,23 +137,56 @@ class EstimatedPlane:
 
 @dataclass
 class ForceTrace:
-    """Per control tick: time (s), phase, estimated F_n = -f_z (N), true F_n from the contacts (N, NaN if no truth)."""
+    """Per control tick: time (s), phase, estimated F_n = -f_z (N), true F_n from the contacts (N, NaN if no truth),
+    and `steady`: the stroke's index over its constant-speed part, -1 elsewhere.
+
+    Per physics step (where the truth gives them, sim/backend.py `contact_force_steps`): time (s), the phase of the
+    tick the step belongs to, the true pad-plate normal force (N) and `steady` as for the tick."""
 
     t_s: list = field(default_factory=list)
     phase: list = field(default_factory=list)
     fn_est_n: list = field(default_factory=list)
     fn_true_n: list = field(default_factory=list)
+    steady: list = field(default_factory=list)
+    step_t_s: list = field(default_factory=list)
+    step_phase: list = field(default_factory=list)
+    step_fn_true_n: list = field(default_factory=list)
+    step_steady: list = field(default_factory=list)
 
-    def add(self, t: float, phase: str, est: float, true: float) -> None:
-        self.t_s.append(t)
-        self.phase.append(phase)
-        self.fn_est_n.append(est)
-        self.fn_true_n.append(true)
+    def add(self, t: float, phase: str, est: float, true: float, steady: int = -1) -> None:
+        for column, value in ((self.t_s, t), (self.phase, phase), (self.fn_est_n, est), (self.fn_true_n, true),
+                              (self.steady, steady)):
+            column.append(value)
+
+    def add_steps(self, steps: np.ndarray, phase: str, steady: int = -1) -> None:
+        """Physics steps (N, 2): (time s, true F_n N), all belonging to one tick of `phase`."""
+        steps = np.asarray(steps, dtype=float).reshape(-1, 2)
+        self.step_t_s += steps[:, 0].tolist()
+        self.step_fn_true_n += steps[:, 1].tolist()
+        self.step_phase += [phase] * len(steps)
+        self.step_steady += [steady] * len(steps)
 
     def arrays(self, phase: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         sel = np.array([phase is None or p == phase for p in self.phase], dtype=bool)
-        return (np.asarray(self.t_s)[sel], np.asarray(self.fn_est_n, dtype=float)[sel],
-                np.asarray(self.fn_true_n, dtype=float)[sel])
+        return tuple(np.asarray(x, dtype=float)[sel] for x in (self.t_s, self.fn_est_n, self.fn_true_n))
+
+    def true_samples(self, phases=("stroke",)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(time s, true F_n N, steady index) per physics step in `phases`, or per tick where no steps were given."""
+        steps = bool(self.step_t_s)
+        t, f, ph, st = ((self.step_t_s, self.step_fn_true_n, self.step_phase, self.step_steady) if steps else
+                        (self.t_s, self.fn_true_n, self.phase, self.steady))
+        sel = np.isin(np.asarray(ph, dtype=object), list(phases))
+        return np.asarray(t, float)[sel], np.asarray(f, float)[sel], np.asarray(st, int)[sel]
+
+
+def sawtooth_std_n(force_n: np.ndarray, t_s: np.ndarray, steady: np.ndarray) -> float | None:
+    """The largest over the strokes of the force's standard deviation (N) about a line fitted to it in time over the
+    stroke's constant-speed part (`steady`: the stroke's index, -1 elsewhere), i.e. beside the slow drift."""
+    stds = []
+    for sel in (steady == k for k in np.unique(steady[steady >= 0])):
+        t, f = t_s[sel] - t_s[sel].mean(), force_n[sel] - force_n[sel].mean()
+        stds += [float(np.std(f - t * np.dot(t, f) / max(np.dot(t, t), 1e-12)))] if sel.sum() >= 3 else []
+    return max(stds) if stds else None
 
 
 @dataclass
@@ -193,34 +227,40 @@ class WipingResult:
 
     @property
     def alpha_pct(self) -> float | None:
-        if self.final is None or self.initial.n_px <= 0:
-            return None
-        return ink_scores(self.initial.n_px, self.final.n_px, self.a_initial_mm2).alpha_pct
+        ok = self.final is not None and self.initial.n_px > 0
+        return ink_scores(self.initial.n_px, self.final.n_px, self.a_initial_mm2).alpha_pct if ok else None
 
     def force_stats(self) -> dict:
-        """Force statistics over the stroke ticks (the tool is meant to be on the plate): estimated and true."""
+        """Force statistics over the strokes (the tool is meant to be on the plate): the estimate per control tick
+        (what the regulator sees) and the truth raw, per physics step where the truth gives the steps (else per
+        tick), never filtered. `contact_dropout_frac_true`: the share of press and stroke steps with no pad-plate
+        contact force at all; `force_sawtooth_std_n`: see `sawtooth_std_n`."""
         _, est, true = self.trace.arrays("stroke")
         lo, hi = self.band_n
         out = {"stroke_ticks": int(est.size)}
+        none_true = dict.fromkeys(("force_in_band_frac_true", "force_max_true_n", "force_mean_true_n",
+                                   "contact_lost_frac_true", "contact_dropout_frac_true", "force_sawtooth_std_n",
+                                   "true_force_samples"))
         if est.size == 0:
-            return out | {"force_in_band_frac": None, "force_in_band_frac_true": None, "force_max_n": None,
-                          "force_mean_n": None, "contact_lost_frac_true": None}
+            return out | {"force_in_band_frac": None, "force_max_n": None, "force_mean_n": None} | none_true
         out |= {"force_in_band_frac": float(np.mean((est >= lo) & (est <= hi))),
                 "force_max_n": float(est.max()), "force_mean_n": float(est.mean()),
                 "force_min_n": float(est.min())}
-        if np.isfinite(true).all():
-            true = median_filter(true, CONTACT_FILTER_TICKS)
-            out |= {"force_in_band_frac_true": float(np.mean((true >= lo) & (true <= hi))),
-                    "force_max_true_n": float(true.max()), "force_mean_true_n": float(true.mean()),
-                    "contact_lost_frac_true": float(np.mean(true < CONTACT_LOST_N))}
-        else:
-            out |= {"force_in_band_frac_true": None, "contact_lost_frac_true": None}
+        t, f, steady = self.trace.true_samples(("stroke",))
+        _, f_contact, _ = self.trace.true_samples(CONTACT_PHASES)
+        if f.size == 0 or not np.isfinite(f).all():
+            return out | none_true
+        out |= {"force_in_band_frac_true": float(np.mean((f >= lo) & (f <= hi))),
+                "force_max_true_n": float(f.max()), "force_mean_true_n": float(f.mean()),
+                "contact_lost_frac_true": float(np.mean(f < CONTACT_LOST_N)),
+                "contact_dropout_frac_true": float(np.mean(f_contact <= 0.0)),
+                "force_sawtooth_std_n": sawtooth_std_n(f, t, steady),
+                "true_force_samples": "physics_step" if self.trace.step_t_s else "control_tick"}
         return out
 
     def record(self) -> dict:
-        a_unwiped = None
-        if self.final is not None and self.initial.n_px > 0:
-            a_unwiped = ink_scores(self.initial.n_px, self.final.n_px, self.a_initial_mm2).a_unwiped_mm2
+        a_unwiped = (ink_scores(self.initial.n_px, self.final.n_px, self.a_initial_mm2).a_unwiped_mm2
+                     if self.final is not None and self.initial.n_px > 0 else None)
         alpha = self.alpha_pct
         diff = None if alpha is None or self.alpha_true_pct is None else abs(alpha - self.alpha_true_pct)
         dt = np.diff(self.trace.arrays("stroke")[0])
@@ -255,22 +295,23 @@ class _Wiper:
         self.trace = ForceTrace()
         self.depth_m = -self.w.standoff_mm / 1000.0
         self.contact_depth_m: float | None = None
+        self.strokes_done = 0
         self.min_blueness: float | None = None  # the ink threshold (DN), fixed by the first look
         self.regulator = BandRegulator(self.w.band_min_n, self.w.band_max_n, self.w.regulator_gain_mm_s_per_n,
                                        self.w.regulator_max_speed_mm_s)
 
     # -------------------------------------------------- sensing
-    def normal_force(self, phase: str) -> float:
+    def normal_force(self, phase: str, steady: int = -1) -> float:
         """Estimated F_n = -f_z at the wiper (N); records it with the true one; raises SafetyStop above the limit."""
-        est = self.record_force(phase)
+        est = self.record_force(phase, steady)
         if est > self.w.force_limit_n:
             raise SafetyStop(f"F_n = {est:.2f} N (joint-torque estimate) exceeded wipe.force_limit_n = "
                              f"{self.w.force_limit_n:g} N during {phase} at t = {self.d.clock.now():.2f} s")
         return est
 
-    def tick(self, x_mm: float, y_mm: float, phase: str) -> float:
+    def tick(self, x_mm: float, y_mm: float, phase: str, steady: int = -1) -> float:
         self.arm.servo(self.plane.wiper_pose(x_mm, y_mm, self.depth_m), self.dt, "wiper")
-        return self.normal_force(phase)
+        return self.normal_force(phase, steady)
 
     # -------------------------------------------------- free-space moves
     def move_to(self, world_T_tcp: np.ndarray, tcp: str, speed_m_s: float = TRAVEL_SPEED_M_S,
@@ -283,11 +324,14 @@ class _Wiper:
             if record_phase is not None:
                 self.record_force(record_phase)
 
-    def record_force(self, phase: str) -> float:
-        """Record the estimated and true F_n (N) without the safety check; returns the estimate."""
+    def record_force(self, phase: str, steady: int = -1) -> float:
+        """Record the estimated and true F_n (N) without the safety check; returns the estimate. Where the truth
+        gives the physics steps' true pad force, the steps since the last record go into the trace with `phase`."""
         est = float(-self.arm.wrench("wiper")[2])
         true = float(-self.truth.contact_wrench("wiper")[2]) if self.truth is not None else float("nan")
-        self.trace.add(self.d.clock.now(), phase, est, true)
+        self.trace.add(self.d.clock.now(), phase, est, true, steady)
+        if (steps := getattr(self.truth, "contact_force_steps", None)) is not None:
+            self.trace.add_steps(steps(), phase, steady)
         return est
 
     def look(self) -> Look:
@@ -375,9 +419,13 @@ class _Wiper:
         duration = trapezoid_duration(length, speed, STROKE_ACCEL_M_S2)
         sign = 1.0 if x1 >= x0 else -1.0
         n = max(1, int(np.ceil(duration / self.dt)))
+        ramp_s = speed / STROKE_ACCEL_M_S2  # the constant-speed part lies between the ramps
+        self.strokes_done += 1
         for k in range(1, n + 1):
-            s = trapezoid_progress(min(k * self.dt, duration), length, speed, STROKE_ACCEL_M_S2) * 1000.0
-            f = self.tick(x0 + sign * s, y_mm, "stroke")
+            t = min(k * self.dt, duration)
+            s = trapezoid_progress(t, length, speed, STROKE_ACCEL_M_S2) * 1000.0
+            steady = self.strokes_done if ramp_s < t - self.dt and t <= duration - ramp_s else -1
+            f = self.tick(x0 + sign * s, y_mm, "stroke", steady)
             if regulated:
                 self.regulate(f)
 
@@ -409,15 +457,6 @@ class _Wiper:
         local = self.plane.to_plane_mm(back[:3, 3])[0]
         self.depth_m = -self.w.standoff_mm / 1000.0
         self.arm.servo(self.plane.wiper_pose(local[0], local[1], self.depth_m), SETTLE_S, "wiper")
-
-
-def median_filter(values: np.ndarray, ticks: int) -> np.ndarray:
-    """Running median over `ticks` (odd) samples, edges padded with the end values."""
-    if values.size < ticks:
-        return values
-    half = ticks // 2
-    padded = np.concatenate([np.full(half, values[0]), values, np.full(half, values[-1])])
-    return np.median(np.lib.stride_tricks.sliding_window_view(padded, ticks), axis=1)
 
 
 def stain_line(scenario: Scenario) -> tuple[float, float, float]:
