@@ -200,7 +200,8 @@ def test_contacts_only_where_needed(cell):
     model, _ = cell
     def collides(a, b):
         return bool(model.geom_contype[a] & model.geom_conaffinity[b] or model.geom_contype[b] & model.geom_conaffinity[a])
-    pad, plate, wall = model.geom("wiper_pad").id, model.geom("plate_face").id, model.geom("background_wall").id
+    # the pad touches through its 12 sprung tufts (the sponge box `wiper_pad` itself has no contact)
+    pad, plate, wall = model.geom("wiper_tuft_1").id, model.geom("plate_face").id, model.geom("background_wall").id
     floor, link4 = model.geom("floor").id, model.geom("iiwa_link_4_collision").id
     tip = model.geom("ezgripper_finger_1_tip_collision").id
     humidifier = model.geom("ezgripper_humidifier_collision").id
@@ -209,20 +210,23 @@ def test_contacts_only_where_needed(cell):
     assert not collides(pad, tip) and not collides(pad, link4) and not collides(plate, floor)
     assert not collides(link4, model.geom("iiwa_link_6_collision").id)
     colliding = [g for g in range(model.ngeom) if model.geom_contype[g] or model.geom_conaffinity[g]]
-    assert len(colliding) < 25
+    assert len(colliding) < 25 + 12  # + the pad's tufts
 
 
 def test_pad_is_compliant(cell):
-    """5 N pushing the sponge back squeezes it 2.5 mm (2000 N/m), and it cannot move sideways."""
+    """5 N pushing the sponge's tufts back squeeze it 2.5 mm (2000 N/m flat), and it cannot move sideways."""
     model, _ = cell
     data = fresh(model)
-    pad_body = model.body("wiper_pad_body").id
-    slide = model.jnt_qposadr[model.joint("wiper_pad_slide").id]
+    tufts = [model.body(f"wiper_tuft_{k}").id for k in range(1, 13)]
     approach = data.site("wiper").xmat.reshape(3, 3)[:, 2]
-    data.xfrc_applied[pad_body, :3] = -5.0 * approach
-    for _ in range(500):
+    start = data.xpos[tufts].copy()
+    data.xfrc_applied[tufts, :3] = -5.0 / 12 * approach
+    for _ in range(1000):
         mujoco.mj_step(model, data)
-    assert data.qpos[slide] == pytest.approx(-0.0025, abs=2e-4)
+    moved = data.xpos[tufts] - start
+    assert float(np.mean(moved @ approach)) == pytest.approx(-0.0025, abs=2e-4)
+    sideways = moved - np.outer(moved @ approach, approach)
+    assert np.abs(sideways).max() < 2e-4
 
 
 def test_stage_holds_under_a_15_N_push(cell):
@@ -279,6 +283,7 @@ FILE_STRUCTURE = {
             "ezgripper_finger_2_link_2": "ezgripper_finger_2_link_1",
             "wiper_tool": "ezgripper",
             "wiper_pad_body": "wiper_tool",
+            **{f"wiper_tuft_{k}": "wiper_pad_body" for k in range(1, 13)},
             "ezgripper_humidifier": "ezgripper",
             "ezgripper_camera_mount": "ezgripper",
         },
@@ -288,6 +293,7 @@ FILE_STRUCTURE = {
             "ezgripper_knuckle_2": (HINGE, "ezgripper_finger_2_link_1"),
             "ezgripper_tip_2": (HINGE, "ezgripper_finger_2_link_2"),
             "wiper_pad_slide": (SLIDE, "wiper_pad_body"),
+            **{f"wiper_tuft_{k}_slide": (SLIDE, f"wiper_tuft_{k}") for k in range(1, 13)},
         },
         sites={"ft_site": "ezgripper", "wiper": "wiper_tool", "nozzle": "ezgripper_humidifier",
                "camera_site": "ezgripper_camera_mount"},
@@ -297,6 +303,7 @@ FILE_STRUCTURE = {
                  "wrist_torque": (mujoco.mjtSensor.mjSENS_TORQUE, "ft_site")},
         named_geoms=["ezgripper_palm_collision", "ezgripper_finger_1_link_1_collision", "ezgripper_finger_1_tip_collision",
                      "ezgripper_finger_2_link_1_collision", "ezgripper_finger_2_tip_collision", "wiper_pad",
+                     *[f"wiper_tuft_{k}" for k in range(1, 13)],
                      "ezgripper_humidifier_collision", "ezgripper_camera_collision"],
         lights=[],
     ),

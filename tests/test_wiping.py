@@ -11,10 +11,9 @@ import pytest
 
 from wiper_sim.config import ScenarioError, load_scenario
 from wiper_sim.sim.backend import SimBackend
-from wiper_sim.sim.ink_layer import winkler_forces
 from wiper_sim.robot.devices import Devices
 from wiper_sim.trial.run import turned_normal
-from wiper_sim.trial.wiping import EstimatedPlane, median_filter, plan_lines, run_wiping
+from wiper_sim.trial.wiping import EstimatedPlane, plan_lines, run_wiping, sawtooth_std_n
 
 SMALL = ["camera.width=640", "camera.height=360"]
 
@@ -51,15 +50,36 @@ def test_regulated_keeps_the_estimated_force_in_the_band_95_percent_of_the_time(
     assert rec["stroke_ticks"] > 300
     assert rec["force_in_band_frac"] >= 0.95, rec
     assert rec["force_max_n"] < 15.0 and not rec["safety_stop"]
-    # The estimate is not fooling itself: the true contact force is in the band nearly as often.
-    assert rec["force_in_band_frac_true"] >= 0.9, rec
+    # The estimate is not fooling itself: the true contact force, raw at every physics step, is in the band too.
+    assert rec["true_force_samples"] == "physics_step"
+    assert rec["force_in_band_frac_true"] >= 0.95, rec
+    assert rec["force_max_true_n"] <= 15.0, rec
+
+
+def test_the_pad_stays_in_contact_at_every_physics_step_without_a_sawtooth(regulated):
+    """The sprung tufts keep the pad on the plate through strokes and reversals (the box pad dropped out for
+    single 2 ms steps every ~50 ms, 1.8 % of the steps, with a 1.2 N tooth after each)."""
+    rec = regulated.record()
+    assert rec["contact_dropout_frac_true"] <= 0.001, rec
+    assert rec["force_sawtooth_std_n"] <= 0.5, rec
+    trace = regulated.trace
+    steps = np.isin(trace.step_phase, ["stroke"])
+    assert steps.sum() == pytest.approx(5 * rec["stroke_ticks"], rel=0.01)  # 2 ms steps, 10 ms ticks
+    assert np.all(np.diff(np.asarray(trace.step_t_s)) > 0)
+
+
+def test_halving_the_control_rate_moves_alpha_by_under_a_point(regulated):
+    """Removal is integrated at every physics step, so the control tick does not change what is wiped (beyond what
+    the slower regulator does to the force)."""
+    slow = wipe("regulated", overrides=["wipe.round_trips=1", "physics.control_rate_hz=50"]).record()
+    assert slow["alpha_true_pct"] == pytest.approx(regulated.record()["alpha_true_pct"], abs=1.0)
 
 
 def test_unregulated_loses_contact_over_part_of_the_stroke_and_regulated_does_not(regulated, unregulated):
     lost_unreg = unregulated.record()["contact_lost_frac_true"]
     lost_reg = regulated.record()["contact_lost_frac_true"]
-    assert lost_unreg > 0.08, f"unregulated lost contact over {lost_unreg:.1%} of the stroke ticks only"
-    assert lost_reg < 0.01, f"regulated lost contact over {lost_reg:.1%} of the stroke ticks"
+    assert lost_unreg > 0.08, f"unregulated lost contact over {lost_unreg:.1%} of the stroke steps only"
+    assert lost_reg < 0.01, f"regulated lost contact over {lost_reg:.1%} of the stroke steps"
     # ... and presses harder at the other end than the band allows.
     assert unregulated.record()["force_max_n"] > 8.0
     assert unregulated.record()["force_in_band_frac"] < 0.6
@@ -208,15 +228,11 @@ def test_plan_lines_splits_far_apart_blobs_and_covers_each_with_the_pad():
     assert plan_lines(np.zeros((0, 2)), 40.0, 60.0, 150.0) == []
 
 
-def test_median_filter_removes_single_tick_dropouts():
-    x = np.full(20, 5.0)
-    x[7] = 0.0
-    assert median_filter(x, 5).min() == 5.0
-
-
-def test_winkler_forces_sum_to_the_total_and_press_the_low_side_harder():
-    flat = winkler_forces(np.zeros(6), 6.0, np.full(6, 0.1))
-    assert flat == pytest.approx(np.ones(6))
-    tilted = winkler_forces(np.linspace(0.0, 5.0, 6), 0.6, np.full(6, 0.1))  # gaps 0..5 mm
-    assert tilted == pytest.approx([0.3, 0.2, 0.1, 0.0, 0.0, 0.0])  # the high side lifts off
-    assert winkler_forces(np.zeros(3), 0.0, np.ones(3)) == pytest.approx(np.zeros(3))
+def test_sawtooth_std_ignores_the_drift_and_sees_the_teeth():
+    t = np.arange(0.0, 2.0, 0.002)
+    steady = np.where((t > 0.1) & (t < 1.9), 1, -1)
+    ramp = 2.0 + 3.0 * t  # a plane tilted against the line: a slow drift, no sawtooth
+    assert sawtooth_std_n(ramp, t, steady) == pytest.approx(0.0, abs=1e-9)
+    teeth = ramp + 1.2 * ((t / 0.05) % 1.0)  # 20 Hz teeth of 1.2 N: std 1.2 / sqrt(12)
+    assert sawtooth_std_n(teeth, t, steady) == pytest.approx(1.2 / np.sqrt(12), rel=0.05)
+    assert sawtooth_std_n(ramp, t, np.full(t.size, -1)) is None

@@ -24,8 +24,10 @@
   (`ezgripper_tip_1/2`, 0 to 1.94 rad) are passive, sprung to straight, and curl inward for q > 0. The position
   actuators `ezgripper_act_1/2` therefore hold the tool at their default ctrl = 0.
 
-  The pad: a sponge on a slide joint `wiper_pad_slide` along z with a 2000 N/m spring (5 N squeezes it 2.5 mm),
-  damped, in a rigid holder: it cannot slip sideways. Its contact with the plate is mildly soft (solref 0.01 1).
+  The pad: a sponge in a rigid holder, on a stiff backing slide `wiper_pad_slide` (20 kN/m), its face a bed of 3 x 4
+  sprung sphere tufts `wiper_tuft_1..12` (r 6.67 mm, 185.2 N/m each along z): 2.0 N/mm pressed flat (5 N squeeze it
+  2.5 mm), a 40 x 60 mm footprint that conforms to a plate tilted against it; it cannot slip sideways. Only the
+  tufts touch the plate (mildly soft, solref 0.01 1); the box `wiper_pad` is the sponge as drawn, without contact.
 
   Contacts: the tool geoms that can touch the plate (pad, finger links, humidifier, camera) have contype 2,
   conaffinity 1 (the environment has contype 1, conaffinity 2): they touch the plate and floor, never each other
