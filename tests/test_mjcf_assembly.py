@@ -219,14 +219,15 @@ def test_pad_is_compliant(cell):
     data = fresh(model)
     tufts = [model.body(f"wiper_tuft_{k}").id for k in range(1, 13)]
     approach = data.site("wiper").xmat.reshape(3, 3)[:, 2]
-    start = data.xpos[tufts].copy()
+    slides = [model.jnt_qposadr[model.joint(f"wiper_tuft_{k}_slide").id] for k in range(1, 13)]
+    backing = model.jnt_qposadr[model.joint("wiper_pad_slide").id]
     data.xfrc_applied[tufts, :3] = -5.0 / 12 * approach
     for _ in range(1000):
         mujoco.mj_step(model, data)
-    moved = data.xpos[tufts] - start
-    assert float(np.mean(moved @ approach)) == pytest.approx(-0.0025, abs=2e-4)
-    sideways = moved - np.outer(moved @ approach, approach)
-    assert np.abs(sideways).max() < 2e-4
+    # the squeeze of the face relative to the tool: each tuft's slide plus the backing's
+    assert float(np.mean(data.qpos[slides]) + data.qpos[backing]) == pytest.approx(-0.0025, abs=2e-4)
+    assert all(model.jnt_type[model.joint(f"wiper_tuft_{k}_slide").id] == mujoco.mjtJoint.mjJNT_SLIDE
+               for k in range(1, 13))  # along z only: no sideways give
 
 
 def test_stage_holds_under_a_15_N_push(cell):
