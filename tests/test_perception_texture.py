@@ -174,7 +174,12 @@ def test_pose_latency_is_fitted_on_an_out_and_back_scan():
     naive = estimate_model(obs, WORLD_T_STAGE, INTR)
     fitted = estimate_model(obs, WORLD_T_STAGE, INTR, ModelFitSettings(fit_pose_latency=True))
     # measured: naive 14.13 deg, fitted 15.37 deg with 79.8 ms
-    assert naive.valid and fitted.valid, (naive.reason, fitted.reason)
+    assert fitted.valid, fitted.reason
+    # Unfitted, the latency biases the two legs of the scan opposite ways (12.9 and 17.8 deg): the naive fit's
+    # stated 1-sigma carries that spread and the estimate says it cannot be trusted.
+    legs = naive.details["legs_deg"]
+    assert abs(legs["azimuth+"][0] - legs["azimuth-"][0]) > 2.0
+    assert not naive.valid and "too uncertain" in naive.reason
     assert fitted.details["pose_latency_ms"] == pytest.approx(1000 * latency_s, abs=10.0)
     assert naive.details["pose_latency_ms"] == 0.0
     assert abs(fitted.azimuth_deg - az) < 0.5

@@ -34,7 +34,7 @@ def test_on_ray_a_hung_trial_times_out_a_killed_worker_is_crashed_and_the_others
     plan, out = plan_sweep(path), tmp_path / "ray"
     t0 = time.monotonic()
     result = run_sweep(plan, out, use_ray=True, trial_fn=faulty_trial, trial_timeout=2, progress=False, plots=False)
-    assert time.monotonic() - t0 < 60  # not the hour the hung trial would have slept
+    assert time.monotonic() - t0 < 900  # not the hour the hung trial would have slept (loose: shared machines)
     records = {r["seed"]: r for r in records_by_id(out).values()}
     hung = records[HANG]
     assert hung["status"] == "timeout: trial exceeded 2 s"

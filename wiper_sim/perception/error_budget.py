@@ -76,7 +76,7 @@ def _weights(r: np.ndarray, scale: float) -> np.ndarray:
     return 1.0 / np.sqrt(1.0 + (r / scale) ** 2)
 
 
-def fit_covariance(residuals, x: np.ndarray, loss_scale: float) -> FitCovariance:
+def fit_covariance(residuals, x: np.ndarray, loss_scale: float, n_blocks: int = 8) -> FitCovariance:
     """The clustered sandwich covariance of the fit at `x` (see the module docstring). `residuals`: a
     parallax.PairResiduals (clusters: frame pairs) or an endpoints.EndpointResiduals (clusters: frames)."""
     x = np.asarray(x, float)
@@ -92,11 +92,15 @@ def fit_covariance(residuals, x: np.ndarray, loss_scale: float) -> FitCovariance
     weights = [_weights(r, loss_scale) for r in base]
     information = sum(j.T @ (w[:, None] * j) for j, w in zip(jacobians, weights))
     scores = [j.T @ (w * r) for j, w, r in zip(jacobians, weights, base)]
-    meat = sum(np.outer(s, s) for s in scores)
-    n_pairs, n_free = len(base), len(x)
+    # Neighbouring clusters share slow errors (the mist drying, a segmentation edge's drift, a pose error that
+    # varies smoothly along the arc): sum the scores over blocks of consecutive clusters before squaring.
+    blocks = np.array_split(np.arange(len(scores)), min(n_blocks, len(scores)))
+    block_scores = [sum(scores[k] for k in block) for block in blocks if len(block)]
+    meat = sum(np.outer(s, s) for s in block_scores)
+    n_blocks_used, n_free = len(block_scores), len(x)
     try:
         inverse = np.linalg.inv(information)
-        cov = inverse @ meat @ inverse * (n_pairs / max(n_pairs - n_free, 1))
+        cov = inverse @ meat @ inverse * (n_blocks_used / max(n_blocks_used - 1, 1))
     except np.linalg.LinAlgError:
         cov = np.full((n_free, n_free), np.inf)
     return FitCovariance(x, jacobians, weights, base, information, cov)

@@ -41,7 +41,8 @@ from wiper_sim.perception.cross import CrossMeasurement
 from wiper_sim.perception.endpoints import HALF_ORDER, EndpointResiduals, endpoint_frames, initial_guess
 from wiper_sim.perception.error_budget import (CalibrationReport, calibration_budget, fit_covariance,
                                                normal_sigma_deg)
-from wiper_sim.perception.parallax import ModelFitSettings, PairResiduals, coarse_search, refine, select_pairs
+from wiper_sim.perception.parallax import (LATENCY_UNIT_MS, ModelFitSettings, PairResiduals, coarse_search, refine,
+                                           select_pairs)
 from wiper_sim.perception.pose_track import PoseTrack
 
 
@@ -227,6 +228,9 @@ def estimate_endpoints(observations: list[ViewObservation], world_T_stage: np.nd
     r = sol.fun
     fit = fit_covariance(residuals, sol.x, 3.0)
     budget = calibration_budget(residuals, fit, calibration, world_T_stage[:3, 3])
+    legs = _endpoint_legs(frames, observations, world_T_stage, intrinsics, order, track, sol.x, lo, hi)
+    if len(legs) >= 2:
+        budget["scan_consistency"] = _spread_covariance(legs, sol.x)
     sd_az, sd_el, unc = normal_sigma_deg(fit.covariance + sum(budget.values(), np.zeros_like(fit.covariance)), phi)
     half_now = residuals.half_lengths_m(sol.x, 0.0)
     details = {"rms_px": float(np.sqrt(np.mean(r**2))), "centre_stage_m": sol.x[2:5].tolist(),
@@ -411,6 +415,10 @@ def _fit_pairs(observations, world_T_stage, intrinsics, screened: _Screened, pai
     r = sol.fun
     fit = fit_covariance(residuals, sol.x, scale_px)
     budget = calibration_budget(residuals, fit, calibration, world_T_stage[:3, 3])
+    legs = _leg_estimates(observations, world_T_stage, intrinsics, pairs, track, settings, calibration, sol.x,
+                          scale_px)
+    if len(legs) >= 2:
+        budget["scan_consistency"] = _spread_covariance(legs, sol.x)
     sd_az, sd_el, unc = normal_sigma_deg(fit.covariance + sum(budget.values(), np.zeros_like(fit.covariance)), phi)
     textured, crosses = screened.textured, screened.crosses
     grain_power = sum(float(residuals.frames[j].values_masked @ residuals.frames[j].values_masked)
@@ -424,16 +432,83 @@ def _fit_pairs(observations, world_T_stage, intrinsics, screened: _Screened, pai
                "pose_latency_ms": float(residuals.unpack(sol.x)[3]),
                "uncertainty_budget_deg": {"statistical": normal_sigma_deg(fit.covariance, phi)[2],
                                           **{k: normal_sigma_deg(v, phi)[2] for k, v in budget.items()}},
-               "rolling_shutter_corrected_ms": calibration.rolling_shutter_ms}
+               "rolling_shutter_corrected_ms": calibration.rolling_shutter_ms,
+               "legs_deg": {name: [float(np.rad2deg(x[0])), float(np.rad2deg(x[1]))] for name, x in legs.items()}}
     return Estimate(theta, phi, normal_from_angles(theta, phi), unc, len(textured), "model", True, "", (),
                     sd_az, sd_el, details)
+
+
+MIN_LEG_PAIRS = 6  # frame pairs a leg of the scan needs to be fitted on its own
+MIN_LEG_FRAMES = 10  # frames a leg needs for the mask-only model's own fit
+
+
+def _endpoint_legs(frames, observations, world_T_stage, intrinsics, order, track, x_all, lo, hi) -> dict:
+    """The mask-only fit redone on each leg of the scan (frames whose view turns the same way as to the next
+    frame), from the joint solution; see `_leg_estimates`."""
+    groups: dict[str, list] = {}
+    for a, b in zip(frames, frames[1:]):
+        groups.setdefault(_leg_of(observations, world_T_stage, a["index"], b["index"]), []).append(a)
+    out = {}
+    for name, leg_frames in sorted(groups.items()):
+        if len(leg_frames) < MIN_LEG_FRAMES:
+            continue
+        leg = EndpointResiduals(leg_frames, world_T_stage, intrinsics, order, track)
+        sol = least_squares(leg, np.clip(x_all, lo + 1e-9, hi - 1e-9), bounds=(lo, hi), loss="soft_l1", f_scale=3.0,
+                            x_scale=np.concatenate([[0.1, 0.1], [0.005] * 3, [0.005] * (len(x_all) - 5)]))
+        if sol.success:
+            out[name] = np.asarray(sol.x, float)
+    return out
+
+
+def _leg_of(observations, world_T_stage, i: int, j: int) -> str:
+    """Which way the view turns from frame i to frame j: "azimuth+", "azimuth-", "elevation+" or "elevation-"."""
+    a_i, e_i = viewpoint_angles(observations[i].world_T_cam, world_T_stage)
+    a_j, e_j = viewpoint_angles(observations[j].world_T_cam, world_T_stage)
+    if abs(a_j - a_i) >= abs(e_j - e_i):
+        return "azimuth+" if a_j > a_i else "azimuth-"
+    return "elevation+" if e_j > e_i else "elevation-"
+
+
+def _leg_estimates(observations, world_T_stage, intrinsics, pairs, track, settings: ModelFitSettings,
+                   calibration: CalibrationReport, x_all: np.ndarray, scale_px: float) -> dict:
+    """The fit redone on each leg of the scan alone (the pairs whose view turns the same way), from the joint
+    solution: {leg: parameters}. The mist changes while it dries, and a change in time reads as a tilt whose sign
+    follows the direction the view turns; legs turning opposite ways disagree by about twice that bias, which the
+    pairs' own scatter never shows."""
+    groups: dict[str, list] = {}
+    for i, j in pairs:
+        groups.setdefault(_leg_of(observations, world_T_stage, i, j), []).append((i, j))
+    out = {}
+    for name, leg_pairs in sorted(groups.items()):
+        if len(leg_pairs) < MIN_LEG_PAIRS:
+            continue
+        leg = PairResiduals(observations, leg_pairs, intrinsics, world_T_stage, settings.fit_offset,
+                            settings.fit_pose_latency, track, readout_s=calibration.rolling_shutter_ms / 1000.0)
+        latency0 = float(x_all[-1]) * LATENCY_UNIT_MS if settings.fit_pose_latency else 0.0
+        try:
+            sol = refine(leg, float(x_all[0]), float(x_all[1]), latency0, scale_px, settings)
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        out[name] = np.asarray(sol.x, float)
+    return out
+
+
+def _spread_covariance(legs: dict, x_all: np.ndarray) -> np.ndarray:
+    """The legs' spread about the joint fit, mean of (x_leg - x)(x_leg - x)^T over the legs: two legs biased
+    +b and -b about a joint fit between them give b^2 (angles only; the offset and latency are left out)."""
+    cov = np.zeros((len(x_all), len(x_all)))
+    for x in legs.values():
+        d = np.zeros(len(x_all))
+        d[:2] = x[:2] - x_all[:2]
+        cov += np.outer(d, d)
+    return cov / len(legs)
 
 
 def _needs_more_pairs(est: Estimate, n_pairs: int, settings: ModelFitSettings) -> bool:
     """An uncertain fit (1-sigma over half of max_uncertainty_deg: a steep plate, much of the mist a thin blob) that
     was cut at max_pairs gets every pair the scan offers, up to max_pairs_uncertain: ~1 s more, and the 1-sigma
     roughly halves; easy scans keep the faster fit."""
-    unc = est.uncertainty_deg
+    unc = est.details.get("uncertainty_budget_deg", {}).get("statistical", est.uncertainty_deg)  # more pairs help it
     return bool((not np.isfinite(unc) or unc > 0.5 * settings.max_uncertainty_deg)
                 and settings.max_pairs < settings.max_pairs_uncertain and n_pairs == settings.max_pairs)
 
