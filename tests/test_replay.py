@@ -136,13 +136,16 @@ def test_twin_replay_reports_small_finite_differences(twin_log, tmp_path):
     # (1500 N/m), the replay follows the recorded joint angles in joint position control, a few tenths of a mm off
     # them (the camera poses above); against the pad's 2000 N/m spring that is the residual in contact (rms
     # 0.67 N of 5.5 N over the 957 samples above 1 N; 0.065 N in free space). The bounds leave about 1.5 times
-    # the measured differences (PSNR 2.4 dB below the mean, 1.8 dB below the worst frame), no more.
+    # the measured differences (PSNR 2.4 dB below the mean, 1.8 dB below the worst frame), no more. Re-measured
+    # after the blur fix (sim/camera.advance_pose: the scan frames lost ~2.6 px of false motion blur, so the same
+    # 0.30 mm / 0.88 mm pose differences show as sharper pixel differences): PSNR 33.9 dB mean, 29.5 dB worst,
+    # mean |difference| 0.82 DN (largest 1.62 DN); forces and poses as before.
     assert forces["rms_force_diff_n"] < 0.2 * forces["rms_recorded_force_n"]
     assert forces["rms_fz_diff_n"] < 0.3 and forces["max_force_diff_n"] < 4.0
     assert images["n_frames"] > 50
     assert all(math.isfinite(f["mean_abs_diff_dn"]) for f in images["frames"])
     assert images["mean_abs_diff_dn"]["mean"] < 1.0 and images["mean_abs_diff_dn"]["max"] < 2.5
-    assert images["psnr_db"]["mean"] > 35.0 and images["psnr_db"]["min"] > 30.0
+    assert images["psnr_db"]["mean"] > 31.5 and images["psnr_db"]["min"] > 27.7
     assert images["camera_pose_diff_mm"]["mean"] < 0.5 and images["camera_pose_diff_mm"]["max"] < 1.5
     before = (out / "twin_report.json").read_bytes()
     assert _replay_cli(str(path), "--out", str(out), "--twin") == 2
