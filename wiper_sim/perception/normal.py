@@ -197,7 +197,7 @@ def estimate_paper(observations: list[ViewObservation], world_T_stage: np.ndarra
 def estimate_endpoints(observations: list[ViewObservation], world_T_stage: np.ndarray, intrinsics: CameraIntrinsics,
                        arm_length_mm: float = 50.0, r_mm: float = 100.0, min_frames: int = 3,
                        max_extrapolation_deg: float = 5.0, max_uncertainty_deg: float = 3.0, drying_order: int = 2,
-                       calibration: CalibrationReport = CalibrationReport()) -> Estimate:
+                       calibration: CalibrationReport = CalibrationReport(), max_rms_px: float = 4.0) -> Estimate:
     """The mask-only model (endpoints.py): the projective fit of every valid frame's centre and half-arm tips, with
     each half-arm drying in time (a polynomial of `drying_order`; 0 when the frames carry no times); its 1-sigma
     is the frame-clustered sandwich plus the calibration's budget, as the grain fit's. Used by `estimate_model`
@@ -245,6 +245,11 @@ def estimate_endpoints(observations: list[ViewObservation], world_T_stage: np.nd
         est.valid = False
         est.reason = (f"estimated azimuth {np.rad2deg(theta):.1f} deg lies outside the scanned range "
                       f"[{span[0]:.1f}, {span[1]:.1f}] deg by more than {max_extrapolation_deg} deg")
+    elif details["rms_px"] > max_rms_px:
+        # The masks' edges scatter by 1-2 px; far more means the arms' ends do not follow the model (a blob, a
+        # reflection in the mask), and its 1-sigma, read off the same misfit, cannot be trusted either.
+        est.valid = False
+        est.reason = (f"the arms' ends do not follow the model: rms {details['rms_px']:.1f} px > {max_rms_px} px")
     elif not np.isfinite(unc) or unc > max_uncertainty_deg:
         est.valid = False
         est.reason = f"fit too uncertain: {unc:.1f} deg > {max_uncertainty_deg} deg (rms {details['rms_px']:.1f} px)"
