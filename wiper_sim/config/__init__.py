@@ -22,6 +22,7 @@ from wiper_sim.config.schema import (
     MistConfig, OUTDOOR_PHOTOS, PhysicsConfig, PlateConfig, RenderConfig, RoomConfig, ScanConfig, Scenario,
     SprayConfig, WipeConfig, param,
 )
+from wiper_sim.config.force_profiles import FORCE_PROFILES, force_profile_values, resolve_force
 from wiper_sim.config.calibration import CalibrationConfig, calibration_values, resolve_calibration
 from wiper_sim.config.reality import (
     PROFILES, RealityConfig, is_ideal, profile_values, resolve_reality,
@@ -31,7 +32,7 @@ from wiper_sim.config.loading import (
 )
 
 __all__ = [
-    "BACKGROUNDS", "BACKGROUND_PHOTOS", "CalibrationConfig", "CameraConfig", "calibration_values", "resolve_calibration", "ForceConfig", "HumidifierConfig", "INDOOR_PHOTOS",
+    "BACKGROUNDS", "FORCE_PROFILES", "force_profile_values", "resolve_force", "BACKGROUND_PHOTOS", "CalibrationConfig", "CameraConfig", "calibration_values", "resolve_calibration", "ForceConfig", "HumidifierConfig", "INDOOR_PHOTOS",
     "InkConfig", "MAX_DEPTH", "MAX_EXTENDS", "MAX_FILE_BYTES", "MAX_INT_CHARS", "MAX_NAME_CHARS", "MAX_NODES",
     "MAX_SWEEP_TRIALS", "MistConfig", "OUTDOOR_PHOTOS", "PROFILES", "PhysicsConfig", "PlateConfig", "RealityConfig",
     "RenderConfig",

@@ -16,6 +16,7 @@ import yaml
 from wiper_sim.config.bounds import MAX_EXTENDS, MAX_NAME_CHARS, MAX_SWEEP_TRIALS
 from wiper_sim.config.errors import ScenarioError, _unsafe_char
 from wiper_sim.config.calibration import resolve_calibration
+from wiper_sim.config.force_profiles import resolve_force
 from wiper_sim.config.reality import resolve_reality
 from wiper_sim.config.schema import Scenario, _cross_field_errors
 from wiper_sim.config.yaml_input import _load_yaml, _read_yaml, _yaml_problem
@@ -229,6 +230,7 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] | dict | 
     # The reality profile fills the sources no layer set (an explicit key wins, from any layer); the scenario then
     # holds every value, so its dict (a log's /run/scenario) replays with the same values.
     scenario.reality = resolve_reality(scenario.reality, scenario.camera)
+    scenario.force = resolve_force(scenario.force)  # the force profile, the same way (config/force_profiles.py)
     scenario.calibration = resolve_calibration(scenario.calibration, scenario.reality.profile, scenario.camera)
     validate(scenario)
     return scenario

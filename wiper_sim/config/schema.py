@@ -9,6 +9,7 @@ from typing import Any
 
 from wiper_sim.config.fields import param
 from wiper_sim.config.calibration import CalibrationConfig
+from wiper_sim.config.force_profiles import DEADBAND_FORMS, ESTIMATE_POINTS, FORCE_PROFILES
 from wiper_sim.config.reality import RealityConfig, reality_errors
 
 # Photos that ship inside scikit-image's wheel (CC0 / public domain), so nothing downloads at run time.
@@ -74,12 +75,31 @@ class PhysicsConfig:
 
 @dataclass
 class ForceConfig:
+    """The joint-torque force estimate (sim/arm.py) as one robot stack gives it (config/force_profiles.py).
+
+    The estimate keys left unset (None) take `profile`'s value; a key set explicitly wins."""
+
+    profile: str = param("twin", choices=FORCE_PROFILES,
+                         doc="whose estimated wrench: twin (λ 0.01, no deadband, at the tcp), iiwa_stack (Sunrise; "
+                             "assumed as twin), lbr_fri_ros2 (λ 0.2, soft 2 N / 0.5 N·m deadband, at the flange)")
     torque_noise_nm: float = param(0.1, unit="N·m", lo=0.0, hi=5.0, doc="joint torque sensor noise (std)")
-    lowpass_hz: float = param(10.0, unit="Hz", lo=0.5, hi=500.0, doc="low-pass on the external torques")
-    deadband_n: float = param(0.0, unit="N", lo=0.0, hi=5.0,
-                              doc="force components below this read 0 (lbr_fri_ros2: 2 N; iiwa_stack: none)")
-    pinv_damping: float = param(0.01, lo=0.0, hi=2.0,
-                                doc="damping λ of pinv(J^T); lbr_fri_ros2 uses 0.2, which here loses ~40 % of f_z")
+    lowpass_hz: float | None = param(None, unit="Hz", lo=0.5, hi=500.0,
+                                     doc="low-pass on the external torques; unset: the profile's (10 Hz for all)")
+    deadband_n: float | None = param(None, unit="N", lo=0.0, hi=5.0,
+                                     doc="force deadband per component; unset: the profile's (lbr_fri_ros2 2 N, "
+                                         "else 0)")
+    deadband_nm: float | None = param(None, unit="N·m", lo=0.0, hi=2.0,
+                                      doc="torque deadband per component; unset: the profile's (lbr_fri_ros2 "
+                                          "0.5 N·m, else 0)")
+    deadband_form: str | None = param(None, choices=DEADBAND_FORMS,
+                                      doc="hard: below the deadband reads 0, above passes; soft: above it the "
+                                          "deadband is subtracted (lbr_fri_ros2); unset: the profile's")
+    pinv_damping: float | None = param(None, lo=0.0, hi=2.0,
+                                       doc="damping λ of pinv(Jᵀ); unset: the profile's (twin, iiwa_stack 0.01; "
+                                           "lbr_fri_ros2 0.2, which loses a share of f_z: see docs/hardware.md)")
+    estimate_point: str | None = param(None, choices=ESTIMATE_POINTS,
+                                       doc="where the Jacobian (and the deadband) acts: tcp, or flange (then moved "
+                                           "to the tcp as the hardware adapter does); unset: the profile's")
 
 
 @dataclass

@@ -5,7 +5,7 @@ Control as on the robot: joint impedance with gravity compensation (MuJoCo's aff
 mapped to joints by differential IK at the control rate, and a Cartesian impedance mode for contact work in
 which a torque law runs every physics step. Force sensing as on the robot: noisy joint torque sensors, a
 momentum observer for the external torques, their 10 Hz low-pass, and the wrench through the damped
-pseudo-inverse of Jᵀ.
+pseudo-inverse of Jᵀ as `force.profile`'s stack computes it (sim/force_estimate.py).
 
 Poses at the interface are the arm's own (sim/reality.py): `tool_pose` reports `D @ true` and a set-point X
 takes the tool truly to `D⁻¹ X`, D the reality profile's kinematic error (the identity when it is ideal). The
@@ -26,8 +26,10 @@ import mujoco
 import numpy as np
 
 from wiper_sim.geometry import pose_error
-from wiper_sim.robot.force import MomentumObserver, WrenchFilter, wrench_from_joint_torques
+from wiper_sim.config.force_profiles import resolve_force
+from wiper_sim.robot.force import MomentumObserver, WrenchFilter
 from wiper_sim.robot.interfaces import TCP_NAMES, CartesianStiffness, ControlMode
+from wiper_sim.sim.force_estimate import StackWrench
 from wiper_sim.sim.ik import DifferentialIK
 from wiper_sim.sim.reality import reality_of
 from wiper_sim.sim.world import SimWorld
@@ -150,13 +152,12 @@ class SimArm:
         self.mode = ControlMode.JOINT_IMPEDANCE
         self.stiffness = CartesianStiffness()
         self._cart_target: tuple[np.ndarray, int] | None = None
-        force = world.scenario.force
+        force = resolve_force(world.scenario.force)  # a Scenario built without load_scenario has it unset
         # Two first-order stages at the published cut-off: the observer itself, then the low-pass.
         self.observer = MomentumObserver(7, gain_per_s=2.0 * np.pi * force.lowpass_hz)
         self.torque_noise = force.torque_noise_nm
-        self.pinv_damping = force.pinv_damping
         self.filter = WrenchFilter(cutoff_hz=force.lowpass_hz)  # on the external joint torques, as lbr_fri
-        self.deadband_n = force.deadband_n
+        self.estimate = StackWrench(self, force)  # the profile's damping, deadband and point
         self.tau_ext = np.zeros(7)
         self._mass = np.zeros((model.nv, model.nv))
         self._jacp = np.zeros((3, model.nv))
@@ -279,13 +280,7 @@ class SimArm:
 
     def wrench(self, tcp: str = "wiper") -> np.ndarray:
         """External wrench on the tool from the joint torques, in the tcp frame: (f N, torque N·m about tcp)."""
-        site = self._site(tcp)
-        jac = self._site_jacobian(site)
-        world_wrench = wrench_from_joint_torques(jac, self.tau_ext, self.pinv_damping)
-        rotation = self.world.data.site_xmat[site].reshape(3, 3)
-        local = np.concatenate([rotation.T @ world_wrench[:3], rotation.T @ world_wrench[3:]])
-        local[:3][np.abs(local[:3]) < self.deadband_n] = 0.0
-        return local
+        return self.estimate.at_tcp(self._site(tcp), self.tau_ext)
 
     # ------------------------------------------------------------------ internals
     def _site_jacobian(self, site: int) -> np.ndarray:
