@@ -14,6 +14,9 @@
   then rotated into the flange's axes; the external torques low-passed at 10 Hz before. The hardware adapter moves
   that flange wrench to the TCP (hardware/arm_frames.py `transform_wrench`), and so does the twin.
 
+`calibrate_gain` (on for lbr_fri_ros2, whose estimate is biased) makes a regulated wiping phase calibrate the
+estimate against the Cartesian impedance's spring at its first contact (trial/force_calibration.py).
+
 Each of the force section's estimate keys left unset (None) takes the profile's value; a key set explicitly, in any
 file of an `extends` chain or with --set, wins. `load_scenario` writes the resolved values back into the scenario.
 """
@@ -28,14 +31,14 @@ DEADBAND_FORMS = ("hard", "soft")
 ESTIMATE_POINTS = ("tcp", "flange")
 
 _TWIN = {"lowpass_hz": 10.0, "deadband_n": 0.0, "deadband_nm": 0.0, "deadband_form": "hard",
-         "pinv_damping": 0.01, "estimate_point": "tcp"}
+         "pinv_damping": 0.01, "estimate_point": "tcp", "calibrate_gain": False}
 _VALUES = {
     "twin": _TWIN,
     "iiwa_stack": dict(_TWIN),  # assumed: Sunrise publishes no deadband or damping (see the module's doc)
     # lbr_fri_ros2_stack, lbr_ros2_control/config/lbr_system_config.yaml (estimated_ft_sensor: damping 0.2,
     # force_x/y/z_th 2.0, torque_x/y/z_th 0.5) and lbr_fri_ros2/src/ft_estimator.cpp (the soft deadband).
     "lbr_fri_ros2": {"lowpass_hz": 10.0, "deadband_n": 2.0, "deadband_nm": 0.5, "deadband_form": "soft",
-                     "pinv_damping": 0.2, "estimate_point": "flange"},
+                     "pinv_damping": 0.2, "estimate_point": "flange", "calibrate_gain": True},
 }
 PROFILE_KEYS = tuple(_TWIN)
 

@@ -100,6 +100,9 @@ class ForceConfig:
     estimate_point: str | None = param(None, choices=ESTIMATE_POINTS,
                                        doc="where the Jacobian (and the deadband) acts: tcp, or flange (then moved "
                                            "to the tcp as the hardware adapter does); unset: the profile's")
+    calibrate_gain: bool | None = param(None, doc="regulated wiping calibrates the estimate against the Cartesian "
+                                                  "impedance's spring at first contact (trial/force_calibration.py); "
+                                                  "unset: the profile's (lbr_fri_ros2 true, else false)")
 
 
 @dataclass

@@ -42,6 +42,7 @@ from wiper_sim.robot.force import BandRegulator
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
 from wiper_sim.robot.motion import Line, trapezoid_duration, trapezoid_progress
 from wiper_sim.robot.devices import Devices
+from wiper_sim.trial.force_calibration import calibrated_arm
 
 TRAVEL_SPEED_M_S = 0.10   # free-space moves between views and strokes
 RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
@@ -286,7 +287,7 @@ class _Wiper:
 
     def __init__(self, devices: Devices, scenario: Scenario, plane: EstimatedPlane, truth):
         self.d = devices
-        self.arm = devices.arm
+        self.arm = calibrated_arm(devices.arm, scenario)  # force.calibrate_gain: the estimate fitted at contact
         self.s = scenario
         self.w = scenario.wipe
         self.plane = plane
