@@ -1,9 +1,10 @@
 """A recorded run on the twin (`replay_twin`).
 
-`replay_twin(path)` builds the twin for the log's scenario and drives its arm through the recorded joint
-trajectory (/arm/state, sampled after every servo), with the recorded humidifier and camera calls at their
-places in the call order, and reports how the twin's estimated wrench and camera images differ from the
-recorded ones.
+`replay_twin(path)` builds the twin for the log's scenario and drives its arm as the run did, in the recorded
+control mode (/arm/control_mode): in joint impedance through the recorded joint trajectory (/arm/state, sampled
+after every servo), in Cartesian impedance through the recorded set-points (/arm/command) and the recorded
+stiffness with the twin's impedance law; the recorded humidifier and camera calls at their places in the call
+order. It reports how the twin's estimated wrench and camera images differ from the recorded ones.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from wiper_sim.app.replay import complete_calls, cut_info, log_scenario, open_lo
 from wiper_sim.record import LogError, RunLogReader
 from wiper_sim.sim.backend import SimBackend
 from wiper_sim.sim.joint_replay import JointReplayer
+
+CONTACT_FORCE_N = 1.0  # a recorded wrench sample above this (|f|, N) counts as in contact
 
 
 @dataclass
@@ -88,8 +91,9 @@ def _compare_stream(recorded_samples: list, twin: list) -> list[dict]:
 
 
 def _drive_twin(reader: RunLogReader, backend, states: list[_ArmState]) -> _TwinRun:
-    """Walk the recorded calls in call order and do to the twin what moved the world: servo (to the recorded
-    joint angles after it), stop, clock waits, humidifier on/off, camera frames and streams."""
+    """Walk the recorded calls in call order and do to the twin what moved the world: control-mode switches, servo
+    (joint control: to the recorded joint angles after it; Cartesian impedance: the recorded set-point through the
+    impedance law), stop, clock waits, humidifier on/off, camera frames and streams."""
     data = reader.data()
     run = _TwinRun()
     joints = JointReplayer(backend.arm, states[0].q)
@@ -100,15 +104,24 @@ def _drive_twin(reader: RunLogReader, backend, states: list[_ArmState]) -> _Twin
             stream_frames.setdefault(f.call_index, []).append(f)
     calls = sorted([(c.seq, "command", c) for c in data.commands] + [(c.seq, "clock", c) for c in data.clock]
                    + [(h.seq, "humidifier", h) for h in data.humidifier] + [(s.seq, "stream", s) for s in data.streams]
-                   + [(f.seq, "frame", f) for f in data.frames if f.source == "frame"], key=lambda x: x[0])
+                   + [(f.seq, "frame", f) for f in data.frames if f.source == "frame"]
+                   + [(m.seq, "control_mode", m) for m in data.control_modes], key=lambda x: x[0])
     for _, kind, call in calls:
         if call.error is not None:
             run.notes.append(f"seq {call.seq}: the recorded {kind} call raised ({call.error}); skipped")
             continue
-        if kind == "command":
+        if kind == "control_mode":
+            joints.set_control_mode(call.mode, call.stiffness)
+        elif kind == "command":
             state = after_command.get(call.seq)
-            if call.kind == "servo":
-                if state is None or state.q is None:
+            if call.kind == "stop":
+                joints.stop()
+            elif call.kind == "servo":
+                if joints.impedance and call.world_T_tcp is not None:
+                    joints.servo(call.world_T_tcp, call.duration_s, call.tcp)
+                    if state is not None and state.force_n is not None:
+                        run.force_pairs.append((backend.world.time, state.force_n, backend.arm.wrench("wiper")[:3]))
+                elif state is None or state.q is None:
                     joints.hold(call.duration_s)
                 else:
                     joints.go(state.q, call.duration_s)
@@ -150,7 +163,16 @@ def _force_report(pairs: list) -> dict:
     return {"n_samples": int(len(pairs)), "rms_force_diff_n": float(np.sqrt(np.mean(d ** 2))),
             "max_force_diff_n": float(d.max()), "rms_recorded_force_n": float(np.sqrt(np.mean(np.sum(rec ** 2, 1)))),
             "rms_twin_force_n": float(np.sqrt(np.mean(np.sum(twin ** 2, 1)))),
-            "rms_fz_diff_n": float(np.sqrt(np.mean((rec[:, 2] - twin[:, 2]) ** 2)))}
+            "rms_fz_diff_n": float(np.sqrt(np.mean((rec[:, 2] - twin[:, 2]) ** 2)))} | _contact_report(rec, twin, d)
+
+
+def _contact_report(rec: np.ndarray, twin: np.ndarray, d: np.ndarray) -> dict:
+    """The same over the samples in contact (a recorded |f| above CONTACT_FORCE_N)."""
+    sel = np.linalg.norm(rec, axis=1) > CONTACT_FORCE_N
+    if not sel.any():
+        return {"n_contact_samples": 0, "rms_contact_force_diff_n": None, "rms_recorded_contact_force_n": None}
+    return {"n_contact_samples": int(sel.sum()), "rms_contact_force_diff_n": float(np.sqrt(np.mean(d[sel] ** 2))),
+            "rms_recorded_contact_force_n": float(np.sqrt(np.mean(np.sum(rec[sel] ** 2, 1))))}
 
 
 def _image_report(frames: list[dict]) -> dict:
@@ -163,7 +185,7 @@ def _image_report(frames: list[dict]) -> dict:
 
 
 def replay_twin(path, reader: RunLogReader | None = None, *, allow_truncated: bool = False) -> dict:
-    """Drive the twin through the log's recorded joint trajectory and compare (see the module docstring).
+    """Drive the twin through the log's recorded commands in their control modes and compare (module docstring).
 
     Returns a JSON-ready report: "forces" (n_samples, rms_force_diff_n, max_force_diff_n, ... in N, over every
     recorded wrench sample after a servo), "images" (per recorded frame at its recorded time: mean absolute
@@ -181,8 +203,9 @@ def replay_twin(path, reader: RunLogReader | None = None, *, allow_truncated: bo
         backend.close()
     report = {"log": str(reader.path), "scenario": scenario.name, "seed": scenario.seed, "sim_time_s": sim_time,
               "forces": _force_report(run.force_pairs), "images": _image_report(run.frame_rows),
-              "notes": run.notes + ["the twin's arm follows the recorded joint angles in joint position control; "
-                                    "forces are the estimated wrench at the wiper (N)"]}
+              "notes": run.notes + ["the twin's arm follows the recorded joint angles in joint position control and "
+                                    "the recorded set-points through its Cartesian impedance law where the run "
+                                    "used that mode; forces are the estimated wrench at the wiper (N)"]}
     info = cut_info(reader)
     if info is not None:
         last = info["last_message"]

@@ -1,19 +1,24 @@
-"""The twin's arm driven through recorded joint angles (the twin replay of a recorded run)."""
+"""The twin's arm driven through a recorded run's arm commands in the run's control modes (the twin replay).
+
+In joint impedance (position) control the arm follows the recorded joint angles; in the phases where the run used
+its Cartesian impedance mode (a recorded set_control_mode with its stiffness), the recorded Cartesian set-points
+go through the twin's own Cartesian impedance law (SimArm.servo), so the contact is re-enacted as it was made."""
 
 from __future__ import annotations
 
 import mujoco
 import numpy as np
 
-from wiper_sim.robot.interfaces import ControlMode
+from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode
 
 
 class JointReplayer:
     """Drives a SimArm through recorded joint angles, through its public joint set-point (`q_set`, the position
     actuators `act_ids`) with a velocity feed-forward, one control tick (`world.tick()`) at a time.
 
-    The twin's arm stays in joint position control all along (the recorded run's Cartesian impedance is not
-    re-enacted: its effect is in the recorded joint angles)."""
+    `set_control_mode` switches to the recorded mode: in Cartesian impedance, `servo` hands the recorded set-point
+    to SimArm.servo (the arm's impedance law, every physics step) and `hold` lets the law hold its target; back in
+    joint impedance, the joint set-point restarts from where the arm is."""
 
     def __init__(self, arm, q_start: np.ndarray):
         self.arm = arm
@@ -22,6 +27,7 @@ class JointReplayer:
         arm.reset_to(np.asarray(q_start, float))
         self.q = np.asarray(q_start, float).copy()
         self.qd = np.zeros_like(self.q)
+        self.mode = ControlMode.JOINT_IMPEDANCE
         self._mass = np.zeros((self.world.model.nv, self.world.model.nv))
 
     def _arm_mass(self) -> np.ndarray:
@@ -49,6 +55,34 @@ class JointReplayer:
         self.q = np.asarray(q_target, float).copy()
 
     def hold(self, duration_s: float) -> None:
-        """Hold the last set-point for `duration_s`."""
-        for _ in range(max(0, int(round(duration_s / self.world.control_dt)))):
-            self._command(self.q.copy(), self.world.control_dt)
+        """Hold the last set-point for `duration_s` (in Cartesian impedance: the impedance law's target)."""
+        ticks = max(0, int(round(duration_s / self.world.control_dt)))
+        for _ in range(ticks):
+            if self.impedance:
+                self.world.tick()
+            else:
+                self._command(self.q.copy(), self.world.control_dt)
+
+    @property
+    def impedance(self) -> bool:
+        return self.mode == ControlMode.CARTESIAN_IMPEDANCE
+
+    def set_control_mode(self, mode: str | ControlMode, stiffness: dict | None = None) -> None:
+        """The recorded set_control_mode (`stiffness` as recorded: CartesianStiffness's fields, or None)."""
+        mode = ControlMode(mode)
+        self.arm.set_control_mode(mode, None if stiffness is None else CartesianStiffness(
+            **{k: tuple(v) if isinstance(v, (list, tuple, np.ndarray)) else v for k, v in stiffness.items()}))
+        if mode != ControlMode.CARTESIAN_IMPEDANCE:  # the joint set-point restarts where the arm is
+            self.q = self.arm.joint_positions()
+            self.arm.q_set = self.q.copy()
+            self.qd = np.zeros_like(self.q)
+        self.mode = mode
+
+    def servo(self, world_T_tcp: np.ndarray, duration_s: float, tcp: str) -> None:
+        """A recorded Cartesian set-point (the arm's frame) through the Cartesian impedance law."""
+        self.arm.servo(np.asarray(world_T_tcp, float).reshape(4, 4), duration_s, tcp)
+
+    def stop(self) -> None:
+        """A recorded stop: the impedance law holds where the arm is (joint control holds its set-point)."""
+        if self.impedance:
+            self.arm.stop()
