@@ -128,20 +128,21 @@ def test_twin_replay_reports_small_finite_differences(twin_log, tmp_path):
     forces, images = report["forces"], report["images"]
     assert forces["n_samples"] > 1000
     assert math.isfinite(forces["rms_force_diff_n"]) and math.isfinite(forces["max_force_diff_n"])
-    # The same trial on the same twin, measured at 000c155 (twin_log's trial, deterministic: two runs gave the same
-    # report to the last digit): 5652 force samples, rms difference 0.280 N of an rms recorded force of 2.258 N
-    # (12.4 %), rms f_z difference 0.199 N, largest 2.63 N; 219 frames, mean |difference| 0.67 DN (largest frame
-    # 1.54 DN), PSNR 37.4 dB mean, 31.8 dB the worst frame; camera position 0.30 mm mean, 0.88 mm largest.
-    # Not identical because the replay is not the recorded control: the recorded run wiped in Cartesian impedance
-    # (1500 N/m), the replay follows the recorded joint angles in joint position control, a few tenths of a mm off
-    # them (the camera poses above); against the pad's 2000 N/m spring that is the residual in contact (rms
-    # 0.67 N of 5.5 N over the 957 samples above 1 N; 0.065 N in free space). The bounds leave about 1.5 times
-    # the measured differences (PSNR 2.4 dB below the mean, 1.8 dB below the worst frame), no more. Re-measured
-    # after the blur fix (sim/camera.advance_pose: the scan frames lost ~2.6 px of false motion blur, so the same
-    # 0.30 mm / 0.88 mm pose differences show as sharper pixel differences): PSNR 33.9 dB mean, 29.5 dB worst,
-    # mean |difference| 0.82 DN (largest 1.62 DN); forces and poses as before.
-    assert forces["rms_force_diff_n"] < 0.2 * forces["rms_recorded_force_n"]
-    assert forces["rms_fz_diff_n"] < 0.3 and forces["max_force_diff_n"] < 4.0
+    # The same trial on the same twin (twin_log's trial, deterministic). Before the replay re-enacted the control
+    # mode (at 000c155): rms difference 0.280 N of an rms recorded force of 2.258 N (12.4 %), rms f_z 0.199 N,
+    # contact samples (|f| > 1 N) rms 0.67 N of 5.5 N: the recorded run wiped in Cartesian impedance (1500 N/m) and
+    # the replay followed its joint angles in joint position control, a few tenths of a mm off them against the
+    # pad's 2000 N/m. Now the Cartesian-impedance phases replay the recorded set-points and stiffness through the
+    # twin's impedance law (sim/joint_replay.py), measured at the force branch: 5652 samples, rms 0.058 N of
+    # 2.145 N (2.7 %), rms f_z 0.005 N; the largest, 2.63 N, is in a joint-control move as before. Bounds about
+    # twice the measured, and the 10 % on the contact samples. Images: 219 frames, mean |difference|
+    # 0.67 DN (largest frame 1.54 DN), PSNR 37.4 dB mean, 31.8 dB the worst frame; camera position 0.30 mm mean,
+    # 0.88 mm largest (at 000c155); after the blur fix (sim/camera.advance_pose) PSNR 33.9 dB mean, 29.5 dB worst,
+    # mean |difference| 0.82 DN (largest 1.62 DN). The bounds leave about 1.5 times those.
+    assert forces["rms_force_diff_n"] < 0.05 * forces["rms_recorded_force_n"]
+    assert forces["n_contact_samples"] > 500
+    assert forces["rms_contact_force_diff_n"] < 0.1 * forces["rms_recorded_contact_force_n"]
+    assert forces["rms_fz_diff_n"] < 0.03 and forces["max_force_diff_n"] < 4.0
     assert images["n_frames"] > 50
     assert all(math.isfinite(f["mean_abs_diff_dn"]) for f in images["frames"])
     assert images["mean_abs_diff_dn"]["mean"] < 1.0 and images["mean_abs_diff_dn"]["max"] < 2.5
