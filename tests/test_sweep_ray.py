@@ -33,19 +33,21 @@ def test_on_ray_a_hung_trial_times_out_a_killed_worker_is_crashed_and_the_others
     path = write_scenario(tmp_path, {"grid": {"seed": [0, HANG, SIGKILL, 5]}})
     plan, out = plan_sweep(path), tmp_path / "ray"
     t0 = time.monotonic()
-    result = run_sweep(plan, out, use_ray=True, trial_fn=faulty_trial, trial_timeout=2, progress=False, plots=False)
+    # 15 s: long enough for a loaded machine to start a Ray worker and let the SIGKILL trial die on its own (at 2 s
+    # it was once recorded as a timeout), short against the hour the hung trial would sleep.
+    result = run_sweep(plan, out, use_ray=True, trial_fn=faulty_trial, trial_timeout=15, progress=False, plots=False)
     assert time.monotonic() - t0 < 900  # not the hour the hung trial would have slept (loose: shared machines)
     records = {r["seed"]: r for r in records_by_id(out).values()}
     hung = records[HANG]
-    assert hung["status"] == "timeout: trial exceeded 2 s"
-    assert 2.0 <= hung["finished_at"] - hung["started_at"] < 10.0
+    assert hung["status"] == "timeout: trial exceeded 15 s"
+    assert 15.0 <= hung["finished_at"] - hung["started_at"] < 60.0
     assert not pid_alive(int(hung["worker"].rsplit(":", 1)[1]), wait_s=10)  # ray.cancel(force=True) killed it
     assert records[SIGKILL]["status"].startswith("crashed: ray worker died (")
     assert records[0]["status"] == records[5]["status"] == "ok"
     assert result.summary["counts_by_status"] == {"ok": 2, "failed": 0, "timeout": 1, "crashed": 1}
-    plain = run_sweep(plan, out, use_ray=True, trial_fn=faulty_trial, trial_timeout=2, progress=False, plots=False)
+    plain = run_sweep(plan, out, use_ray=True, trial_fn=faulty_trial, trial_timeout=15, progress=False, plots=False)
     assert plain.n_ran == 0  # a re-run retries neither
-    retried = run_sweep(plan, out, use_ray=True, trial_fn=fake_trial, trial_timeout=2, progress=False, plots=False,
+    retried = run_sweep(plan, out, use_ray=True, trial_fn=fake_trial, trial_timeout=15, progress=False, plots=False,
                         retry_failed=True)
     assert retried.n_ran == 2 and retried.summary["counts_by_status"]["ok"] == 4
 
