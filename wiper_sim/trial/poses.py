@@ -1,4 +1,5 @@
-"""Nominal poses of the procedure, from what the robot knows before it looks: the stage's calibrated frame.
+"""Poses of the procedure: the nominal ones, from what the robot knows before it looks (the stage's calibrated
+frame), and the wiping's, planned on the estimated plane (`EstimatedPlane`, the stroke lines, the scoring view).
 
 The robot knows where the stage stands (`world_T_stage`, x toward the robot) but not how the plate on it is
 turned; it approaches along the stage's x axis, as the paper's robot starts square to the stage.
@@ -6,9 +7,12 @@ turned; it approaches along the stage's x axis, as the paper's robot starts squa
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from wiper_sim.geometry import look_at_rotation, make_pose
+from wiper_sim.geometry import invert, look_at_rotation, make_pose
+from wiper_sim.robot.interfaces import Frame
 
 WORLD_UP = np.array([0.0, 0.0, 1.0])
 
@@ -30,3 +34,117 @@ def spray_start_pose(world_T_stage: np.ndarray, distance_m: float) -> np.ndarray
 def look_pose(world_T_stage: np.ndarray, point_stage, distance_m: float) -> np.ndarray:
     """world_T_camera looking square at a point of the (nominal) plate from a distance."""
     return facing_stage_pose(world_T_stage, point_stage, distance_m)
+
+
+MIN_NORMAL_X = 0.1        # a normal whose stage-x component is at most this does not face the robot
+
+
+@dataclass(frozen=True)
+class EstimatedPlane:
+    """The plate plane as the robot believes it: `world_T_plane` (z = estimated normal toward the robot,
+    x horizontal, y up in the plane; origin at the stage origin, metres)."""
+
+    world_T_plane: np.ndarray
+
+    @classmethod
+    def from_normal(cls, world_T_stage: np.ndarray, normal_stage) -> "EstimatedPlane":
+        """The frame from a normal in the stage frame; refuses one that does not point toward the robot."""
+        n = np.asarray(normal_stage, dtype=float).reshape(-1)
+        if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) < 1e-9:
+            raise ValueError(f"normal = {normal_stage!r}: must be a finite, non-zero 3-vector in the stage frame")
+        n = n / np.linalg.norm(n)
+        if n[0] <= MIN_NORMAL_X:
+            raise ValueError(f"normal = {np.round(n, 4).tolist()} (stage frame): its x component {n[0]:.3f} must "
+                             f"exceed {MIN_NORMAL_X}: the plane's normal must point toward the robot (stage +x)")
+        up = np.array([0.0, 0.0, 1.0])
+        x = np.cross(up, n)
+        x /= np.linalg.norm(x)
+        y = np.cross(n, x)
+        stage_T_plane = make_pose(np.column_stack([x, y, n]))
+        return cls(world_T_stage @ stage_T_plane)
+
+    @property
+    def normal(self) -> np.ndarray:
+        """The estimated normal in the world frame (unit, toward the robot)."""
+        return self.world_T_plane[:3, 2]
+
+    def point(self, x_mm: float, y_mm: float, height_m: float = 0.0) -> np.ndarray:
+        """World point (m) at plane coordinates (mm), `height_m` out of the plane along the normal."""
+        local = np.array([x_mm / 1000.0, y_mm / 1000.0, height_m, 1.0])
+        return (self.world_T_plane @ local)[:3]
+
+    def facing_pose(self, x_mm: float, y_mm: float, height_m: float) -> np.ndarray:
+        """A tcp pose `height_m` in front of a plane point, z into the plane, x along the plane's x, y down."""
+        r = self.world_T_plane[:3, :3]
+        rotation = np.column_stack([r[:, 0], -r[:, 1], -r[:, 2]])
+        return make_pose(rotation, self.point(x_mm, y_mm, height_m))
+
+    def wiper_pose(self, x_mm: float, y_mm: float, depth_m: float) -> np.ndarray:
+        """world_T_wiper with the pad face `depth_m` behind the plane (depth > 0 presses into it)."""
+        return self.facing_pose(x_mm, y_mm, -depth_m)
+
+    def to_plane_mm(self, points_world: np.ndarray) -> np.ndarray:
+        """Plane coordinates (N, 2) in mm of world points (N, 3) in m."""
+        pts = np.atleast_2d(points_world)
+        local = (invert(self.world_T_plane) @ np.column_stack([pts, np.ones(len(pts))]).T).T
+        return local[:, :2] * 1000.0
+
+    def back_project(self, pixels: np.ndarray, frame: Frame) -> np.ndarray:
+        """Plane coordinates (N, 2) mm where the rays of pixels (N, 2) (u, v) of `frame` meet the plane."""
+        k = frame.intrinsics
+        px = np.atleast_2d(np.asarray(pixels, dtype=float))
+        rays_cam = np.column_stack([(px[:, 0] - k.cx) / k.fx, (px[:, 1] - k.cy) / k.fy, np.ones(len(px))])
+        rays = rays_cam @ frame.world_T_cam[:3, :3].T
+        origin = frame.world_T_cam[:3, 3]
+        n = self.normal
+        t = ((self.world_T_plane[:3, 3] - origin) @ n) / (rays @ n)
+        return self.to_plane_mm(origin + rays * t[:, None])
+
+    def project_to_image(self, plane_mm: np.ndarray, frame: Frame) -> np.ndarray:
+        """Pixels (N, 2) of plane points (N, 2) mm in `frame` (points behind the camera are dropped)."""
+        pts = np.array([self.point(x, y) for x, y in np.atleast_2d(plane_mm)])
+        cam = (invert(frame.world_T_cam) @ np.column_stack([pts, np.ones(len(pts))]).T).T[:, :3]
+        cam = cam[cam[:, 2] > 1e-6]
+        return frame.intrinsics.project(cam) if len(cam) else np.zeros((0, 2))
+
+
+def stain_line(scenario: Scenario) -> tuple[float, float, float]:
+    """The paper's stroke: the stain's centre line along the estimated x, stain length + pad length long."""
+    ink, w = scenario.ink, scenario.wipe
+    half = (ink.length_mm + w.pad_length_mm) / 2.0
+    return ink.centre_x_mm - half, ink.centre_x_mm + half, ink.centre_y_mm
+
+
+def plan_lines(points_mm: np.ndarray, pad_length_mm: float, pad_width_mm: float,
+               plate_half_mm: float) -> list[tuple[float, float, float]]:
+    """Stroke lines (x_a, x_b, y) in plane mm over remaining ink points (N, 2) plane mm.
+
+    Points are split into lanes across the stroke (a lane is 0.8 pad widths tall, so neighbouring lanes overlap)
+    and, within a lane, into runs wherever two points are more than a pad length apart along x. Each run gets a
+    line through its points' median y that carries the pad's centre half a pad length past both ends of the run,
+    clipped so that the pad stays on the plate.
+    """
+    if len(points_mm) == 0:
+        return []
+    lines = []
+    lane_h = 0.8 * pad_width_mm
+    y = points_mm[:, 1]
+    n_lanes = max(1, int(np.ceil((y.max() - y.min()) / lane_h)))
+    edges = np.linspace(y.min(), y.max() + 1e-6, n_lanes + 1)
+    limit = plate_half_mm - pad_length_mm / 2.0
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        lane = points_mm[(y >= lo) & (y < hi)] if hi < edges[-1] else points_mm[(y >= lo) & (y <= hi)]
+        if len(lane) == 0:
+            continue
+        xs = np.sort(lane[:, 0])
+        breaks = np.flatnonzero(np.diff(xs) > pad_length_mm)
+        starts = np.concatenate([[0], breaks + 1])
+        ends = np.concatenate([breaks, [len(xs) - 1]])
+        y_line = float(np.median(lane[:, 1]))
+        for i0, i1 in zip(starts, ends):
+            xa = float(np.clip(xs[i0] - pad_length_mm / 2.0, -limit, limit))
+            xb = float(np.clip(xs[i1] + pad_length_mm / 2.0, -limit, limit))
+            if xb - xa < pad_length_mm / 2.0:
+                xa, xb = xa - pad_length_mm / 4.0, xb + pad_length_mm / 4.0
+            lines.append((xa, xb, y_line))
+    return lines
