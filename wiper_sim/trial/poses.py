@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wiper_sim.geometry import invert, look_at_rotation, make_pose
+from wiper_sim.config import Scenario
+from wiper_sim.geometry import CameraIntrinsics, axis_angle, invert, look_at_rotation, make_pose
 from wiper_sim.robot.interfaces import Frame
 
 WORLD_UP = np.array([0.0, 0.0, 1.0])
@@ -148,3 +149,79 @@ def plan_lines(points_mm: np.ndarray, pad_length_mm: float, pad_width_mm: float,
                 xa, xb = xa - pad_length_mm / 4.0, xb + pad_length_mm / 4.0
             lines.append((xa, xb, y_line))
     return lines
+
+
+# --------------------------------------------------------------------------------------------- reach and views
+
+VIEW_TILTS_DEG = (0.0, 10.0, -10.0, 20.0, -20.0, 30.0, -30.0, 40.0, -40.0)  # the scoring view's turns off square
+VIEW_DISTANCE_FACTORS = (1.0, 1.15)  # the scoring view's distance, times WipeConfig.scoring_distance_mm
+VIEW_IMAGE_MARGIN_PX = 4.0           # the stain (grown by half the ROI margin) must project this far inside
+
+
+def reach_error(arm, world_T_tcp: np.ndarray, tcp: str) -> str | None:
+    """Why the arm cannot put `tcp` at `world_T_tcp`, or None where it can (or cannot tell).
+
+    An arm that plans (the twin's `solve_ik`, a full IK from its current joints that refuses a pose outside the
+    iiwa's reach or joint limits) is asked; an arm without a planner (the physical cell: its controller refuses an
+    unreachable set-point itself) is taken to reach the pose."""
+    solve = getattr(arm, "solve_ik", None)
+    if solve is None:
+        return None
+    try:
+        solve(world_T_tcp, tcp)
+    except (RuntimeError, ValueError) as exc:
+        return str(exc)
+    return None
+
+
+def stain_corners_mm(scenario: Scenario, margin_mm: float) -> np.ndarray:
+    """The nominal stain's rectangle grown by margin_mm, as 4 plane points (mm)."""
+    ink = scenario.ink
+    hx, hy = ink.length_mm / 2 + margin_mm, ink.width_mm / 2 + margin_mm
+    return np.array([[ink.centre_x_mm + sx * hx, ink.centre_y_mm + sy * hy] for sx in (-1, 1) for sy in (-1, 1)])
+
+
+def view_pose(plane: "EstimatedPlane", x_mm: float, y_mm: float, distance_m: float, up_deg: float,
+              side_deg: float) -> np.ndarray:
+    """world_T_camera looking at a plane point from `distance_m`, the view turned off the estimated normal by
+    `up_deg` about the plane's x axis (> 0 lowers the camera) and `side_deg` about its y axis; the camera's x stays
+    along the plane's x as far as the turn allows (y down)."""
+    r = plane.world_T_plane[:3, :3]
+    turn = axis_angle(r[:, 1], np.deg2rad(side_deg)) @ axis_angle(r[:, 0], np.deg2rad(up_deg))
+    square = plane.facing_pose(x_mm, y_mm, 0.0)
+    rotation = turn @ square[:3, :3]
+    return make_pose(rotation, square[:3, 3] - rotation[:, 2] * distance_m)
+
+
+def _in_image(plane: "EstimatedPlane", world_T_cam: np.ndarray, intrinsics: CameraIntrinsics,
+              points_mm: np.ndarray) -> bool:
+    pts = np.array([plane.point(x, y) for x, y in points_mm])
+    cam = (invert(world_T_cam) @ np.column_stack([pts, np.ones(len(pts))]).T).T[:, :3]
+    if np.any(cam[:, 2] <= 1e-6):
+        return False
+    px = intrinsics.project(cam)
+    m = VIEW_IMAGE_MARGIN_PX
+    return bool(np.all((px >= m) & (px <= [intrinsics.width - 1 - m, intrinsics.height - 1 - m])))
+
+
+def scoring_views(plane: "EstimatedPlane", scenario: Scenario, arm, intrinsics: CameraIntrinsics,
+                  refused: list[str]):
+    """The scoring view's candidates, planned on the estimated plane, best first: the camera aimed at the nominal
+    stain's centre, square to the plane, then turned off square (VIEW_TILTS_DEG, the smallest turn first) and
+    moved back (VIEW_DISTANCE_FACTORS). Yields (world_T_camera, {"up_deg", "side_deg", "distance_mm"}) for those
+    where the stain (grown by half the ROI margin) fits the image and `reach_error` finds none; the reasons of the
+    first few the arm cannot reach go into `refused`."""
+    ink, w = scenario.ink, scenario.wipe
+    corners = stain_corners_mm(scenario, w.roi_margin_mm / 2.0)
+    turns = sorted(((u, s) for u in VIEW_TILTS_DEG for s in VIEW_TILTS_DEG), key=lambda t: (np.hypot(*t), abs(t[1])))
+    for factor in VIEW_DISTANCE_FACTORS:
+        distance_m = w.scoring_distance_mm / 1000.0 * factor
+        for up, side in turns:
+            pose = view_pose(plane, ink.centre_x_mm, ink.centre_y_mm, distance_m, up, side)
+            if not _in_image(plane, pose, intrinsics, corners):
+                continue
+            why = reach_error(arm, pose, "camera")
+            if why is None:
+                yield pose, {"up_deg": up, "side_deg": side, "distance_mm": round(distance_m * 1000.0, 1)}
+            elif len(refused) < 3:
+                refused.append(f"up {up:g} deg, side {side:g} deg, {distance_m * 1000:.0f} mm: {why}")

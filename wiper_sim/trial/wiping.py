@@ -41,18 +41,25 @@ from wiper_sim.robot.force import BandRegulator
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
 from wiper_sim.robot.motion import Line, trapezoid_duration, trapezoid_progress
 from wiper_sim.robot.devices import Devices
-from wiper_sim.trial.poses import EstimatedPlane, plan_lines, stain_line  # noqa: F401 (re-exported)
+from wiper_sim.trial.active_vapor import TrialRefused
+from wiper_sim.trial.poses import (EstimatedPlane, plan_lines, reach_error, scoring_views,  # noqa: F401
+                                  stain_corners_mm, stain_line)
 
 TRAVEL_SPEED_M_S = 0.10   # free-space moves between views and strokes
 RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
 SETTLE_S = 0.3            # hold before a scoring photo
 STROKE_ACCEL_M_S2 = 0.5   # stroke speed ramps (as motion.DEFAULT_ACCEL_M_S2)
+VIEW_REACHED_MM = 10.0    # the camera settled farther than this from the scoring view did not reach it
 CONTACT_LOST_N = 0.2      # true F_n below this (per physics step, raw) is contact lost
 CONTACT_PHASES = ("press", "stroke")  # the press is commanded: a step with no pad contact is a dropout
 
 
 class WipingError(RuntimeError):
     """The wiping phase could not go on (no contact within the travel, an unreachable pose)."""
+
+
+class WipingRefused(WipingError, TrialRefused):
+    """A planned pose of the wiping phase (scoring view, stroke) is out of the arm's reach: refused before moving."""
 
 
 class SafetyStop(RuntimeError):
@@ -148,6 +155,7 @@ class WipingResult:
     contact_depth_mm: float | None = None
     min_blueness: float | None = None
     control: str = "cartesian_impedance"
+    scoring_view: dict = field(default_factory=dict)  # poses.plan_scoring_view: up_deg, side_deg, distance_mm
     # Wall seconds: "wipe" from the first look through the strokes and the retract, "score" the final look
     # (from the last `wipe: look` report) and the true α.
     wall_s: dict = field(default_factory=dict)
@@ -199,6 +207,7 @@ class WipingResult:
                "safety_reason": self.safety_reason, "wipe_sim_time_s": float(self.sim_time_s),
                "contact_time_s": float(np.sum(dt[dt < 0.1])) + (float(np.median(dt)) if dt.size else 0.0),
                "contact_depth_mm": self.contact_depth_mm, "ink_min_blueness_dn": self.min_blueness,
+               "scoring_view": self.scoring_view,
                "camera_alpha_history_pct": [ink_scores(self.initial.n_px, lk.n_px, self.a_initial_mm2).alpha_pct
                                             for lk in self.looks] if self.initial.n_px > 0 else []}
         out |= self.force_stats()
@@ -224,6 +233,10 @@ class _Wiper:
         self.contact_depth_m: float | None = None
         self.strokes_done = 0
         self.min_blueness: float | None = None  # the ink threshold (DN), fixed by the first look
+        self.view_pose: np.ndarray | None = None  # the scoring view (world_T_camera), planned at the first look
+        self.view: dict = {}
+        self.views = None  # poses.scoring_views, started at the first plan
+        self.view_refused: list[str] = []
         self.regulator = BandRegulator(self.w.band_min_n, self.w.band_max_n, self.w.regulator_gain_mm_s_per_n,
                                        self.w.regulator_max_speed_mm_s)
 
@@ -262,31 +275,56 @@ class _Wiper:
         return est
 
     def look(self) -> Look:
-        """The scoring view: the camera square to the estimated plane over the nominal stain; the ink pixels.
+        """The scoring view (poses.plan_scoring_view, planned once on the estimated plane: aimed at the nominal
+        stain, square to the plane where the arm reaches that); the ink pixels in the stain's ROI.
 
         The first look fixes the ink threshold (`coverage_blueness` of the stain as painted); every later
         look counts with the same threshold.
         """
-        ink = self.s.ink
-        pose = self.plane.facing_pose(ink.centre_x_mm, ink.centre_y_mm, self.w.scoring_distance_mm / 1000.0)
-        self.move_to(pose, "camera")
-        self.arm.servo(pose, SETTLE_S, "camera")
+        while True:  # the arm's own controller may stop short of a view the planner reaches: the next one
+            pose = self.plan_view()
+            self.move_to(pose, "camera")
+            self.arm.servo(pose, SETTLE_S, "camera")
+            off_mm = float(np.linalg.norm(self.arm.tool_pose("camera")[:3, 3] - pose[:3, 3])) * 1000.0
+            if off_mm <= VIEW_REACHED_MM:
+                break
+            self.view_refused.append(f"{self.view}: the arm stopped {off_mm:.1f} mm short")
+            self.view_pose = None
         frame = self.d.camera.frame()
         roi = self.stain_roi(frame)
         if self.min_blueness is None:
             found = segment_ink(frame.image, "color", roi)
             if not found.any():
-                raise WipingError(f"the scoring view finds no ink in the stain's ROI {roi} (px) before wiping")
+                raise WipingError(f"the scoring view finds no ink in the stain's ROI {roi} (px) before wiping "
+                                  f"(view {self.view})")
             self.min_blueness = max(MIN_BLUENESS_DN, coverage_blueness(frame.image, found))
         mask = segment_ink(frame.image, "color", roi, min_blueness=self.min_blueness)
         return Look(frame, mask, roi, int(np.count_nonzero(mask)))
 
+    def plan_view(self) -> np.ndarray:
+        """The scoring view's pose (the next of poses.scoring_views); refuses the phase where none is left."""
+        if self.view_pose is None:
+            if self.views is None:
+                self.views = scoring_views(self.plane, self.s, self.arm, self.d.camera.intrinsics, self.view_refused)
+            self.view_pose, self.view = next(self.views, (None, {}))
+            if self.view_pose is None:
+                raise WipingRefused("no scoring view of the stain on the estimated plane is reachable: "
+                                    + "; ".join(self.view_refused or ["the stain fits the image from no candidate"]))
+        return self.view_pose
+
+    def reach_lines(self, lines) -> tuple[list, list[str]]:
+        """The lines whose ends and centre the wiper reaches at the standoff and on the estimated plane (checked
+        before moving, poses.reach_error), and the reasons for the others."""
+        ok, refused = [], []
+        for xa, xb, y in lines:
+            whys = [why for x in (xa, 0.5 * (xa + xb), xb) for depth in (-self.w.standoff_mm / 1000.0, 0.0)
+                    if (why := reach_error(self.arm, self.plane.wiper_pose(x, y, depth), "wiper"))]
+            (refused.append(f"line ({xa:.0f}, {xb:.0f}, {y:.0f}) mm: {whys[0]}") if whys else ok.append((xa, xb, y)))
+        return ok, refused
+
     def stain_roi(self, frame: Frame) -> tuple[int, int, int, int]:
         """Bounding box (x0, y0, x1, y1) px of the nominal stain grown by roi_margin_mm, on the estimated plane."""
-        ink, m = self.s.ink, self.w.roi_margin_mm
-        hx, hy = ink.length_mm / 2 + m, ink.width_mm / 2 + m
-        corners = np.array([[ink.centre_x_mm + sx * hx, ink.centre_y_mm + sy * hy]
-                            for sx in (-1, 1) for sy in (-1, 1)])
+        corners = stain_corners_mm(self.s, self.w.roi_margin_mm)
         px = self.plane.project_to_image(corners, frame)
         w, h = frame.intrinsics.width, frame.intrinsics.height
         if len(px) < 4:
@@ -405,6 +443,10 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     w = scenario.wipe
     t0, w0 = devices.clock.now(), time.perf_counter()
     wiper = _Wiper(devices, scenario, plane, truth)
+    line = stain_line(scenario)
+    if (refused := wiper.reach_lines([line])[1]):  # before anything moves: the paper's line, then the view
+        raise WipingRefused(f"the stroke along the stain is out of reach on the estimated plane: {refused[0]}")
+    wiper.plan_view()
     devices.report("wipe: look", 0.0)
     initial = wiper.look()
     result = WipingResult(mode=w.mode, band_n=(w.band_min_n, w.band_max_n), force_limit_n=w.force_limit_n,
@@ -419,7 +461,6 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     regulated = w.mode in ("regulated", "closed_loop")
     final = None
     try:
-        line = stain_line(scenario)
         _wipe_lines(wiper, result, [line], w.round_trips, regulated)
         if w.mode == "closed_loop":
             final = _closed_loop(wiper, result, scenario)
@@ -428,7 +469,7 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
         wiper.safety_retract()
     finally:
         arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
-    result.min_blueness = wiper.min_blueness
+    result.min_blueness, result.scoring_view = wiper.min_blueness, dict(wiper.view)
     result.contact_depth_mm = None if wiper.contact_depth_m is None else wiper.contact_depth_m * 1000.0
     devices.report("wipe: look", 1.0)
     w1 = time.perf_counter()
@@ -477,6 +518,7 @@ def _closed_loop(wiper: _Wiper, result: WipingResult, scenario: Scenario) -> Loo
         pick = np.linspace(0, len(us) - 1, min(len(us), 4000)).astype(int)
         points = wiper.plane.back_project(np.column_stack([us[pick], vs[pick]]), look.frame)
         lines = plan_lines(points, w.pad_length_mm, w.pad_width_mm, scenario.plate.size_mm / 2.0)
+        lines = wiper.reach_lines(lines)[0]
         if not lines:
             return look
         before = result.strokes
