@@ -225,3 +225,35 @@ def scoring_views(plane: "EstimatedPlane", scenario: Scenario, arm, intrinsics: 
                 yield pose, {"up_deg": up, "side_deg": side, "distance_mm": round(distance_m * 1000.0, 1)}
             elif len(refused) < 3:
                 refused.append(f"up {up:g} deg, side {side:g} deg, {distance_m * 1000:.0f} mm: {why}")
+
+
+# --------------------------------------------------------------------------------------------- plane from contacts
+
+
+def plane_normal_through(points_world: np.ndarray, world_T_stage: np.ndarray) -> np.ndarray:
+    """The normal (stage frame, unit, toward the robot: stage +x) of the least-squares plane through >= 3
+    non-collinear world points (N, 3) m: the smallest singular vector of the centred points."""
+    pts = np.asarray(points_world, dtype=float).reshape(-1, 3)
+    if len(pts) < 3:
+        raise ValueError(f"points_world: {len(pts)} points; a plane needs at least 3")
+    centred = pts - pts.mean(axis=0)
+    _, sing, vt = np.linalg.svd(centred)
+    if sing[1] < 1e-4 * max(sing[0], 1e-12):
+        raise ValueError(f"points_world are collinear (singular values {np.round(sing, 6).tolist()}): no plane")
+    normal_stage = world_T_stage[:3, :3].T @ vt[2]
+    return normal_stage if normal_stage[0] > 0 else -normal_stage
+
+
+def probe_points_mm(scenario: Scenario) -> list[tuple[float, float]]:
+    """Where the closed loop touches the plate to measure it (plane mm): a triangle around the stain, 0.8 of its
+    length apart along x and PROBE_SPAN_Y_MM across it, kept so that the pad stays on the plate."""
+    ink, w = scenario.ink, scenario.wipe
+    limit_x = scenario.plate.size_mm / 2.0 - w.pad_length_mm / 2.0
+    limit_y = scenario.plate.size_mm / 2.0 - w.pad_width_mm / 2.0
+    dx, dy = 0.4 * ink.length_mm, PROBE_SPAN_Y_MM / 2.0
+    pts = [(ink.centre_x_mm - dx, ink.centre_y_mm - dy), (ink.centre_x_mm + dx, ink.centre_y_mm - dy),
+           (ink.centre_x_mm, ink.centre_y_mm + dy)]
+    return [(float(np.clip(x, -limit_x, limit_x)), float(np.clip(y, -limit_y, limit_y))) for x, y in pts]
+
+
+PROBE_SPAN_Y_MM = 60.0  # the probe triangle's height across the stroke

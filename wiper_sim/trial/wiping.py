@@ -42,8 +42,8 @@ from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
 from wiper_sim.robot.motion import Line, trapezoid_duration, trapezoid_progress
 from wiper_sim.robot.devices import Devices
 from wiper_sim.trial.active_vapor import TrialRefused
-from wiper_sim.trial.poses import (EstimatedPlane, plan_lines, reach_error, scoring_views,  # noqa: F401
-                                  stain_corners_mm, stain_line)
+from wiper_sim.trial.poses import (EstimatedPlane, plan_lines, plane_normal_through, probe_points_mm,  # noqa: F401
+                                  reach_error, scoring_views, stain_corners_mm, stain_line)
 
 TRAVEL_SPEED_M_S = 0.10   # free-space moves between views and strokes
 RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
@@ -51,6 +51,7 @@ SETTLE_S = 0.3            # hold before a scoring photo
 STROKE_ACCEL_M_S2 = 0.5   # stroke speed ramps (as motion.DEFAULT_ACCEL_M_S2)
 VIEW_REACHED_MM = 10.0    # the camera settled farther than this from the scoring view did not reach it
 CONTACT_LOST_N = 0.2      # true F_n below this (per physics step, raw) is contact lost
+PROBE_ROUNDS = 2          # closed loop: rounds of three contact probes that re-estimate the plane
 CONTACT_PHASES = ("press", "stroke")  # the press is commanded: a step with no pad contact is a dropout
 
 
@@ -155,7 +156,8 @@ class WipingResult:
     contact_depth_mm: float | None = None
     min_blueness: float | None = None
     control: str = "cartesian_impedance"
-    scoring_view: dict = field(default_factory=dict)  # poses.plan_scoring_view: up_deg, side_deg, distance_mm
+    scoring_view: dict = field(default_factory=dict)
+    normal_reestimates_stage: list = field(default_factory=list)  # closed loop: the plane's normals from contact  # poses.plan_scoring_view: up_deg, side_deg, distance_mm
     # Wall seconds: "wipe" from the first look through the strokes and the retract, "score" the final look
     # (from the last `wipe: look` report) and the true α.
     wall_s: dict = field(default_factory=dict)
@@ -207,7 +209,7 @@ class WipingResult:
                "safety_reason": self.safety_reason, "wipe_sim_time_s": float(self.sim_time_s),
                "contact_time_s": float(np.sum(dt[dt < 0.1])) + (float(np.median(dt)) if dt.size else 0.0),
                "contact_depth_mm": self.contact_depth_mm, "ink_min_blueness_dn": self.min_blueness,
-               "scoring_view": self.scoring_view,
+               "scoring_view": self.scoring_view, "normal_reestimates_stage": self.normal_reestimates_stage,
                "camera_alpha_history_pct": [ink_scores(self.initial.n_px, lk.n_px, self.a_initial_mm2).alpha_pct
                                             for lk in self.looks] if self.initial.n_px > 0 else []}
         out |= self.force_stats()
@@ -236,6 +238,7 @@ class _Wiper:
         self.view_pose: np.ndarray | None = None  # the scoring view (world_T_camera), planned at the first look
         self.view: dict = {}
         self.views = None  # poses.scoring_views, started at the first plan
+        self.roi: tuple | None = None
         self.view_refused: list[str] = []
         self.regulator = BandRegulator(self.w.band_min_n, self.w.band_max_n, self.w.regulator_gain_mm_s_per_n,
                                        self.w.regulator_max_speed_mm_s)
@@ -291,7 +294,7 @@ class _Wiper:
             self.view_refused.append(f"{self.view}: the arm stopped {off_mm:.1f} mm short")
             self.view_pose = None
         frame = self.d.camera.frame()
-        roi = self.stain_roi(frame)
+        roi = self.roi = self.roi or self.stain_roi(frame)  # every look counts the first look's pixels
         if self.min_blueness is None:
             found = segment_ink(frame.image, "color", roi)
             if not found.any():
@@ -403,6 +406,13 @@ class _Wiper:
         self.stroke(xb, xc, y, regulated)
         return 2
 
+    def touch(self, x_mm: float, y_mm: float) -> np.ndarray:
+        """Approach a plane point until contact; the arm's measured wiper position there (world, m); retract."""
+        self.approach(x_mm, y_mm)
+        point = self.arm.tool_pose("wiper")[:3, 3].copy()
+        self.retract(x_mm, y_mm)
+        return point
+
     def retract(self, x_mm: float, y_mm: float) -> None:
         """Back along the estimated normal to the standoff (no safety check: this is the way out)."""
         goal = -self.w.standoff_mm / 1000.0
@@ -461,6 +471,8 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     regulated = w.mode in ("regulated", "closed_loop")
     final = None
     try:
+        if w.mode == "closed_loop":
+            _measure_plane(wiper, result, scenario, world_T_stage)
         _wipe_lines(wiper, result, [line], w.round_trips, regulated)
         if w.mode == "closed_loop":
             final = _closed_loop(wiper, result, scenario)
@@ -498,6 +510,19 @@ def _wipe_lines(wiper: _Wiper, result: WipingResult, lines, round_trips: int, re
         wiper.retract(xc, y)
         result.stroke_lines_mm.append(tuple(round(v, 2) for v in line))
     return done
+
+
+def _measure_plane(wiper: _Wiper, result: WipingResult, scenario: Scenario, world_T_stage: np.ndarray) -> None:
+    """The closed loop re-estimates the plane from contact, before its strokes: it touches the plate at the
+    three points of poses.probe_points_mm (approach along the current normal to the contact threshold) and takes
+    the plane through the arm's measured wiper positions there (poses.plane_normal_through), PROBE_ROUNDS times,
+    each on the last one's plane (the pad then lands flat, so the first-touching tuft is the same at all three).
+    Only what the robot measures goes in: its reported tool pose and its joint-torque force estimate."""
+    for _ in range(PROBE_ROUNDS):
+        points = [wiper.touch(x, y) for x, y in probe_points_mm(scenario)]
+        normal_stage = plane_normal_through(np.array(points), world_T_stage)
+        wiper.plane = EstimatedPlane.from_normal(world_T_stage, normal_stage)
+        result.normal_reestimates_stage.append([round(float(v), 6) for v in normal_stage])
 
 
 def _closed_loop(wiper: _Wiper, result: WipingResult, scenario: Scenario) -> Look | None:
