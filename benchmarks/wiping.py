@@ -9,6 +9,16 @@ paper: 3 mm glass, the wiping normal = the true normal turned by 5.8° (run.py's
   force_in_band_frac / force_max_n: regulated, over the stroke ticks (the pad is meant to be on the plate), from
   the joint-torque estimate; *_true, contact_dropout_frac_true and force_sawtooth_std_n from the pad-plate contacts
   at every physics step, raw (the worst regulated seed).
+  Calibration: wipe.press_depth_mm (3.8 mm) is the one constant fitted, on seeds 0-2 only, to the unregulated
+  45.2 % (config/schema.py WipeConfig); "paper" reports those seeds as before.
+validation: the same protocol on seeds 10-19, which no fit touched (targets 52.2 +- 5 and 45.2 +- 5 %, regulated
+  above unregulated).
+alpha_vs_error: α (camera) for wiping-normal errors of 0, 2, 4, 6, 8, 10° (seed 0, the same turn axis at every
+  error), lists in that order for unregulated, regulated (three round trips each) and closed_loop, which first
+  re-estimates the plane from contact (three touch probes, twice: the plane through the arm's measured wiper
+  positions; trial/wiping.py _measure_plane; no truth) and then wipes until the camera's α reaches
+  wipe.target_alpha_pct = 95 % or the stroke budget is spent. closed_loop_reestimate_error_deg: that plane's
+  error against the truth (scored here, never seen by the trial).
 closed_loop: wipe.mode = closed_loop (regulated round trips, then look, plan strokes over what the camera still
   sees, repeat until α >= wipe.target_alpha_pct or wipe.stroke_budget extra strokes):
   - "turned_1deg": run_wiping with the true normal turned by 1° (seed 0);
@@ -49,6 +59,7 @@ def _scenario_path() -> str:
 def wipe_direct(mode: str, seed: int, error_deg: float, overrides=()) -> dict:
     """run_wiping on a fresh backend with the true normal turned by error_deg; the record's main keys."""
     from wiper_sim.config import load_scenario
+    from wiper_sim.geometry import angle_between_deg
     from wiper_sim.sim.backend import SimBackend
     from wiper_sim.robot.devices import Devices
     from wiper_sim.trial.run import turned_normal
@@ -62,15 +73,58 @@ def wipe_direct(mode: str, seed: int, error_deg: float, overrides=()) -> dict:
         devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
         normal = turned_normal(backend.truth.normal_stage(), error_deg, np.random.default_rng(seed + 7919))
         record = run_wiping(devices, scenario, backend.world.cell.world_T_stage, normal, backend.truth).record()
+        true_normal = backend.truth.normal_stage()
     finally:
         backend.close()
     out = {k: record.get(k) for k in KEYS}
-    out |= {"seed": seed, "wall_time_s": time.perf_counter() - t0,
-            "camera_alpha_history_pct": record.get("camera_alpha_history_pct")}
+    out |= {"seed": seed, "wall_time_s": time.perf_counter() - t0, "scoring_view": record.get("scoring_view"),
+            "camera_alpha_history_pct": record.get("camera_alpha_history_pct"),
+            # The closed loop's plane from contact (trial/wiping.py _measure_plane), scored against the truth here.
+            "reestimate_error_deg": [angle_between_deg(np.asarray(n), true_normal)
+                                     for n in record.get("normal_reestimates_stage") or []]}
     return out
 
 
-def paper(seeds=(0, 1, 2)) -> dict:
+CALIBRATION_SEEDS = (0, 1, 2)       # wipe.press_depth_mm was fitted on these (config/schema.py WipeConfig)
+VALIDATION_SEEDS = tuple(range(10, 20))  # never used in a fit
+ERRORS_DEG = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
+CURVE_MODES = ("unregulated", "regulated", "closed_loop")
+
+
+def validation(seeds=VALIDATION_SEEDS) -> dict:
+    """The paper's protocol (as `paper`) on seeds no constant was fitted on."""
+    runs = {mode: [wipe_direct(mode, s, 5.8) for s in seeds] for mode in ("regulated", "unregulated")}
+    alphas = {m: [r["alpha_pct"] for r in runs[m]] for m in runs}
+    return {"condition": "as paper, seeds " + ",".join(map(str, seeds)),
+            "alpha_regulated_pct": float(np.mean(alphas["regulated"])),
+            "alpha_unregulated_pct": float(np.mean(alphas["unregulated"])),
+            "alpha_regulated_std_pct": float(np.std(alphas["regulated"])),
+            "alpha_unregulated_std_pct": float(np.std(alphas["unregulated"])),
+            "alpha_regulated_true_pct": float(np.mean([r["alpha_true_pct"] for r in runs["regulated"]])),
+            "alpha_unregulated_true_pct": float(np.mean([r["alpha_true_pct"] for r in runs["unregulated"]])),
+            "regulated_above_unregulated_seeds": int(sum(a > b for a, b in zip(alphas["regulated"],
+                                                                                alphas["unregulated"]))),
+            "targets": "52.2 +- 5 regulated, 45.2 +- 5 unregulated, regulated above unregulated",
+            "per_seed_alpha_pct": alphas, "runs": runs}
+
+
+def alpha_vs_error(seed: int = 0, errors=ERRORS_DEG) -> dict:
+    """α (camera, %) against the wiping normal's error for each mode, one seed (the same turn axis at every error):
+    unregulated and regulated three round trips along the turned plane; closed_loop re-estimates the plane from
+    contact first (trial/wiping.py _measure_plane), then wipes to wipe.target_alpha_pct within the stroke budget."""
+    runs = {m: [wipe_direct(m, seed, e) for e in errors] for m in CURVE_MODES}
+    out = {"errors_deg": list(errors), "seed": seed}
+    out |= {m: [r["alpha_pct"] for r in runs[m]] for m in CURVE_MODES}
+    out |= {f"{m}_true": [r["alpha_true_pct"] for r in runs[m]] for m in CURVE_MODES}
+    out["closed_loop_strokes"] = [r["strokes"] for r in runs["closed_loop"]]
+    out["closed_loop_reestimate_error_deg"] = [r["reestimate_error_deg"][-1] if r["reestimate_error_deg"] else None
+                                               for r in runs["closed_loop"]]
+    out["unregulated_safety_stop"] = [r["safety_stop"] for r in runs["unregulated"]]
+    out["runs"] = runs
+    return out
+
+
+def paper(seeds=CALIBRATION_SEEDS) -> dict:
     runs = {mode: [wipe_direct(mode, s, 5.8) for s in seeds] for mode in ("regulated", "unregulated")}
     mean = lambda mode, key: float(np.mean([r[key] for r in runs[mode]]))
     reg = runs["regulated"]
@@ -122,6 +176,8 @@ def main() -> None:
 
     t0 = time.perf_counter()
     paper_part = paper()
+    valid = validation()
+    curve = alpha_vs_error()
     turned = wipe_direct("closed_loop", 0, 1.0)
     full = closed_loop_full_trial(0)
     w = WipeConfig()
@@ -131,6 +187,8 @@ def main() -> None:
         "control": f"Cartesian impedance {w.cartesian_stiffness_n_per_m:g} N/m, "
                    f"{w.rotational_stiffness_nm_per_rad:g} N·m/rad (pad 2000 N/m flat in series: 12 sprung tufts)",
         "paper": paper_part,
+        "validation": valid,
+        "alpha_vs_error": curve,
         "force_in_band_frac": paper_part["force_in_band_frac"],
         "force_max_n": paper_part["force_max_n"],
         "force_in_band_frac_true": paper_part["force_in_band_frac_true"],
@@ -156,6 +214,11 @@ def main() -> None:
         print(f"paper (5.8 deg, glass): regulated {p['alpha_regulated_pct']:.1f} % (paper 52.2), unregulated "
               f"{p['alpha_unregulated_pct']:.1f} % (paper 45.2); band {p['force_in_band_frac']:.3f}, "
               f"max {p['force_max_n']:.2f} N")
+        v = result["validation"]
+        print(f"validation (seeds 10-19): regulated {v['alpha_regulated_pct']:.1f} %, unregulated "
+              f"{v['alpha_unregulated_pct']:.1f} %")
+        for mode in CURVE_MODES:
+            print(f"alpha_vs_error {mode}: " + ", ".join(f"{a:.1f}" for a in result["alpha_vs_error"][mode]))
         for name in ("turned_1deg", "estimated_normal"):
             c = result["closed_loop"][name]
             print(f"closed loop {name}: alpha {c['alpha_pct']}, strokes {c['strokes']}, {c['wipe_sim_time_s']} s")

@@ -176,6 +176,10 @@ class ScanConfig:
 
 @dataclass
 class InkConfig:
+    """The painted stain and its removal (sim/ink.py). Which constants are fitted, and on what: see WipeConfig's
+    docstring (calibration on seeds 0-2, validation on seeds 10-19); the ink's own constants were set once, on
+    seeds 0-2, before the tufted pad (sim/ink.py's calibration paragraph) and were not refitted for it."""
+
     length_mm: float = param(150.0, unit="mm", lo=5.0, hi=400.0, doc="stain length along the wiping line")
     width_mm: float = param(20.0, unit="mm", lo=2.0, hi=200.0)
     area_initial_mm2: float = param(5000.0, unit="mm²", lo=1.0, hi=1e6, doc="A_initial as the paper writes it")
@@ -210,6 +214,19 @@ class InkConfig:
 
 @dataclass
 class WipeConfig:
+    """The wiping phase (trial/wiping.py).
+
+    Calibration apart from validation (benchmarks/wiping.py; glass, the true normal turned by 5.8°, three round
+    trips, camera 1280x720, the camera's α as the paper scores it):
+    - fitted: `press_depth_mm` only, the one constant that sets the unregulated/regulated gap (the regulated
+      wipe never uses it). Observation: the paper's unregulated α, 45.2 %. Seeds 0-2 only. Measured (mean of seeds
+      0-2): 3.7 mm 44.6 %, 3.8 mm 45.4 %, 3.9 mm 46.4 %, 4.2 mm (the value before the tufted pad) 47.7 %; chosen
+      3.8 mm. The regulated α on the same seeds, from constants not fitted to it: 52.2 % (paper 52.2 %).
+    - chosen, not fitted to α: `regulator_hold_fraction` 0.15 (was 0.3, the BandRegulator's default) to bring the
+      within-stroke force swing (force_sawtooth_std_n) under 0.5 N on seed 1 (0.54 -> 0.39 N; α moved < 0.1 point).
+    - validated on seeds 10-19 (no fit touches them): benchmarks/results/wiping.json `validation`.
+    """
+
     mode: str = param("regulated", choices=("unregulated", "regulated", "closed_loop"))
     band_min_n: float = param(3.0, unit="N", lo=0.0, hi=100.0, doc="F_n lower threshold (paper: 3.0 N)")
     band_max_n: float = param(8.0, unit="N", lo=0.0, hi=100.0, doc="F_n upper threshold (paper: 8.0 N)")
@@ -225,8 +242,9 @@ class WipeConfig:
                                                doc="Cartesian impedance of the tool while wiping (iiwa <= 5000)")
     rotational_stiffness_nm_per_rad: float = param(200.0, unit="N·m/rad", lo=5.0, hi=300.0,
                                                    doc="rotational Cartesian impedance while wiping (iiwa <= 300)")
-    press_depth_mm: float = param(4.2, unit="mm", lo=0.0, hi=30.0,
-                                  doc="unregulated: set-point depth beyond the first contact, held along the plane")
+    press_depth_mm: float = param(3.8, unit="mm", lo=0.0, hi=30.0,
+                                  doc="unregulated: set-point depth beyond the first contact, held along the plane "
+                                      "(fitted on seeds 0-2 to the paper's unregulated 45.2 %: see the docstring)")
     contact_threshold_n: float = param(1.5, unit="N", lo=0.1, hi=20.0, lo_open=True,
                                        doc="approach: contact when the estimated F_n exceeds this")
     approach_speed_mm_s: float = param(10.0, unit="mm/s", lo=1.0, hi=100.0, doc="approach along the normal")
@@ -237,6 +255,9 @@ class WipeConfig:
     regulator_gain_mm_s_per_n: float = param(6.0, unit="mm/(s·N)", lo=0.1, hi=100.0,
                                              doc="band regulator: depth speed per N of error beyond the hold zone")
     regulator_max_speed_mm_s: float = param(25.0, unit="mm/s", lo=1.0, hi=200.0, doc="band regulator: its limit")
+    regulator_hold_fraction: float = param(0.15, lo=0.0, hi=1.0,
+                                           doc="band regulator: the depth holds while |F_n - band middle| is within "
+                                               "this fraction of the band's half width")
     pad_length_mm: float = param(40.0, unit="mm", lo=5.0, hi=200.0, doc="the tool's pad along the stroke (tool x)")
     pad_width_mm: float = param(60.0, unit="mm", lo=5.0, hi=200.0, doc="the tool's pad across the stroke (tool y)")
     scoring_distance_mm: float = param(270.0, unit="mm", lo=100.0, hi=600.0,

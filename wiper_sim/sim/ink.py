@@ -27,12 +27,17 @@ A_initial: the paper writes A_initial = 5000 mm² for a stain of about 150 mm x 
 A_initial·(1 - N_final/N_initial)/A_initial, the number cancels and α depends only on the pixel-count ratio. The true
 α here uses the field's own visible area before and after, about 3000 mm² for the default stain.
 
-Calibration (on the twin, benchmarks/wiping.py; the robot wipes on 3 mm glass along the true normal turned by 5.8°,
-three round trips, the pad's footprint from sim/ink_layer.py, seeds 0-2): dried_fraction = 0.5 and
-dried_removal_ratio = 0.05 (the other constants as first set) give a true α of about 51 % with the 3-8 N band
-regulator and about 45 % without it (fixed depth; contact lost near one end, up to 13 N at the other), against the
-paper's 52.2 % and 45.2 %. Three round trips at 5 N lift the loose film and a part of the dried-in layer (which
-needs some 10-20 passes), so more strokes keep cleaning: the closed loop reaches 95 % within 12 extra passes.
+Calibration apart from validation (on the twin, benchmarks/wiping.py; the robot wipes 3 mm glass along the true
+normal turned by 5.8°, three round trips, the camera's α as the paper scores it):
+- the ink's constants, dried_fraction = 0.5 and dried_removal_ratio = 0.05 (the others as first set), were fitted
+  once on seeds 0-2 with the box pad (true α about 51 % regulated, 45 % unregulated) and not refitted for the
+  tufted pad (assets/ezgripper/): with it they give 52.2 % regulated on seeds 0-2 (paper 52.2 %);
+- the tufted pad seldom loses contact, which raised the unregulated α to 47.7 % (seeds 0-2) at the old fixed press
+  depth; the one constant refitted for it is WipeConfig.press_depth_mm (4.2 -> 3.8 mm, on seeds 0-2 only, to the
+  paper's unregulated 45.2 %: 45.4 %); see WipeConfig's docstring for the fit;
+- seeds 10-19 are the validation, touched by no fit (benchmarks/results/wiping.json `validation`).
+Three round trips at 5 N lift the loose film and a part of the dried-in layer (which needs some 10-20 passes), so
+more strokes keep cleaning: the closed loop reaches 95 % within 12 extra passes.
 The kinematic stand-in `kinematic_round_trips` (a 60 x 40 mm pad, long side along the stroke, 3 x 2 contact points,
 50 mm/s, stroke = stain length + pad length, dt 20 ms; mean of seeds 0-2): 5 N constant 62 %, 1 N 22 %, 2 N 47 %,
 the regulated stand-in (F swinging over 3-8 N) 69 %, the unregulated stand-in (contact lost over the first 30 % of

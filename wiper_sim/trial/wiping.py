@@ -241,7 +241,7 @@ class _Wiper:
         self.roi: tuple | None = None
         self.view_refused: list[str] = []
         self.regulator = BandRegulator(self.w.band_min_n, self.w.band_max_n, self.w.regulator_gain_mm_s_per_n,
-                                       self.w.regulator_max_speed_mm_s)
+                                       self.w.regulator_max_speed_mm_s, self.w.regulator_hold_fraction)
 
     # -------------------------------------------------- sensing
     def normal_force(self, phase: str, steady: int = -1) -> float:
