@@ -1,0 +1,160 @@
+"""The wiping phase's poses over the stage's wide sweep (issue #13, part 5) and the closed loop's plane from contact
+(part 6): the scoring view planned on the estimated plane, refusals before anything moves, the probe plane fit.
+
+The fake-arm tests are pure (no MuJoCo); the twin tests use a small camera (640x360) and one round trip.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wiper_sim.config import load_scenario
+from wiper_sim.geometry import CameraIntrinsics, angle_between_deg, make_pose, rot_z
+from wiper_sim.robot.devices import Devices
+from wiper_sim.trial.active_vapor import TrialRefused
+from wiper_sim.trial.poses import (EstimatedPlane, plane_normal_through, probe_points_mm, scoring_views,
+                                   stain_corners_mm)
+from wiper_sim.trial.wiping import WipingRefused, run_wiping
+
+SMALL = ["camera.width=640", "camera.height=360"]
+WORLD_T_STAGE = make_pose(rot_z(np.pi), (0.9, 0.0, 0.4))  # as robot/layout.py: x toward the robot, z up
+
+
+class FakeArm:
+    """Records every motion; `solve_ik` refuses the poses `refuse(pose, tcp)` names."""
+
+    def __init__(self, refuse=lambda pose, tcp: False):
+        self.refuse, self.moves = refuse, []
+
+    def solve_ik(self, world_T_tcp, tcp="flange"):
+        if self.refuse(world_T_tcp, tcp):
+            raise RuntimeError(f"no IK solution for tcp {tcp!r} at {np.round(world_T_tcp[:3, 3], 3)} m")
+        return np.zeros(7)
+
+    def servo(self, world_T_tcp, duration_s, tcp="flange"):
+        self.moves.append((tcp, world_T_tcp))
+
+    def tool_pose(self, tcp="flange"):
+        return np.eye(4)
+
+    def set_control_mode(self, *args, **kwargs):
+        self.moves.append(("mode", args))
+
+
+class FakeCamera:
+    intrinsics = CameraIntrinsics.from_fovy(640, 360, 43.3)
+
+
+class FakeClock:
+    def now(self):
+        return 0.0
+
+
+def _devices(arm):
+    return Devices(arm, None, FakeCamera(), FakeClock())
+
+
+def _plane(azimuth_deg=0.0, elevation_deg=0.0):
+    az, el = np.deg2rad(azimuth_deg), np.deg2rad(elevation_deg)
+    normal = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    return EstimatedPlane.from_normal(WORLD_T_STAGE, normal), normal
+
+
+def test_the_scoring_view_is_square_to_the_estimated_plane_and_aimed_at_the_stain_where_the_arm_reaches_it():
+    scenario = load_scenario(None, SMALL)
+    for az, el in ((0, 0), (40, -20), (-40, 20)):
+        plane, _ = _plane(az, el)
+        pose, view = next(scoring_views(plane, scenario, FakeArm(), FakeCamera.intrinsics, []))
+        assert view == {"up_deg": 0.0, "side_deg": 0.0, "distance_mm": 270.0}
+        assert np.allclose(pose[:3, 2], -plane.normal)  # looking into the plane
+        stain = plane.point(scenario.ink.centre_x_mm, scenario.ink.centre_y_mm)
+        assert np.allclose(pose[:3, 3] + 0.27 * pose[:3, 2], stain)  # on the stain's centre
+
+
+def test_an_unreachable_square_view_gives_way_to_the_smallest_turn_that_keeps_the_stain_in_the_image():
+    scenario = load_scenario(None, SMALL)
+    plane, _ = _plane(0, -20)
+    square = lambda pose, tcp: tcp == "camera" and np.allclose(pose[:3, 2], -plane.normal, atol=1e-6)
+    refused = []
+    pose, view = next(scoring_views(plane, scenario, FakeArm(square), FakeCamera.intrinsics, refused))
+    assert abs(view["up_deg"]) == 10.0 and view["side_deg"] == 0.0
+    assert len(refused) == 1 and "no IK solution" in refused[0]
+    # The stain still projects inside the image from the turned view.
+    corners = np.array([plane.point(x, y) for x, y in stain_corners_mm(scenario, 0.0)])
+    cam = (np.linalg.inv(pose) @ np.column_stack([corners, np.ones(4)]).T).T[:, :3]
+    px = FakeCamera.intrinsics.project(cam)
+    assert np.all(px >= 0) and np.all(px <= [639, 359])
+
+
+def test_a_stroke_out_of_reach_is_refused_before_the_arm_moves_with_the_reason():
+    scenario = load_scenario(None, SMALL)
+    _, normal = _plane(0, -20)
+    arm = FakeArm(lambda pose, tcp: tcp == "wiper")
+    with pytest.raises(WipingRefused, match="stroke along the stain is out of reach.*no IK solution") as exc:
+        run_wiping(_devices(arm), scenario, WORLD_T_STAGE, normal)
+    assert isinstance(exc.value, TrialRefused)  # run.py records it as "refused: ..."
+    assert arm.moves == []
+
+
+def test_no_reachable_scoring_view_is_refused_before_the_arm_moves():
+    scenario = load_scenario(None, SMALL)
+    _, normal = _plane(40, 20)
+    arm = FakeArm(lambda pose, tcp: tcp == "camera")
+    with pytest.raises(WipingRefused, match="no scoring view .* reachable: up 0 deg, side 0 deg, 270 mm"):
+        run_wiping(_devices(arm), scenario, WORLD_T_STAGE, normal)
+    assert arm.moves == []
+
+
+def test_the_plane_through_three_contacts_is_the_plane_and_collinear_contacts_are_refused():
+    plane, normal = _plane(12.0, -7.0)
+    points = np.array([plane.point(x, y, 0.003) for x, y in ((-60, -90), (60, -90), (0, -30))])
+    assert angle_between_deg(plane_normal_through(points, WORLD_T_STAGE), normal) < 1e-6
+    with pytest.raises(ValueError, match="collinear"):
+        plane_normal_through(np.array([plane.point(x, -60) for x in (-60, 0, 60)]), WORLD_T_STAGE)
+    scenario = load_scenario(None, SMALL)
+    probes = np.array(probe_points_mm(scenario))
+    half = scenario.plate.size_mm / 2
+    assert np.all(np.abs(probes[:, 0]) <= half - scenario.wipe.pad_length_mm / 2)
+    assert np.all(np.abs(probes[:, 1]) <= half - scenario.wipe.pad_width_mm / 2)
+    assert np.ptp(probes[:, 1]) == pytest.approx(60.0)
+
+
+# ---------------------------------------------------------------------------------------------- on the twin
+
+
+def _wipe_on_twin(mode, error_deg, overrides):
+    from wiper_sim.sim.backend import SimBackend
+    from wiper_sim.trial.run import turned_normal
+
+    scenario = load_scenario(None, SMALL + ["seed=1", f"wipe.mode={mode}", "wipe.round_trips=1", *overrides])
+    backend = SimBackend(scenario)
+    try:
+        devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
+        true_normal = backend.truth.normal_stage()
+        normal = turned_normal(true_normal, error_deg, np.random.default_rng(1 + 7919))
+        result = run_wiping(devices, scenario, backend.world.cell.world_T_stage, normal, backend.truth)
+    finally:
+        backend.close()
+    return result.record(), true_normal
+
+
+@pytest.mark.parametrize("pose", [("glass", 0, -20), ("mirror", -40, 20)])
+def test_the_wide_sweeps_corners_wipe(pose):
+    """glass at elevation -20 deg failed before the view was planned (the square view is out of the iiwa's reach:
+    the camera stopped 120 mm short and saw the stain on the image's bottom edge)."""
+    material, az, el = pose
+    rec, _ = _wipe_on_twin("regulated", 0.0, [f"plate.material={material}", f"plate.azimuth_deg={az}",
+                                              f"plate.elevation_deg={el}"])
+    assert rec["n_initial_px"] > 1000 and rec["alpha_pct"] > 10.0, rec
+    assert rec["force_in_band_frac_true"] > 0.85 and not rec["safety_stop"], rec
+    assert set(rec["scoring_view"]) == {"up_deg", "side_deg", "distance_mm"}
+
+
+def test_the_closed_loop_measures_the_plane_from_contact_to_a_fraction_of_a_degree():
+    """Wiping along a normal 10 deg off, the closed loop's touch probes find the plate within 0.5 deg (the truth
+    scores it here; the trial sees only its reported tool pose and force estimate)."""
+    rec, true_normal = _wipe_on_twin("closed_loop", 10.0, ["plate.material=glass", "wipe.stroke_budget=2"])
+    errors = [angle_between_deg(np.asarray(n), true_normal) for n in rec["normal_reestimates_stage"]]
+    assert len(errors) == 2 and errors[-1] < 0.5, errors
+    assert rec["force_in_band_frac_true"] > 0.95, rec
