@@ -61,9 +61,11 @@ def test_the_pad_stays_in_contact_at_every_physics_step_without_a_sawtooth(regul
     single 2 ms steps every ~50 ms, 1.8 % of the steps, with a 1.2 N tooth after each)."""
     rec = regulated.record()
     assert rec["contact_dropout_frac_true"] <= 0.001, rec
-    # Issue #13's target is 0.5 N; seed 1 measures 0.54 N (seeds 0 / 2, three round trips: 0.45 / 0.46 N): what is
-    # left is the regulator's swing within a stroke, not a contact sawtooth (no dropouts). The bound keeps it there.
-    assert rec["force_sawtooth_std_n"] <= 0.6, rec
+    # Issue #13's target is 0.5 N. What is left is the regulator's swing within a stroke (the force drifts across
+    # the hold zone, then the regulator steps it back), not a contact sawtooth (no dropouts): with the hold zone at
+    # 0.15 of the band's half width (wipe.regulator_hold_fraction; it was 0.3: seed 1 measured 0.54 N) seed 1
+    # measures 0.39 N (one round trip and three), seeds 0 / 2 (three round trips) 0.37 / 0.39 N.
+    assert rec["force_sawtooth_std_n"] <= 0.5, rec
     trace = regulated.trace
     steps = np.isin(trace.step_phase, ["stroke"])
     assert steps.sum() == pytest.approx(5 * rec["stroke_ticks"], rel=0.01)  # 2 ms steps, 10 ms ticks
@@ -88,7 +90,8 @@ def test_unregulated_loses_contact_over_part_of_the_stroke_and_regulated_does_no
 
 
 # The ink field's alpha after the fixtures' wipe (glass, normal turned by 5.8 deg, ONE round trip, seed 1), as
-# measured on the twin at 000c155. The paper's 52.2 % (regulated) / 45.2 % (unregulated) are for three round trips
+# measured on the twin at 000c155 (box pad); with the tufted pad, press_depth_mm = 3.8 mm and the hold zone at 0.15
+# (branch wipe2) seed 1 measures 25.62 % regulated and 26.82 % unregulated, within the bound of the old numbers. The paper's 52.2 % (regulated) / 45.2 % (unregulated) are for three round trips
 # (tested below, slow); one round trip removes less. Measured with this file's wipe(), round_trips=1:
 #   seed 1: regulated 23.64 %, unregulated 26.40 %;
 #   seeds 0-4, 6-9 (seed 5 finds no ink in the scoring ROI): regulated 33.2 +- 5.9 % (23.6-42.2),
@@ -111,7 +114,9 @@ def test_one_round_trip_wipes_what_the_twin_measured_and_the_camera_agrees(regul
 
 # The paper's condition (three round trips, seeds 0-2), measured on the twin at 000c155 with this file's wipe()
 # (the ink field's alpha does not depend on the camera size; benchmarks/results/wiping.json has the same values):
-#   regulated 52.54 / 49.26 / 51.87 % (mean 51.2), unregulated 45.54 / 43.99 / 43.68 % (mean 44.4);
+#   regulated 52.54 / 49.26 / 51.87 % (mean 51.2), unregulated 45.54 / 43.99 / 43.68 % (mean 44.4); with the
+#   tufted pad, press_depth_mm refitted to 3.8 mm on these seeds (config/schema.py WipeConfig) and the hold zone at
+#   0.15: regulated 52.68 / 50.18 / 52.05 %, unregulated 46.04 / 44.03 / 42.43 % (true α; the camera's: 52.2 / 45.4);
 #   paper 52.2 % and 45.2 %. The seed-to-seed range is 3.3 points (regulated) and 1.9 (unregulated); the bound,
 #   4 points from the paper's number, holds every measured seed (the farthest, seed 1 regulated at 49.26, is 2.9
 #   from 52.2) and fails a twin that drifts off the paper by more than its own scatter. Regulated minus
