@@ -158,20 +158,24 @@ VIEW_DISTANCE_FACTORS = (1.0, 1.15)  # the scoring view's distance, times WipeCo
 VIEW_IMAGE_MARGIN_PX = 4.0           # the stain (grown by half the ROI margin) must project this far inside
 
 
-def reach_error(arm, world_T_tcp: np.ndarray, tcp: str) -> str | None:
+def reach_error(arm, world_T_tcp: np.ndarray, tcp: str, seeds_q=()) -> str | None:
     """Why the arm cannot put `tcp` at `world_T_tcp`, or None where it can (or cannot tell).
 
-    An arm that plans (the twin's `solve_ik`, a full IK from its current joints that refuses a pose outside the
-    iiwa's reach or joint limits) is asked; an arm without a planner (the physical cell: its controller refuses an
-    unreachable set-point itself) is taken to reach the pose."""
+    An arm that plans (the twin's `solve_ik`, a full IK that refuses a pose outside the iiwa's reach or joint
+    limits) is asked from its current joints and then from each of `seeds_q` (joint positions it has been at, e.g.
+    its contacts: a local IK can miss a reachable pose from far away); an arm without a planner (the physical cell:
+    its controller refuses an unreachable set-point itself) is taken to reach the pose."""
     solve = getattr(arm, "solve_ik", None)
     if solve is None:
         return None
-    try:
-        solve(world_T_tcp, tcp)
-    except (RuntimeError, ValueError) as exc:
-        return str(exc)
-    return None
+    why = None
+    for q_init in (None, *seeds_q):
+        try:
+            solve(world_T_tcp, tcp) if q_init is None else solve(world_T_tcp, tcp, q_init)
+            return None
+        except (RuntimeError, ValueError) as exc:
+            why = why or str(exc)
+    return why
 
 
 def stain_corners_mm(scenario: Scenario, margin_mm: float) -> np.ndarray:

@@ -157,7 +157,8 @@ class WipingResult:
     min_blueness: float | None = None
     control: str = "cartesian_impedance"
     scoring_view: dict = field(default_factory=dict)
-    normal_reestimates_stage: list = field(default_factory=list)  # closed loop: the plane's normals from contact  # poses.plan_scoring_view: up_deg, side_deg, distance_mm
+    normal_reestimates_stage: list = field(default_factory=list)  # closed loop: the plane's normals from contact
+    lines_refused: list = field(default_factory=list)  # closed loop: planned lines out of reach, with the reason  # poses.plan_scoring_view: up_deg, side_deg, distance_mm
     # Wall seconds: "wipe" from the first look through the strokes and the retract, "score" the final look
     # (from the last `wipe: look` report) and the true α.
     wall_s: dict = field(default_factory=dict)
@@ -210,6 +211,7 @@ class WipingResult:
                "contact_time_s": float(np.sum(dt[dt < 0.1])) + (float(np.median(dt)) if dt.size else 0.0),
                "contact_depth_mm": self.contact_depth_mm, "ink_min_blueness_dn": self.min_blueness,
                "scoring_view": self.scoring_view, "normal_reestimates_stage": self.normal_reestimates_stage,
+               "lines_refused": self.lines_refused,
                "camera_alpha_history_pct": [ink_scores(self.initial.n_px, lk.n_px, self.a_initial_mm2).alpha_pct
                                             for lk in self.looks] if self.initial.n_px > 0 else []}
         out |= self.force_stats()
@@ -239,6 +241,7 @@ class _Wiper:
         self.view: dict = {}
         self.views = None  # poses.scoring_views, started at the first plan
         self.roi: tuple | None = None
+        self.contacts_q: list = []  # the arm's joint positions at the last contacts
         self.view_refused: list[str] = []
         self.regulator = BandRegulator(self.w.band_min_n, self.w.band_max_n, self.w.regulator_gain_mm_s_per_n,
                                        self.w.regulator_max_speed_mm_s, self.w.regulator_hold_fraction)
@@ -321,7 +324,7 @@ class _Wiper:
         ok, refused = [], []
         for xa, xb, y in lines:
             whys = [why for x in (xa, 0.5 * (xa + xb), xb) for depth in (-self.w.standoff_mm / 1000.0, 0.0)
-                    if (why := reach_error(self.arm, self.plane.wiper_pose(x, y, depth), "wiper"))]
+                    if (why := reach_error(self.arm, self.plane.wiper_pose(x, y, depth), "wiper", self.contacts_q))]
             (refused.append(f"line ({xa:.0f}, {xb:.0f}, {y:.0f}) mm: {whys[0]}") if whys else ok.append((xa, xb, y)))
         return ok, refused
 
@@ -354,6 +357,7 @@ class _Wiper:
                                   f"{self.w.contact_threshold_n:g} N")
             self.depth_m += step
         self.contact_depth_m = self.depth_m
+        self.contacts_q = [self.arm.joint_positions(), *self.contacts_q[:2]]  # IK seeds for the reach checks
 
     def press(self, x_mm: float, y_mm: float, regulated: bool) -> None:
         """Unregulated: go `press_depth_mm` deeper and hold; regulated: let the regulator bring F_n into the band."""
@@ -543,7 +547,8 @@ def _closed_loop(wiper: _Wiper, result: WipingResult, scenario: Scenario) -> Loo
         pick = np.linspace(0, len(us) - 1, min(len(us), 4000)).astype(int)
         points = wiper.plane.back_project(np.column_stack([us[pick], vs[pick]]), look.frame)
         lines = plan_lines(points, w.pad_length_mm, w.pad_width_mm, scenario.plate.size_mm / 2.0)
-        lines = wiper.reach_lines(lines)[0]
+        lines, refused = wiper.reach_lines(lines)
+        result.lines_refused += refused
         if not lines:
             return look
         before = result.strokes
