@@ -22,15 +22,15 @@ WORLD_T_STAGE = make_pose(rot_z(np.pi), (0.9, 0.0, 0.4))  # as robot/layout.py: 
 
 
 class FakeArm:
-    """Records every motion; `solve_ik` refuses the poses `refuse(pose, tcp)` names."""
+    """Records every motion; `solve_ik` refuses the poses `refuse(pose, tcp)` names and gives A6 = `wrist(pose)`."""
 
-    def __init__(self, refuse=lambda pose, tcp: False):
-        self.refuse, self.moves = refuse, []
+    def __init__(self, refuse=lambda pose, tcp: False, wrist=lambda pose: 0.5):
+        self.refuse, self.wrist, self.moves = refuse, wrist, []
 
-    def solve_ik(self, world_T_tcp, tcp="flange"):
+    def solve_ik(self, world_T_tcp, tcp="flange", q_init=None):
         if self.refuse(world_T_tcp, tcp):
             raise RuntimeError(f"no IK solution for tcp {tcp!r} at {np.round(world_T_tcp[:3, 3], 3)} m")
-        return np.zeros(7)
+        return np.array([0.0, 0.0, 0.0, -1.5, 0.0, self.wrist(world_T_tcp), 0.0])
 
     def servo(self, world_T_tcp, duration_s, tcp="flange"):
         self.moves.append((tcp, world_T_tcp))
@@ -78,13 +78,25 @@ def test_an_unreachable_square_view_gives_way_to_the_smallest_turn_that_keeps_th
     square = lambda pose, tcp: tcp == "camera" and np.allclose(pose[:3, 2], -plane.normal, atol=1e-6)
     refused = []
     pose, view = next(scoring_views(plane, scenario, FakeArm(square), FakeCamera.intrinsics, refused))
-    assert abs(view["up_deg"]) == 10.0 and view["side_deg"] == 0.0
-    assert len(refused) == 1 and "no IK solution" in refused[0]
+    # Square from every distance refused (270, 243, 216, 310 mm), then the first 10-degree turn, at 270 mm.
+    assert abs(view["up_deg"]) == 10.0 and view["side_deg"] == 0.0 and view["distance_mm"] == 270.0
+    assert len(refused) == 3 and all("no IK solution" in r for r in refused)
     # The stain still projects inside the image from the turned view.
     corners = np.array([plane.point(x, y) for x, y in stain_corners_mm(scenario, 0.0)])
     cam = (np.linalg.inv(pose) @ np.column_stack([corners, np.ones(4)]).T).T[:, :3]
     px = FakeCamera.intrinsics.project(cam)
     assert np.all(px >= 0) and np.all(px <= [639, 359])
+
+
+def test_a_view_at_the_wrist_singularity_gives_way_to_a_closer_square_one():
+    scenario = load_scenario(None, SMALL)
+    plane, _ = _plane(0, 0)
+    stain = plane.point(scenario.ink.centre_x_mm, scenario.ink.centre_y_mm)
+    far = lambda pose: 0.05 if np.linalg.norm(pose[:3, 3] - stain) > 0.26 else 0.4  # A6 of 3 deg at 270 mm
+    refused = []
+    _, view = next(scoring_views(plane, scenario, FakeArm(wrist=far), FakeCamera.intrinsics, refused))
+    assert view == {"up_deg": 0.0, "side_deg": 0.0, "distance_mm": 243.0}
+    assert "wrist singularity" in refused[0]
 
 
 def test_a_stroke_out_of_reach_is_refused_before_the_arm_moves_with_the_reason():

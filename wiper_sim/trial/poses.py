@@ -154,27 +154,33 @@ def plan_lines(points_mm: np.ndarray, pad_length_mm: float, pad_width_mm: float,
 # --------------------------------------------------------------------------------------------- reach and views
 
 VIEW_TILTS_DEG = (0.0, 10.0, -10.0, 20.0, -20.0, 30.0, -30.0, 40.0, -40.0)  # the scoring view's turns off square
-VIEW_DISTANCE_FACTORS = (1.0, 1.15)  # the scoring view's distance, times WipeConfig.scoring_distance_mm
+VIEW_DISTANCE_FACTORS = (1.0, 0.9, 0.8, 1.15)  # the scoring view's distances, times WipeConfig.scoring_distance_mm
+VIEW_WRIST_MARGIN_RAD = 0.2  # a view whose IK has |A6| below this is refused: A5 and A7 align, the wrist spins
 VIEW_IMAGE_MARGIN_PX = 4.0           # the stain (grown by half the ROI margin) must project this far inside
 
 
-def reach_error(arm, world_T_tcp: np.ndarray, tcp: str, seeds_q=()) -> str | None:
+def reach_error(arm, world_T_tcp: np.ndarray, tcp: str, seeds_q=(), wrist_margin_rad: float = 0.0) -> str | None:
     """Why the arm cannot put `tcp` at `world_T_tcp`, or None where it can (or cannot tell).
 
     An arm that plans (the twin's `solve_ik`, a full IK that refuses a pose outside the iiwa's reach or joint
     limits) is asked from its current joints and then from each of `seeds_q` (joint positions it has been at, e.g.
-    its contacts: a local IK can miss a reachable pose from far away); an arm without a planner (the physical cell:
-    its controller refuses an unreachable set-point itself) is taken to reach the pose."""
+    its contacts: a local IK can miss a reachable pose from far away); with `wrist_margin_rad`, a solution with
+    |A6| below it (the wrist singularity of the iiwa, where a Cartesian move spins A5 and A7) counts as refused. An
+    arm without a planner (the physical cell: its controller refuses an unreachable set-point itself) is taken to
+    reach the pose."""
     solve = getattr(arm, "solve_ik", None)
     if solve is None:
         return None
     why = None
     for q_init in (None, *seeds_q):
         try:
-            solve(world_T_tcp, tcp) if q_init is None else solve(world_T_tcp, tcp, q_init)
-            return None
+            q = np.asarray(solve(world_T_tcp, tcp) if q_init is None else solve(world_T_tcp, tcp, q_init))
         except (RuntimeError, ValueError) as exc:
             why = why or str(exc)
+            continue
+        if q.size < 7 or abs(q[5]) >= wrist_margin_rad:
+            return None
+        why = why or f"the IK solution has A6 = {np.degrees(q[5]):.1f} deg, within the wrist singularity margin"
     return why
 
 
@@ -211,20 +217,21 @@ def _in_image(plane: "EstimatedPlane", world_T_cam: np.ndarray, intrinsics: Came
 def scoring_views(plane: "EstimatedPlane", scenario: Scenario, arm, intrinsics: CameraIntrinsics,
                   refused: list[str]):
     """The scoring view's candidates, planned on the estimated plane, best first: the camera aimed at the nominal
-    stain's centre, square to the plane, then turned off square (VIEW_TILTS_DEG, the smallest turn first) and
-    moved back (VIEW_DISTANCE_FACTORS). Yields (world_T_camera, {"up_deg", "side_deg", "distance_mm"}) for those
+    stain's centre, square to the plane at the distances of VIEW_DISTANCE_FACTORS in turn (scoring_distance_mm
+    first, then closer, where the stain still fits the image), then turned off square (VIEW_TILTS_DEG, the
+    smallest turn first) at each distance. A view near the wrist singularity counts as out of reach. Yields (world_T_camera, {"up_deg", "side_deg", "distance_mm"}) for those
     where the stain (grown by half the ROI margin) fits the image and `reach_error` finds none; the reasons of the
     first few the arm cannot reach go into `refused`."""
     ink, w = scenario.ink, scenario.wipe
     corners = stain_corners_mm(scenario, w.roi_margin_mm / 2.0)
     turns = sorted(((u, s) for u in VIEW_TILTS_DEG for s in VIEW_TILTS_DEG), key=lambda t: (np.hypot(*t), abs(t[1])))
-    for factor in VIEW_DISTANCE_FACTORS:
-        distance_m = w.scoring_distance_mm / 1000.0 * factor
-        for up, side in turns:
+    for up, side in turns:
+        for factor in VIEW_DISTANCE_FACTORS:
+            distance_m = w.scoring_distance_mm / 1000.0 * factor
             pose = view_pose(plane, ink.centre_x_mm, ink.centre_y_mm, distance_m, up, side)
             if not _in_image(plane, pose, intrinsics, corners):
                 continue
-            why = reach_error(arm, pose, "camera")
+            why = reach_error(arm, pose, "camera", wrist_margin_rad=VIEW_WRIST_MARGIN_RAD)
             if why is None:
                 yield pose, {"up_deg": up, "side_deg": side, "distance_mm": round(distance_m * 1000.0, 1)}
             elif len(refused) < 3:
