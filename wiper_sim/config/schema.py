@@ -220,8 +220,9 @@ class WipeConfig:
     trips, camera 1280x720, the camera's α as the paper scores it):
     - fitted: `press_depth_mm` only, the one constant that sets the unregulated/regulated gap (the regulated
       wipe never uses it). Observation: the paper's unregulated α, 45.2 %. Seeds 0-2 only. Measured (mean of seeds
-      0-2): 3.7 mm 44.6 %, 3.8 mm 45.4 %, 3.9 mm 46.4 %, 4.2 mm (the value before the tufted pad) 47.7 %; chosen
-      3.8 mm. The regulated α on the same seeds, from constants not fitted to it: 52.2 % (paper 52.2 %).
+      0-2; 2.0 and 3.0 mm on seed 0 alone: 27.8 and 36.4 %): 3.7 mm 44.6 %, 3.9 mm 46.4 %, 4.2 mm (the value
+      before the tufted pad) 47.7 % (while the scoring view was being reworked); chosen 3.8 mm: 45.2 % with the
+      final code. The regulated α on the same seeds, from constants not fitted to it: 52.2 % (paper 52.2 %).
     - chosen, not fitted to α: `regulator_hold_fraction` 0.15 (was 0.3, the BandRegulator's default) to bring the
       within-stroke force swing (force_sawtooth_std_n) under 0.5 N on seed 1 (0.54 -> 0.39 N; α moved < 0.1 point).
     - validated on seeds 10-19 (no fit touches them): benchmarks/results/wiping.json `validation`.

@@ -21,9 +21,15 @@ robot without regulation), and stiff enough to track the line. Modes:
   fixed depth (the tool's compliance alone);
 - "regulated": the depth along the tool axis is changed every control tick by `robot.force.BandRegulator` to keep
   F_n = -f_z (the joint-torque estimate) within [band_min_n, band_max_n];
-- "closed_loop": regulated round trips, then look (the scoring view), find the remaining ink (segmentation
-  back-projected onto the estimated plane), wipe round trips over what is left, until the camera's α reaches
-  `target_alpha_pct` or `stroke_budget` extra strokes (one-way passes) are used.
+- "closed_loop": first re-estimate the plane from contact (`_measure_plane`: touch probes at three points
+  around the stain, the plane through the arm's measured wiper positions, twice), then regulated round trips on
+  that plane, then look (the scoring view), find the remaining ink (segmentation back-projected onto the plane),
+  wipe round trips over what is left, until the camera's α reaches `target_alpha_pct` or `stroke_budget` extra
+  strokes (one-way passes) are used.
+Reach (trial/poses.py): before the phase moves, the paper's line (ends and centre, at the standoff and on the
+plane) and a scoring view are checked with the arm's planner where it has one; the scoring view is aimed at the
+nominal stain on the estimated plane, square where the arm reaches that, else closer or turned off square; a
+phase with no reachable line or view is refused (`WipingRefused`, a TrialRefused: the trial's status says why).
 Safety: an estimated F_n above `force_limit_n` stops the motion and retracts along the normal.
 Force statistics (WipingResult.force_stats): the estimate per tick, the truth raw at every physics step.
 """
