@@ -21,9 +21,15 @@ robot without regulation), and stiff enough to track the line. Modes:
   fixed depth (the tool's compliance alone);
 - "regulated": the depth along the tool axis is changed every control tick by `robot.force.BandRegulator` to keep
   F_n = -f_z (the joint-torque estimate) within [band_min_n, band_max_n];
-- "closed_loop": regulated round trips, then look (the scoring view), find the remaining ink (segmentation
-  back-projected onto the estimated plane), wipe round trips over what is left, until the camera's α reaches
-  `target_alpha_pct` or `stroke_budget` extra strokes (one-way passes) are used.
+- "closed_loop": first re-estimate the plane from contact (`_measure_plane`: touch probes at three points
+  around the stain, the plane through the arm's measured wiper positions, twice), then regulated round trips on
+  that plane, then look (the scoring view), find the remaining ink (segmentation back-projected onto the plane),
+  wipe round trips over what is left, until the camera's α reaches `target_alpha_pct` or `stroke_budget` extra
+  strokes (one-way passes) are used.
+Reach (trial/poses.py): before the phase moves, the paper's line (ends and centre, at the standoff and on the
+plane) and a scoring view are checked with the arm's planner where it has one; the scoring view is aimed at the
+nominal stain on the estimated plane, square where the arm reaches that, else closer or turned off square; a
+phase with no reachable line or view is refused (`WipingRefused`, a TrialRefused: the trial's status says why).
 Safety: an estimated F_n above `force_limit_n` stops the motion and retracts along the normal.
 Force statistics (WipingResult.force_stats): the estimate per tick, the truth raw at every physics step.
 """
@@ -36,20 +42,23 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wiper_sim.config import Scenario
-from wiper_sim.geometry import invert, make_pose
 from wiper_sim.perception.ink import MIN_BLUENESS_DN, coverage_blueness, ink_scores, segment_ink
 from wiper_sim.robot.force import BandRegulator
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
 from wiper_sim.robot.motion import Line, trapezoid_duration, trapezoid_progress
 from wiper_sim.robot.devices import Devices
+from wiper_sim.trial.active_vapor import TrialRefused
 from wiper_sim.trial.force_calibration import calibrated_arm
+from wiper_sim.trial.poses import (EstimatedPlane, plan_lines, plane_normal_through, probe_points_mm,  # noqa: F401
+                                  reach_error, scoring_views, stain_corners_mm, stain_line)
 
 TRAVEL_SPEED_M_S = 0.10   # free-space moves between views and strokes
 RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
 SETTLE_S = 0.3            # hold before a scoring photo
 STROKE_ACCEL_M_S2 = 0.5   # stroke speed ramps (as motion.DEFAULT_ACCEL_M_S2)
-MIN_NORMAL_X = 0.1        # a normal whose stage-x component is at most this does not face the robot
+VIEW_REACHED_MM = 10.0    # the camera settled farther than this from the scoring view did not reach it
 CONTACT_LOST_N = 0.2      # true F_n below this (per physics step, raw) is contact lost
+PROBE_ROUNDS = 2          # closed loop: rounds of three contact probes that re-estimate the plane
 CONTACT_PHASES = ("press", "stroke")  # the press is commanded: a step with no pad contact is a dropout
 
 
@@ -57,80 +66,12 @@ class WipingError(RuntimeError):
     """The wiping phase could not go on (no contact within the travel, an unreachable pose)."""
 
 
+class WipingRefused(WipingError, TrialRefused):
+    """A planned pose of the wiping phase (scoring view, stroke) is out of the arm's reach: refused before moving."""
+
+
 class SafetyStop(RuntimeError):
     """F_n passed the force limit; carries the reason."""
-
-
-# --------------------------------------------------------------------------------------------- geometry
-
-
-@dataclass(frozen=True)
-class EstimatedPlane:
-    """The plate plane as the robot believes it: `world_T_plane` (z = estimated normal toward the robot,
-    x horizontal, y up in the plane; origin at the stage origin, metres)."""
-
-    world_T_plane: np.ndarray
-
-    @classmethod
-    def from_normal(cls, world_T_stage: np.ndarray, normal_stage) -> "EstimatedPlane":
-        """The frame from a normal in the stage frame; refuses one that does not point toward the robot."""
-        n = np.asarray(normal_stage, dtype=float).reshape(-1)
-        if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) < 1e-9:
-            raise ValueError(f"normal = {normal_stage!r}: must be a finite, non-zero 3-vector in the stage frame")
-        n = n / np.linalg.norm(n)
-        if n[0] <= MIN_NORMAL_X:
-            raise ValueError(f"normal = {np.round(n, 4).tolist()} (stage frame): its x component {n[0]:.3f} must "
-                             f"exceed {MIN_NORMAL_X}: the plane's normal must point toward the robot (stage +x)")
-        up = np.array([0.0, 0.0, 1.0])
-        x = np.cross(up, n)
-        x /= np.linalg.norm(x)
-        y = np.cross(n, x)
-        stage_T_plane = make_pose(np.column_stack([x, y, n]))
-        return cls(world_T_stage @ stage_T_plane)
-
-    @property
-    def normal(self) -> np.ndarray:
-        """The estimated normal in the world frame (unit, toward the robot)."""
-        return self.world_T_plane[:3, 2]
-
-    def point(self, x_mm: float, y_mm: float, height_m: float = 0.0) -> np.ndarray:
-        """World point (m) at plane coordinates (mm), `height_m` out of the plane along the normal."""
-        local = np.array([x_mm / 1000.0, y_mm / 1000.0, height_m, 1.0])
-        return (self.world_T_plane @ local)[:3]
-
-    def facing_pose(self, x_mm: float, y_mm: float, height_m: float) -> np.ndarray:
-        """A tcp pose `height_m` in front of a plane point, z into the plane, x along the plane's x, y down."""
-        r = self.world_T_plane[:3, :3]
-        rotation = np.column_stack([r[:, 0], -r[:, 1], -r[:, 2]])
-        return make_pose(rotation, self.point(x_mm, y_mm, height_m))
-
-    def wiper_pose(self, x_mm: float, y_mm: float, depth_m: float) -> np.ndarray:
-        """world_T_wiper with the pad face `depth_m` behind the plane (depth > 0 presses into it)."""
-        return self.facing_pose(x_mm, y_mm, -depth_m)
-
-    def to_plane_mm(self, points_world: np.ndarray) -> np.ndarray:
-        """Plane coordinates (N, 2) in mm of world points (N, 3) in m."""
-        pts = np.atleast_2d(points_world)
-        local = (invert(self.world_T_plane) @ np.column_stack([pts, np.ones(len(pts))]).T).T
-        return local[:, :2] * 1000.0
-
-    def back_project(self, pixels: np.ndarray, frame: Frame) -> np.ndarray:
-        """Plane coordinates (N, 2) mm where the rays of pixels (N, 2) (u, v) of `frame` meet the plane."""
-        k = frame.intrinsics
-        px = np.atleast_2d(np.asarray(pixels, dtype=float))
-        rays_cam = np.column_stack([(px[:, 0] - k.cx) / k.fx, (px[:, 1] - k.cy) / k.fy, np.ones(len(px))])
-        rays = rays_cam @ frame.world_T_cam[:3, :3].T
-        origin = frame.world_T_cam[:3, 3]
-        n = self.normal
-        t = ((self.world_T_plane[:3, 3] - origin) @ n) / (rays @ n)
-        return self.to_plane_mm(origin + rays * t[:, None])
-
-    def project_to_image(self, plane_mm: np.ndarray, frame: Frame) -> np.ndarray:
-        """Pixels (N, 2) of plane points (N, 2) mm in `frame` (points behind the camera are dropped)."""
-        pts = np.array([self.point(x, y) for x, y in np.atleast_2d(plane_mm)])
-        cam = (invert(frame.world_T_cam) @ np.column_stack([pts, np.ones(len(pts))]).T).T[:, :3]
-        cam = cam[cam[:, 2] > 1e-6]
-        return frame.intrinsics.project(cam) if len(cam) else np.zeros((0, 2))
 
 
 # --------------------------------------------------------------------------------------------- results
@@ -222,6 +163,9 @@ class WipingResult:
     contact_depth_mm: float | None = None
     min_blueness: float | None = None
     control: str = "cartesian_impedance"
+    scoring_view: dict = field(default_factory=dict)
+    normal_reestimates_stage: list = field(default_factory=list)  # closed loop: the plane's normals from contact
+    lines_refused: list = field(default_factory=list)  # closed loop: planned lines out of reach, with the reason  # poses.plan_scoring_view: up_deg, side_deg, distance_mm
     # Wall seconds: "wipe" from the first look through the strokes and the retract, "score" the final look
     # (from the last `wipe: look` report) and the true α.
     wall_s: dict = field(default_factory=dict)
@@ -273,6 +217,8 @@ class WipingResult:
                "safety_reason": self.safety_reason, "wipe_sim_time_s": float(self.sim_time_s),
                "contact_time_s": float(np.sum(dt[dt < 0.1])) + (float(np.median(dt)) if dt.size else 0.0),
                "contact_depth_mm": self.contact_depth_mm, "ink_min_blueness_dn": self.min_blueness,
+               "scoring_view": self.scoring_view, "normal_reestimates_stage": self.normal_reestimates_stage,
+               "lines_refused": self.lines_refused,
                "camera_alpha_history_pct": [ink_scores(self.initial.n_px, lk.n_px, self.a_initial_mm2).alpha_pct
                                             for lk in self.looks] if self.initial.n_px > 0 else []}
         out |= self.force_stats()
@@ -298,8 +244,14 @@ class _Wiper:
         self.contact_depth_m: float | None = None
         self.strokes_done = 0
         self.min_blueness: float | None = None  # the ink threshold (DN), fixed by the first look
+        self.view_pose: np.ndarray | None = None  # the scoring view (world_T_camera), planned at the first look
+        self.view: dict = {}
+        self.views = None  # poses.scoring_views, started at the first plan
+        self.roi: tuple | None = None
+        self.contacts_q: list = []  # the arm's joint positions at the last contacts
+        self.view_refused: list[str] = []
         self.regulator = BandRegulator(self.w.band_min_n, self.w.band_max_n, self.w.regulator_gain_mm_s_per_n,
-                                       self.w.regulator_max_speed_mm_s)
+                                       self.w.regulator_max_speed_mm_s, self.w.regulator_hold_fraction)
 
     # -------------------------------------------------- sensing
     def normal_force(self, phase: str, steady: int = -1) -> float:
@@ -336,31 +288,56 @@ class _Wiper:
         return est
 
     def look(self) -> Look:
-        """The scoring view: the camera square to the estimated plane over the nominal stain; the ink pixels.
+        """The scoring view (poses.plan_scoring_view, planned once on the estimated plane: aimed at the nominal
+        stain, square to the plane where the arm reaches that); the ink pixels in the stain's ROI.
 
         The first look fixes the ink threshold (`coverage_blueness` of the stain as painted); every later
         look counts with the same threshold.
         """
-        ink = self.s.ink
-        pose = self.plane.facing_pose(ink.centre_x_mm, ink.centre_y_mm, self.w.scoring_distance_mm / 1000.0)
-        self.move_to(pose, "camera")
-        self.arm.servo(pose, SETTLE_S, "camera")
+        while True:  # the arm's own controller may stop short of a view the planner reaches: the next one
+            pose = self.plan_view()
+            self.move_to(pose, "camera")
+            self.arm.servo(pose, SETTLE_S, "camera")
+            off_mm = float(np.linalg.norm(self.arm.tool_pose("camera")[:3, 3] - pose[:3, 3])) * 1000.0
+            if off_mm <= VIEW_REACHED_MM:
+                break
+            self.view_refused.append(f"{self.view}: the arm stopped {off_mm:.1f} mm short")
+            self.view_pose = None
         frame = self.d.camera.frame()
-        roi = self.stain_roi(frame)
+        roi = self.roi = self.roi or self.stain_roi(frame)  # every look counts the first look's pixels
         if self.min_blueness is None:
             found = segment_ink(frame.image, "color", roi)
             if not found.any():
-                raise WipingError(f"the scoring view finds no ink in the stain's ROI {roi} (px) before wiping")
+                raise WipingError(f"the scoring view finds no ink in the stain's ROI {roi} (px) before wiping "
+                                  f"(view {self.view})")
             self.min_blueness = max(MIN_BLUENESS_DN, coverage_blueness(frame.image, found))
         mask = segment_ink(frame.image, "color", roi, min_blueness=self.min_blueness)
         return Look(frame, mask, roi, int(np.count_nonzero(mask)))
 
+    def plan_view(self) -> np.ndarray:
+        """The scoring view's pose (the next of poses.scoring_views); refuses the phase where none is left."""
+        if self.view_pose is None:
+            if self.views is None:
+                self.views = scoring_views(self.plane, self.s, self.arm, self.d.camera.intrinsics, self.view_refused)
+            self.view_pose, self.view = next(self.views, (None, {}))
+            if self.view_pose is None:
+                raise WipingRefused("no scoring view of the stain on the estimated plane is reachable: "
+                                    + "; ".join(self.view_refused or ["the stain fits the image from no candidate"]))
+        return self.view_pose
+
+    def reach_lines(self, lines) -> tuple[list, list[str]]:
+        """The lines whose ends and centre the wiper reaches at the standoff and on the estimated plane (checked
+        before moving, poses.reach_error), and the reasons for the others."""
+        ok, refused = [], []
+        for xa, xb, y in lines:
+            whys = [why for x in (xa, 0.5 * (xa + xb), xb) for depth in (-self.w.standoff_mm / 1000.0, 0.0)
+                    if (why := reach_error(self.arm, self.plane.wiper_pose(x, y, depth), "wiper", self.contacts_q))]
+            (refused.append(f"line ({xa:.0f}, {xb:.0f}, {y:.0f}) mm: {whys[0]}") if whys else ok.append((xa, xb, y)))
+        return ok, refused
+
     def stain_roi(self, frame: Frame) -> tuple[int, int, int, int]:
         """Bounding box (x0, y0, x1, y1) px of the nominal stain grown by roi_margin_mm, on the estimated plane."""
-        ink, m = self.s.ink, self.w.roi_margin_mm
-        hx, hy = ink.length_mm / 2 + m, ink.width_mm / 2 + m
-        corners = np.array([[ink.centre_x_mm + sx * hx, ink.centre_y_mm + sy * hy]
-                            for sx in (-1, 1) for sy in (-1, 1)])
+        corners = stain_corners_mm(self.s, self.w.roi_margin_mm)
         px = self.plane.project_to_image(corners, frame)
         w, h = frame.intrinsics.width, frame.intrinsics.height
         if len(px) < 4:
@@ -387,6 +364,7 @@ class _Wiper:
                                   f"{self.w.contact_threshold_n:g} N")
             self.depth_m += step
         self.contact_depth_m = self.depth_m
+        self.contacts_q = [self.arm.joint_positions(), *self.contacts_q[:2]]  # IK seeds for the reach checks
 
     def press(self, x_mm: float, y_mm: float, regulated: bool) -> None:
         """Unregulated: go `press_depth_mm` deeper and hold; regulated: let the regulator bring F_n into the band."""
@@ -439,6 +417,13 @@ class _Wiper:
         self.stroke(xb, xc, y, regulated)
         return 2
 
+    def touch(self, x_mm: float, y_mm: float) -> np.ndarray:
+        """Approach a plane point until contact; the arm's measured wiper position there (world, m); retract."""
+        self.approach(x_mm, y_mm)
+        point = self.arm.tool_pose("wiper")[:3, 3].copy()
+        self.retract(x_mm, y_mm)
+        return point
+
     def retract(self, x_mm: float, y_mm: float) -> None:
         """Back along the estimated normal to the standoff (no safety check: this is the way out)."""
         goal = -self.w.standoff_mm / 1000.0
@@ -460,48 +445,6 @@ class _Wiper:
         self.arm.servo(self.plane.wiper_pose(local[0], local[1], self.depth_m), SETTLE_S, "wiper")
 
 
-def stain_line(scenario: Scenario) -> tuple[float, float, float]:
-    """The paper's stroke: the stain's centre line along the estimated x, stain length + pad length long."""
-    ink, w = scenario.ink, scenario.wipe
-    half = (ink.length_mm + w.pad_length_mm) / 2.0
-    return ink.centre_x_mm - half, ink.centre_x_mm + half, ink.centre_y_mm
-
-
-def plan_lines(points_mm: np.ndarray, pad_length_mm: float, pad_width_mm: float,
-               plate_half_mm: float) -> list[tuple[float, float, float]]:
-    """Stroke lines (x_a, x_b, y) in plane mm over remaining ink points (N, 2) plane mm.
-
-    Points are split into lanes across the stroke (a lane is 0.8 pad widths tall, so neighbouring lanes overlap)
-    and, within a lane, into runs wherever two points are more than a pad length apart along x. Each run gets a
-    line through its points' median y that carries the pad's centre half a pad length past both ends of the run,
-    clipped so that the pad stays on the plate.
-    """
-    if len(points_mm) == 0:
-        return []
-    lines = []
-    lane_h = 0.8 * pad_width_mm
-    y = points_mm[:, 1]
-    n_lanes = max(1, int(np.ceil((y.max() - y.min()) / lane_h)))
-    edges = np.linspace(y.min(), y.max() + 1e-6, n_lanes + 1)
-    limit = plate_half_mm - pad_length_mm / 2.0
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        lane = points_mm[(y >= lo) & (y < hi)] if hi < edges[-1] else points_mm[(y >= lo) & (y <= hi)]
-        if len(lane) == 0:
-            continue
-        xs = np.sort(lane[:, 0])
-        breaks = np.flatnonzero(np.diff(xs) > pad_length_mm)
-        starts = np.concatenate([[0], breaks + 1])
-        ends = np.concatenate([breaks, [len(xs) - 1]])
-        y_line = float(np.median(lane[:, 1]))
-        for i0, i1 in zip(starts, ends):
-            xa = float(np.clip(xs[i0] - pad_length_mm / 2.0, -limit, limit))
-            xb = float(np.clip(xs[i1] + pad_length_mm / 2.0, -limit, limit))
-            if xb - xa < pad_length_mm / 2.0:
-                xa, xb = xa - pad_length_mm / 4.0, xb + pad_length_mm / 4.0
-            lines.append((xa, xb, y_line))
-    return lines
-
-
 def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, normal_stage,
                truth=None) -> WipingResult:
     """Score the stain, wipe it in `scenario.wipe.mode` along the plane of `normal_stage`, score it again.
@@ -521,6 +464,10 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     w = scenario.wipe
     t0, w0 = devices.clock.now(), time.perf_counter()
     wiper = _Wiper(devices, scenario, plane, truth)
+    line = stain_line(scenario)
+    if (refused := wiper.reach_lines([line])[1]):  # before anything moves: the paper's line, then the view
+        raise WipingRefused(f"the stroke along the stain is out of reach on the estimated plane: {refused[0]}")
+    wiper.plan_view()
     devices.report("wipe: look", 0.0)
     initial = wiper.look()
     result = WipingResult(mode=w.mode, band_n=(w.band_min_n, w.band_max_n), force_limit_n=w.force_limit_n,
@@ -535,7 +482,8 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     regulated = w.mode in ("regulated", "closed_loop")
     final = None
     try:
-        line = stain_line(scenario)
+        if w.mode == "closed_loop":
+            _measure_plane(wiper, result, scenario, world_T_stage)
         _wipe_lines(wiper, result, [line], w.round_trips, regulated)
         if w.mode == "closed_loop":
             final = _closed_loop(wiper, result, scenario)
@@ -544,7 +492,7 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
         wiper.safety_retract()
     finally:
         arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
-    result.min_blueness = wiper.min_blueness
+    result.min_blueness, result.scoring_view = wiper.min_blueness, dict(wiper.view)
     result.contact_depth_mm = None if wiper.contact_depth_m is None else wiper.contact_depth_m * 1000.0
     devices.report("wipe: look", 1.0)
     w1 = time.perf_counter()
@@ -575,6 +523,19 @@ def _wipe_lines(wiper: _Wiper, result: WipingResult, lines, round_trips: int, re
     return done
 
 
+def _measure_plane(wiper: _Wiper, result: WipingResult, scenario: Scenario, world_T_stage: np.ndarray) -> None:
+    """The closed loop re-estimates the plane from contact, before its strokes: it touches the plate at the
+    three points of poses.probe_points_mm (approach along the current normal to the contact threshold) and takes
+    the plane through the arm's measured wiper positions there (poses.plane_normal_through), PROBE_ROUNDS times,
+    each on the last one's plane (the pad then lands flat, so the first-touching tuft is the same at all three).
+    Only what the robot measures goes in: its reported tool pose and its joint-torque force estimate."""
+    for _ in range(PROBE_ROUNDS):
+        points = [wiper.touch(x, y) for x, y in probe_points_mm(scenario)]
+        normal_stage = plane_normal_through(np.array(points), world_T_stage)
+        wiper.plane = EstimatedPlane.from_normal(world_T_stage, normal_stage)
+        result.normal_reestimates_stage.append([round(float(v), 6) for v in normal_stage])
+
+
 def _closed_loop(wiper: _Wiper, result: WipingResult, scenario: Scenario) -> Look | None:
     """Look, find what is left, wipe it; until the camera's α reaches the target or the stroke budget is spent.
 
@@ -593,6 +554,8 @@ def _closed_loop(wiper: _Wiper, result: WipingResult, scenario: Scenario) -> Loo
         pick = np.linspace(0, len(us) - 1, min(len(us), 4000)).astype(int)
         points = wiper.plane.back_project(np.column_stack([us[pick], vs[pick]]), look.frame)
         lines = plan_lines(points, w.pad_length_mm, w.pad_width_mm, scenario.plate.size_mm / 2.0)
+        lines, refused = wiper.reach_lines(lines)
+        result.lines_refused += refused
         if not lines:
             return look
         before = result.strokes
