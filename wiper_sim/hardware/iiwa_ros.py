@@ -41,6 +41,7 @@ from wiper_sim.hardware.arm_frames import (  # noqa: F401 - transform_wrench re-
 )
 from wiper_sim.hardware.rosbridge import (  # noqa: F401 - re-exported: the adapter's errors live there
     ControlModeError,
+    LinkedArm,
     RosbridgeLink,
     RosConnectionError,
     RosMessageError,
@@ -172,7 +173,7 @@ def cartesian_impedance_request(stiffness: CartesianStiffness, max_path_deviatio
 
 
 # -- the adapter -------------------------------------------------------------------------------------------------
-class IiwaRosArm:
+class IiwaRosArm(LinkedArm):
     """Arm over iiwa_stack through rosbridge (roslibpy). Connects on construction; `close()` when done.
 
     Args:
@@ -312,20 +313,3 @@ class IiwaRosArm:
         name = self.topic("state/CartesianPose")
         base_T_reported = stamped_pose_from_state(self._fresh(name), name)
         self.servo(self._world_T_base @ base_T_reported, 0.0, tcp=self._reported_tcp)
-
-    def close(self) -> None:
-        """Stop (best effort), unsubscribe, unadvertise and close the connection (the reactor keeps running)."""
-        if self._link.closed:
-            return
-        try:
-            if self._link.connected:
-                self.stop()
-        except Exception as exc:  # noqa: BLE001 - closing must go on
-            LOGGER.warning("IiwaRosArm %s: stop on close failed: %s", self.url, exc)
-        self._link.close()
-
-    def __enter__(self) -> IiwaRosArm:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -53,7 +53,7 @@ import numpy as np
 from wiper_sim.geometry import invert
 from wiper_sim.hardware.arm_frames import check_target, flange_T, tool_frames, transform_wrench
 from wiper_sim.hardware.lbr_kinematics import JOINT_NAMES, forward_kinematics, inverse_kinematics
-from wiper_sim.hardware.rosbridge import ControlModeError, RosbridgeLink, RosMessageError
+from wiper_sim.hardware.rosbridge import ControlModeError, LinkedArm, RosbridgeLink, RosMessageError
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode
 
 LOGGER = logging.getLogger(__name__)
@@ -138,7 +138,7 @@ def step_toward(q_from: np.ndarray, q_to: np.ndarray, max_step_rad: float) -> np
 
 
 # -- the adapter -------------------------------------------------------------------------------------------------
-class LbrFriRos2Arm:
+class LbrFriRos2Arm(LinkedArm):
     """Arm over lbr_fri_ros2_stack through rosbridge (roslibpy, ROS 2). Connects on construction; `close()` after.
 
     Args:
@@ -337,20 +337,3 @@ class LbrFriRos2Arm:
             self._q_command = None
             return
         self._publish(seven(state, "measured_joint_position", name))
-
-    def close(self) -> None:
-        """Stop (best effort), unsubscribe, unadvertise and close the connection (the reactor keeps running)."""
-        if self._link.closed:
-            return
-        try:
-            if self._link.connected:
-                self.stop()
-        except Exception as exc:  # noqa: BLE001 - closing must go on
-            LOGGER.warning("LbrFriRos2Arm %s: stop on close failed: %s", self.url, exc)
-        self._link.close()
-
-    def __enter__(self) -> LbrFriRos2Arm:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

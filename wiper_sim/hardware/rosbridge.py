@@ -44,6 +44,28 @@ class ControlModeError(RuntimeError):
         self.robot_error = robot_error
 
 
+class LinkedArm:
+    """What an Arm over a `RosbridgeLink` (in `self._link`, with its `url`) does at the end of its life: stop the
+    robot (best effort), then close the link; usable as a context manager."""
+
+    def close(self) -> None:
+        """Stop (best effort), unsubscribe, unadvertise and close the connection (the reactor keeps running)."""
+        if self._link.closed:
+            return
+        try:
+            if self._link.connected:
+                self.stop()
+        except Exception as exc:  # noqa: BLE001 - closing must go on
+            LOGGER.warning("%s %s: stop on close failed: %s", type(self).__name__, self.url, exc)
+        self._link.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 class _Latest:
     def __init__(self):
         self.msg = None
