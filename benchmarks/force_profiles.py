@@ -21,7 +21,7 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from wiping import KEYS, _machine, _scenario_path  # noqa: E402  (benchmarks/wiping.py; sets MUJOCO_GL)
+from wiping import KEYS, _machine, wipe_direct  # noqa: E402  (benchmarks/wiping.py; sets MUJOCO_GL)
 
 from wiper_sim.config import FORCE_PROFILES  # noqa: E402
 
@@ -29,35 +29,21 @@ EXTRA_KEYS = ("force_mean_true_n", "force_min_n")
 
 
 def wipe_profile(profile: str, seed: int, error_deg: float = 5.8) -> dict:
-    """Regulated run_wiping under `profile`; the record's force keys."""
-    import numpy as np
-
-    from wiper_sim.config import load_scenario
-    from wiper_sim.robot.devices import Devices
-    from wiper_sim.sim.backend import SimBackend
-    from wiper_sim.trial.run import turned_normal
-    from wiper_sim.trial.wiping import run_wiping
-
+    """Regulated wiping (benchmarks/wiping.py wipe_direct) under `profile`; the record's force keys and the fit of
+    trial/force_calibration.py, F_est = gain F_n + offset, read from its log line."""
     fits = []
     handler = logging.Handler()
     handler.emit = lambda rec: fits.append(rec.args[:2]) if "force calibration" in rec.msg else None
-    logging.getLogger("wiper_sim.trial.force_calibration").addHandler(handler)
-    logging.getLogger("wiper_sim.trial.force_calibration").setLevel(logging.INFO)
-    scenario = load_scenario(_scenario_path(), [f"seed={seed}", "wipe.mode=regulated",
-                                                f"wipe.normal_error_deg={error_deg}", f"force.profile={profile}"])
-    backend = SimBackend(scenario)
-    t0 = time.perf_counter()
+    logger = logging.getLogger("wiper_sim.trial.force_calibration")
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
     try:
-        devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
-        normal = turned_normal(backend.truth.normal_stage(), error_deg, np.random.default_rng(seed + 7919))
-        record = run_wiping(devices, scenario, backend.world.cell.world_T_stage, normal, backend.truth).record()
+        out = wipe_direct("regulated", seed, error_deg, [f"force.profile={profile}"], EXTRA_KEYS)
     finally:
-        backend.close()
-        logging.getLogger("wiper_sim.trial.force_calibration").removeHandler(handler)
+        logger.removeHandler(handler)
     keys = [k for k in KEYS if k.startswith(("force", "contact", "safety"))] + list(EXTRA_KEYS)
-    return {k: record.get(k) for k in keys} | {"seed": seed, "wall_time_s": time.perf_counter() - t0,
-                                                # trial/force_calibration.py's fit F_est = gain F_n + offset
-                                                "calibration_gain_offset_n": list(fits[0]) if fits else None}
+    return {k: out[k] for k in keys} | {"seed": seed, "wall_time_s": out["wall_time_s"],
+                                        "calibration_gain_offset_n": list(fits[0]) if fits else None}
 
 
 def _commit() -> str:

@@ -56,8 +56,9 @@ def _scenario_path() -> str:
     return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), SCENARIO)
 
 
-def wipe_direct(mode: str, seed: int, error_deg: float, overrides=()) -> dict:
-    """run_wiping on a fresh backend with the true normal turned by error_deg; the record's main keys."""
+def wipe_direct(mode: str, seed: int, error_deg: float, overrides=(), extra_keys=()) -> dict:
+    """run_wiping on a fresh backend with the true normal turned by error_deg; the record's main keys (KEYS, then
+    `extra_keys`)."""
     from wiper_sim.config import load_scenario
     from wiper_sim.geometry import angle_between_deg
     from wiper_sim.sim.backend import SimBackend
@@ -76,7 +77,7 @@ def wipe_direct(mode: str, seed: int, error_deg: float, overrides=()) -> dict:
         true_normal = backend.truth.normal_stage()
     finally:
         backend.close()
-    out = {k: record.get(k) for k in KEYS}
+    out = {k: record.get(k) for k in (*KEYS, *extra_keys)}
     out |= {"seed": seed, "wall_time_s": time.perf_counter() - t0, "scoring_view": record.get("scoring_view"),
             "camera_alpha_history_pct": record.get("camera_alpha_history_pct"),
             # The closed loop's plane from contact (trial/wiping.py _measure_plane), scored against the truth here.
