@@ -82,6 +82,10 @@ def run_vapor(overrides: list[str], full_grabcut: bool = False, segmentation_sco
                          "azimuth_std_deg": float(est.azimuth_std_deg) if est.valid else None,
                          "elevation_std_deg": float(est.elevation_std_deg) if est.valid else None,
                          "flags": list(est.flags)}
+            if not est.valid and np.all(np.isfinite(est.normal)):
+                # What the gate turned down, scored against the truth: does it reject good estimates or bad ones?
+                out[name]["rejected"] = {"normal_error_deg": angle_between_deg(est.normal, true_normal),
+                                         "uncertainty_deg": float(est.uncertainty_deg)}
         scored = [(a, backend.truth.mist_mask(a.frame)) for a in result.analyses] if segmentation_scores else []
         scored = [(a, t) for a, t in scored if t is not None and t.any()]
         out["fscores"] = [fscore(a.mask, t) for a, t in scored]

@@ -173,14 +173,16 @@ def test_pose_latency_is_fitted_on_an_out_and_back_scan():
         obs.append(ViewObservation(seen.measurement, lagged, t, seen.texture))
     naive = estimate_model(obs, WORLD_T_STAGE, INTR)
     fitted = estimate_model(obs, WORLD_T_STAGE, INTR, ModelFitSettings(fit_pose_latency=True))
-    # measured: naive 14.13 deg, fitted 15.37 deg with 79.8 ms
+    # measured: naive 14.94 deg (its legs balanced), fitted 15.19 deg with ~80 ms
     assert fitted.valid, fitted.reason
-    # Unfitted, the latency biases the two legs of the scan opposite ways (12.9 and 17.8 deg): the naive fit's
-    # stated 1-sigma carries that spread and the estimate says it cannot be trusted.
+    # Unfitted, the latency biases the two legs of the scan opposite ways (by ~2.5 deg each): the balanced joint
+    # fit lands between them, but its stated 1-sigma carries their spread and the estimate says it cannot be
+    # trusted, while the latency fit leaves them consistent.
     legs = naive.details["legs_deg"]
     assert abs(legs["azimuth+"][0] - legs["azimuth-"][0]) > 2.0
     assert not naive.valid and "too uncertain" in naive.reason
     assert fitted.details["pose_latency_ms"] == pytest.approx(1000 * latency_s, abs=10.0)
     assert naive.details["pose_latency_ms"] == 0.0
     assert abs(fitted.azimuth_deg - az) < 0.5
-    assert abs(fitted.azimuth_deg - az) < 0.6 * abs(naive.azimuth_deg - az)
+    fitted_legs = fitted.details["legs_deg"]
+    assert abs(fitted_legs["azimuth+"][0] - fitted_legs["azimuth-"][0]) < 0.3 * abs(legs["azimuth+"][0] - legs["azimuth-"][0])

@@ -407,8 +407,11 @@ def _fit_pairs(observations, world_T_stage, intrinsics, screened: _Screened, pai
     """The texture fit of `pairs`: coarse search, then the robust refinement, then its 1-sigma (the fit's own
     clustered covariance plus the calibration's budget, error_budget.py); a valid Estimate not yet judged
     (`_judge_fit`), or an invalid one when the refinement fails."""
+    weights = balanced_leg_weights(observations, world_T_stage, pairs)
+    drying = fits_drying(observations, pairs, settings)
     residuals = PairResiduals(observations, pairs, intrinsics, world_T_stage, settings.fit_offset,
-                              settings.fit_pose_latency, track, readout_s=calibration.rolling_shutter_ms / 1000.0)
+                              settings.fit_pose_latency, track, readout_s=calibration.rolling_shutter_ms / 1000.0,
+                              pair_weights=weights, fit_drying=drying, drying_terms=settings.drying_terms)
     a0, e0, latency0 = coarse_search(residuals, screened.psis, settings)
     a0, e0 = np.deg2rad([a0, e0])
     scale_px = residuals.scale_px()
@@ -420,14 +423,13 @@ def _fit_pairs(observations, world_T_stage, intrinsics, screened: _Screened, pai
     r = sol.fun
     fit = fit_covariance(residuals, sol.x, scale_px)
     budget = calibration_budget(residuals, fit, calibration, world_T_stage[:3, 3])
-    legs = _leg_estimates(observations, world_T_stage, intrinsics, pairs, track, settings, calibration, sol.x,
-                          scale_px)
+    legs = _leg_estimates(observations, world_T_stage, intrinsics, pairs, track, settings, calibration, residuals,
+                          sol.x, scale_px)
     if len(legs) >= 2:
         budget["scan_consistency"] = _spread_covariance(legs, sol.x)
     sd_az, sd_el, unc = normal_sigma_deg(fit.covariance + sum(budget.values(), np.zeros_like(fit.covariance)), phi)
     textured, crosses = screened.textured, screened.crosses
-    grain_power = sum(float(residuals.frames[j].values_masked @ residuals.frames[j].values_masked)
-                      for _, j in residuals.pairs)
+    grain_power = residuals.grain_power()
     details = {"grain_explained": 1.0 - float(r @ r) / grain_power if grain_power > 0 else 0.0,
                "pairs": len(pairs), "frames_with_cross": len(crosses), "frames_textured": len(textured),
                "frames_blob_only": len(set(textured) - set(crosses)),
@@ -438,12 +440,40 @@ def _fit_pairs(observations, world_T_stage, intrinsics, screened: _Screened, pai
                "uncertainty_budget_deg": {"statistical": normal_sigma_deg(fit.covariance, phi)[2],
                                           **{k: normal_sigma_deg(v, phi)[2] for k, v in budget.items()}},
                "rolling_shutter_corrected_ms": calibration.rolling_shutter_ms,
-               "legs_deg": {name: [float(np.rad2deg(x[0])), float(np.rad2deg(x[1]))] for name, x in legs.items()}}
+               "legs_deg": {name: [float(np.rad2deg(x[0])), float(np.rad2deg(x[1]))] for name, x in legs.items()},
+               "legs_balanced": weights is not None,
+               "drying_shrink": list(residuals.drying(sol.x)) if drying else None}
     return Estimate(theta, phi, normal_from_angles(theta, phi), unc, len(textured), "model", True, "", (),
                     sd_az, sd_el, details)
 
 
 MIN_LEG_PAIRS = 6  # frame pairs a leg of the scan needs to be fitted on its own
+
+
+def fits_drying(observations, pairs, settings: ModelFitSettings) -> bool:
+    """Whether the fit models the arms' drying shrink: asked for, and every paired frame has a time."""
+    return settings.fit_drying and all(np.isfinite(observations[k].t_s) for pair in pairs for k in pair)
+
+
+def balanced_leg_weights(observations, world_T_stage, pairs) -> list[float] | None:
+    """Pair weights that give the two legs of an axis (the pairs whose view turns one way, and the other way) equal
+    shares of that axis's pairs in the joint fit, or None when no axis was scanned both ways.
+
+    The mist changes while it dries, and a change in time reads as a tilt whose sign follows the way the view
+    turns (see `_leg_estimates`); a scan that goes out and back cancels that bias to first order only when both
+    ways count alike, and the paper's arc spends about three times as long on its way back as on its way out."""
+    legs = [_leg_of(observations, world_T_stage, i, j) for i, j in pairs]
+    counts = {name: legs.count(name) for name in set(legs)}
+    weights, balanced = [], False
+    for name in legs:
+        axis = name[:-1]
+        n_this, n_other = counts[name], counts.get(axis + ("-" if name.endswith("+") else "+"), 0)
+        if n_other >= MIN_LEG_PAIRS and n_this >= MIN_LEG_PAIRS:
+            weights.append((n_this + n_other) / (2.0 * n_this))
+            balanced = True
+        else:
+            weights.append(1.0)
+    return weights if balanced else None
 MIN_LEG_FRAMES = 10  # frames a leg needs for the mask-only model's own fit
 
 
@@ -475,11 +505,13 @@ def _leg_of(observations, world_T_stage, i: int, j: int) -> str:
 
 
 def _leg_estimates(observations, world_T_stage, intrinsics, pairs, track, settings: ModelFitSettings,
-                   calibration: CalibrationReport, x_all: np.ndarray, scale_px: float) -> dict:
+                   calibration: CalibrationReport, joint: PairResiduals, x_all: np.ndarray, scale_px: float) -> dict:
     """The fit redone on each leg of the scan alone (the pairs whose view turns the same way), from the joint
     solution: {leg: parameters}. The mist changes while it dries, and a change in time reads as a tilt whose sign
     follows the direction the view turns; legs turning opposite ways disagree by about twice that bias, which the
-    pairs' own scatter never shows."""
+    pairs' own scatter never shows. The joint fit models the arms' drying shrink (parallax.PairResiduals); a leg
+    alone cannot tell that shrink from a tilt along its own turn, so each leg keeps the joint's shrink fixed, and
+    the legs' spread measures what the drying model leaves unexplained."""
     groups: dict[str, list] = {}
     for i, j in pairs:
         groups.setdefault(_leg_of(observations, world_T_stage, i, j), []).append((i, j))
@@ -488,8 +520,9 @@ def _leg_estimates(observations, world_T_stage, intrinsics, pairs, track, settin
         if len(leg_pairs) < MIN_LEG_PAIRS:
             continue
         leg = PairResiduals(observations, leg_pairs, intrinsics, world_T_stage, settings.fit_offset,
-                            settings.fit_pose_latency, track, readout_s=calibration.rolling_shutter_ms / 1000.0)
-        latency0 = float(x_all[-1]) * LATENCY_UNIT_MS if settings.fit_pose_latency else 0.0
+                            settings.fit_pose_latency, track, readout_s=calibration.rolling_shutter_ms / 1000.0,
+                            fixed_drying=joint.drying(x_all), drying_t_mid_s=joint.t_mid_s)
+        latency0 = joint.unpack(x_all)[3]
         try:
             sol = refine(leg, float(x_all[0]), float(x_all[1]), latency0, scale_px, settings)
         except (ValueError, np.linalg.LinAlgError):

@@ -21,6 +21,7 @@ from scipy.optimize import least_squares
 from wiper_sim.geometry import CameraIntrinsics, invert, normal_from_angles
 
 LATENCY_UNIT_MS = 10.0  # the latency is fitted in units of 10 ms: finite-difference steps that move the poses
+DRYING_STEP_PER_S = 0.01  # central-difference step of the drying shrink's rate (1/s) and its change (1/s^2)
 _RS_VELOCITY_HALF_STEP_S = 0.005  # s: the image velocity for the rolling shutter is a central difference over 10 ms
 
 
@@ -42,6 +43,9 @@ class ModelFitSettings:
     max_pairs: int = 32  # frame pairs fitted at first
     max_pairs_uncertain: int = 96  # frame pairs of the refit of a fit whose 1-sigma exceeds max_uncertainty_deg / 2
     min_grain_explained: float = 0.15  # the least share of the grain's variance the fitted plane must explain
+    fit_drying: bool = True  # fit the arms' pattern shrinking toward their centrelines as the film dries
+    drying_terms: int = 2  # that shrink's rate as a polynomial in time: its number of coefficients (1/s, 1/s^2, ...)
+    max_drying_rate_per_s: float = 2.0  # bound of each coefficient (1/s, 1/s^2, ...)
 
 
 def scaled_intrinsics(k: CameraIntrinsics, s: float) -> CameraIntrinsics:
@@ -101,24 +105,41 @@ class _FrameData:
     values_masked: np.ndarray
     to_image: np.ndarray
     from_image: np.ndarray
+    pixels: np.ndarray  # (3, n) homogeneous crop coordinates of the textured pixels, in `values_masked`'s order
 
 
 class PairResiduals:
     """The residuals of the frame pairs for a parameter vector x: (theta, phi) rad, then the plane offset (mm) if
     `fit_offset`, then the latency (units of LATENCY_UNIT_MS) if `fit_pose_latency` (then `track`, a
-    `pose_track.PoseTrack` of the scan, re-reads the frames' poses at t + latency).
+    `pose_track.PoseTrack` of the scan, re-reads the frames' poses at t + latency), then the drying shrink's rate
+    coefficients (1/s, 1/s^2, ...) if `fit_drying`. A shorter x leaves the rest at 0.
+
+    The drying (`fit_drying`, frames with times): an arm of the cross dries from its thin flanks inwards, so its
+    pattern (the grain, the band-passed flanks) contracts toward the arm's centreline over time; between views
+    0.3 s apart that reads as a tilt whose sign follows the way the view turns. A point of the plate at (y, z) on
+    the stage's axes (the arms lie along them) in frame j sat at y (1 + c dt) (vertical arm, |y| < |z|) or
+    z (1 + c dt) (horizontal arm) in the earlier frame i, dt = t_j - t_i, with the rate c = c0 + c1 tau + ...
+    (`drying_terms` coefficients) at the pair's middle time, tau = t - t_mid (t_mid: the mean time of the pairs'
+    frames). The pair's map is then no longer a
+    homography: each textured pixel of frame j is carried to frame i through the plane. `fixed_drying` applies
+    given coefficients without fitting them (the legs' check in normal.py), about `drying_t_mid_s` (default:
+    these pairs' own t_mid).
 
     `readout_s`: the camera's rolling-shutter readout time (the nominal one, from its data sheet; 0: a global
     shutter). Row y of a frame is then read (y - y_c) * readout / H after its middle row, while the image moves; the
     residuals undo that shear with each frame's image velocity at the cross (from `track`, for the plane under
     test), so a rolling shutter does not look like a tilt of the plate.
 
+    `pair_weights` (one per pair, > 0; None: all 1) make a pair count that many times in the fit (normal.py
+    balances the scan's legs with them).
+
     `with_changes` gives the same pairs seen through a perturbed calibration (poses, intrinsics, readout), for the
     error budget (error_budget.py)."""
 
     def __init__(self, observations: list, pairs: list[tuple[int, int]], intrinsics: CameraIntrinsics,
                  world_T_stage: np.ndarray, fit_offset: bool, fit_pose_latency: bool, track=None,
-                 readout_s: float = 0.0):
+                 readout_s: float = 0.0, pair_weights=None, fit_drying: bool = False, drying_terms: int = 2,
+                 fixed_drying: tuple = (), drying_t_mid_s: float | None = None):
         scale = observations[pairs[0][0]].texture.scale
         self.intrinsics, self.scale = intrinsics, scale
         self.k = scaled_intrinsics(intrinsics, scale).matrix
@@ -130,13 +151,37 @@ class PairResiduals:
             raise ValueError("rolling-shutter compensation needs the scan's pose track (frames with times)")
         self.readout_s = float(readout_s)
         self.pairs = list(pairs)
+        if pair_weights is not None and (len(pair_weights) != len(self.pairs) or min(pair_weights) <= 0.0):
+            raise ValueError(f"pair_weights: {len(pair_weights)} weights for {len(self.pairs)} pairs; allowed: "
+                             "one weight > 0 per pair")
+        # Each pair's residuals are scaled by sqrt(weight), so a pair counts `weight` times in the fit.
+        self.root_weights = None if pair_weights is None else [float(np.sqrt(w)) for w in pair_weights]
         self.frames: dict[int, _FrameData] = {}
         for k in sorted({f for pair in pairs for f in pair}):
             t = observations[k].texture
             mask = t.values != 0.0
+            ys, xs = np.nonzero(mask)
+            pixels = np.stack([xs, ys, np.ones_like(xs)]).astype(float)
             self.frames[k] = _FrameData(observations[k].world_T_cam, observations[k].t_s, t.values, mask,
-                                        t.values[mask], _shift(*t.origin_px), _shift(-t.origin_px[0], -t.origin_px[1]))
-        self.n_free = 2 + int(fit_offset) + int(fit_pose_latency)
+                                        t.values[mask], _shift(*t.origin_px), _shift(-t.origin_px[0], -t.origin_px[1]),
+                                        pixels)
+        times = [f.t_s for f in self.frames.values()]
+        if (fit_drying or any(fixed_drying)) and not np.all(np.isfinite(times)):
+            raise ValueError("the drying fit needs the frames' times (t_s): some frames carry none")
+        self.fit_drying = bool(fit_drying)
+        if fit_drying and drying_terms < 1:
+            raise ValueError(f"drying_terms = {drying_terms}: allowed: an integer >= 1")
+        self.drying_terms = int(drying_terms) if fit_drying else 0
+        self.fixed_drying = () if fit_drying else tuple(float(c) for c in fixed_drying)
+        self.t_mid_s = (float(drying_t_mid_s) if drying_t_mid_s is not None
+                        else float(np.mean(times)) if (fit_drying or any(self.fixed_drying)) else 0.0)
+        self._slot = {}
+        for name, used in (("offset", fit_offset), ("latency", fit_pose_latency), ("drying", fit_drying)):
+            if used:
+                self._slot[name] = 2 + len(self._slot)
+        self.n_free = 2 + int(fit_offset) + int(fit_pose_latency) + self.drying_terms
+        self.jacobian_steps = np.array([1e-3, 1e-3] + [0.05] * int(fit_offset) + [0.05] * int(fit_pose_latency)
+                                       + [DRYING_STEP_PER_S] * self.drying_terms)
         self.time_offsets_s: dict[int, float] = {}  # frame -> s: its pose read this much later (error budget)
         self.pose_map = None  # world_T_cam -> world_T_cam applied to every frame's pose (error budget)
 
@@ -157,11 +202,24 @@ class PairResiduals:
             other.readout_s = float(readout_s)
         return other
 
+    def _value(self, x, name: str, width: int = 1):
+        k = self._slot.get(name)
+        return None if k is None or len(x) < k + width else x[k:k + width]
+
     def unpack(self, x):
         """(theta rad, phi rad, plane offset mm, pose latency ms) of a parameter vector (0 for what is not fitted)."""
-        offset_mm = x[2] if self.fit_offset and len(x) > 2 else 0.0
-        latency_ms = x[self.n_free - 1] * LATENCY_UNIT_MS if self.fit_pose_latency and len(x) == self.n_free else 0.0
+        offset, latency = self._value(x, "offset"), self._value(x, "latency")
+        offset_mm = float(offset[0]) if offset is not None else 0.0
+        latency_ms = float(latency[0]) * LATENCY_UNIT_MS if latency is not None else 0.0
         return x[0], x[1], offset_mm, latency_ms
+
+    def drying(self, x) -> tuple[float, ...]:
+        """The arms' drying shrink's rate coefficients in x: 1/s at t_mid, then 1/s^2, ... (zeros when x has none;
+        `fixed_drying` when not fitted)."""
+        if not self.fit_drying:
+            return self.fixed_drying
+        d = self._value(x, "drying", self.drying_terms)
+        return tuple(float(v) for v in d) if d is not None else (0.0,) * self.drying_terms
 
     def _pose(self, k: int, latency_s: float, dt_s: float = 0.0) -> np.ndarray:
         """Frame k's pose: the recorded one, or the track's at its time + latency + dt + its budget offset."""
@@ -195,41 +253,85 @@ class PairResiduals:
         to_scaled = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
         return to_scaled @ observed_to_global @ np.linalg.inv(to_scaled)
 
-    def pair_homographies(self, x, subset=None) -> list[np.ndarray]:
-        """For each pair (or each of `subset`, indices into `self.pairs`), the 3x3 map from frame i's crop to frame
-        j's crop for the plane of `x`."""
+    def _plane(self, x):
         theta_x, phi_x, offset_mm, latency_ms = self.unpack(x)
         n_w = self.stage_r @ normal_from_angles(theta_x, phi_x)
-        point_w = self.centre_w + (offset_mm / 1000.0) * n_w
-        latency_s = latency_ms / 1000.0
+        return n_w, self.centre_w + (offset_mm / 1000.0) * n_w, latency_ms / 1000.0
+
+    def _views(self, x, index):
+        """Each frame's pose and rolling-shutter map for the plane of x, for the pairs of `index`."""
+        n_w, point_w, latency_s = self._plane(x)
         poses, shears = {}, {}
-        out = []
-        for p in (range(len(self.pairs)) if subset is None else subset):
-            i, j = self.pairs[p]
-            for k in (i, j):
+        for p in index:
+            for k in self.pairs[p]:
                 if k not in poses:
                     poses[k] = self._pose(k, latency_s)
-                    if self.readout_s > 0.0:
-                        shears[k] = self._readout_shear(k, latency_s, poses[k], point_w, n_w)
-            h = plane_homography(self.k, poses[i], poses[j], point_w, n_w)
-            if self.readout_s > 0.0:
-                h = np.linalg.inv(shears[j]) @ h @ shears[i]
+                    shears[k] = (self._readout_shear(k, latency_s, poses[k], point_w, n_w) if self.readout_s > 0.0
+                                 else np.eye(3))
+        return n_w, point_w, poses, shears
+
+    def pair_homographies(self, x, subset=None) -> list[np.ndarray]:
+        """For each pair (or each of `subset`, indices into `self.pairs`), the 3x3 map from frame i's crop to frame
+        j's crop for the plane of `x`, without the drying shrink (which a homography cannot carry)."""
+        index = list(range(len(self.pairs)) if subset is None else subset)
+        n_w, point_w, poses, shears = self._views(x, index)
+        out = []
+        for p in index:
+            i, j = self.pairs[p]
+            h = np.linalg.inv(shears[j]) @ plane_homography(self.k, poses[i], poses[j], point_w, n_w) @ shears[i]
             out.append(self.frames[j].from_image @ h @ self.frames[i].to_image)
         return out
 
-    def pair_residuals(self, x, subset=None) -> list[np.ndarray]:
-        """Each pair's residual vector (over frame j's textured pixels): frame i's grain warped onto frame j, times
-        the pair's least-squares gain, minus frame j's."""
-        index = range(len(self.pairs)) if subset is None else subset
+    def pair_sources(self, x, subset=None) -> list[np.ndarray]:
+        """For each pair (or each of `subset`), where frame j's textured pixels were in frame i's crop: (2, n) px,
+        through the plane of x and, with `fit_drying`, the arms' shrink between the two frames' times."""
+        index = list(range(len(self.pairs)) if subset is None else subset)
+        n_w, point_w, poses, shears = self._views(x, index)
+        rate_terms = self.drying(x)
+        k_inv = np.linalg.inv(self.k)
+        y_s, z_s, x_s = self.stage_r[:, 1], self.stage_r[:, 2], self.stage_r[:, 0]
         out = []
-        for p, h in zip(index, self.pair_homographies(x, subset)):
+        for p in index:
             i, j = self.pairs[p]
             fi, fj = self.frames[i], self.frames[j]
-            shape = fj.values.shape
-            warped = cv2.warpPerspective(fi.values, h, (shape[1], shape[0]), flags=cv2.INTER_LINEAR)[fj.mask]
+            q = shears[j] @ (fj.to_image @ fj.pixels)  # frame j's pixels as a global shutter shows them
+            if not any(rate_terms):
+                src = plane_homography(self.k, poses[j], poses[i], point_w, n_w) @ q
+            else:
+                rays = poses[j][:3, :3] @ (k_inv @ q)
+                origin = poses[j][:3, 3]
+                on_plane = origin[:, None] + rays * (((point_w - origin) @ n_w) / (n_w @ rays))
+                rel = on_plane - point_w[:, None]
+                a, b = y_s @ rel, z_s @ rel
+                dt = fj.t_s - fi.t_s
+                tau = 0.5 * (fi.t_s + fj.t_s) - self.t_mid_s
+                grow = 1.0 + sum(c * tau ** n for n, c in enumerate(rate_terms)) * dt
+                vertical = np.abs(a) < np.abs(b)
+                a, b = np.where(vertical, a * grow, a), np.where(vertical, b, b * grow)
+                w = -(a * (n_w @ y_s) + b * (n_w @ z_s)) / (n_w @ x_s)  # back onto the plane along the stage's x
+                earlier = point_w[:, None] + y_s[:, None] * a + z_s[:, None] * b + x_s[:, None] * w
+                cam_T_world = invert(poses[i])
+                src = self.k @ (cam_T_world[:3, :3] @ earlier + cam_T_world[:3, 3][:, None])
+            src = fi.from_image @ np.linalg.inv(shears[i]) @ (src / src[2])
+            out.append(src[:2])
+        return out
+
+    def pair_residuals(self, x, subset=None) -> list[np.ndarray]:
+        """Each pair's residual vector (over frame j's textured pixels): frame i's grain sampled where those pixels
+        were (`pair_sources`), times the pair's least-squares gain, minus frame j's."""
+        index = list(range(len(self.pairs)) if subset is None else subset)
+        out = []
+        for p, src in zip(index, self.pair_sources(x, index)):
+            i, j = self.pairs[p]
+            fi, fj = self.frames[i], self.frames[j]
+            map_x = src[0].astype(np.float32).reshape(-1, 1)
+            map_y = src[1].astype(np.float32).reshape(-1, 1)
+            warped = cv2.remap(fi.values, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                               borderValue=0.0).ravel()
             den = float(warped @ warped)
             g = float(warped @ fj.values_masked) / den if den > 0 else 0.0
-            out.append(g * warped - fj.values_masked)  # where frame i has no texture, warped = 0: the residual is -vj
+            r = g * warped - fj.values_masked  # where frame i has no texture, warped = 0: the residual is -vj
+            out.append(r if self.root_weights is None else self.root_weights[p] * r)
         return out
 
     def __call__(self, x, subset=None):
@@ -243,6 +345,12 @@ class PairResiduals:
     def pairs_with_frame(self, k: int) -> list[int]:
         """Indices of the pairs frame k belongs to."""
         return [p for p, pair in enumerate(self.pairs) if k in pair]
+
+    def grain_power(self) -> float:
+        """The pairs' later frames' grain power, weighted as their residuals are (what a fit can explain)."""
+        w = self.root_weights or [1.0] * len(self.pairs)
+        return sum(wp * wp * float(self.frames[j].values_masked @ self.frames[j].values_masked)
+                   for wp, (_, j) in zip(w, self.pairs))
 
     def scale_px(self) -> float:
         """The robust loss's scale: the median absolute grain of the pairs' later frames (+1e-6)."""
@@ -278,9 +386,11 @@ def coarse_search(residuals: PairResiduals, psis: np.ndarray, settings: ModelFit
     return a0, e0, latency0
 
 
-def refine(residuals: PairResiduals, a0, e0, latency0: float, scale_px: float, settings: ModelFitSettings):
-    """The robust least-squares fit (soft L1 at `scale_px`) from the coarse point (a0, e0 rad, latency0 ms), within
-    ±80 deg, ±max_offset_mm and ±max_latency_ms; scipy's OptimizeResult. Raises what least_squares raises."""
+def refine(residuals: PairResiduals, a0, e0, latency0: float, scale_px: float, settings: ModelFitSettings,
+           drying0: tuple = ()):
+    """The robust least-squares fit (soft L1 at `scale_px`) from the coarse point (a0, e0 rad, latency0 ms, the
+    drying shrink's drying0 where fitted), within ±80 deg, ±max_offset_mm, ±max_latency_ms and
+    ±max_drying_rate_per_s; scipy's OptimizeResult. Raises what least_squares raises."""
     lim = np.deg2rad(80.0)
     x0, x_scale, lo, hi = [a0, e0], [0.05, 0.05], [-lim, -lim], [lim, lim]
     if settings.fit_offset:
@@ -289,5 +399,10 @@ def refine(residuals: PairResiduals, a0, e0, latency0: float, scale_px: float, s
     if settings.fit_pose_latency:
         bound = settings.max_latency_ms / LATENCY_UNIT_MS
         x0, x_scale, lo, hi = x0 + [latency0 / LATENCY_UNIT_MS], x_scale + [1.0], lo + [-bound], hi + [bound]
+    if residuals.fit_drying:
+        bound = settings.max_drying_rate_per_s
+        start = list(drying0)[:residuals.drying_terms] + [0.0] * max(residuals.drying_terms - len(drying0), 0)
+        x0, x_scale = x0 + [float(np.clip(d, -bound, bound)) for d in start], x_scale + [0.05] * len(start)
+        lo, hi = lo + [-bound] * len(start), hi + [bound] * len(start)
     return least_squares(residuals, x0, diff_step=2e-3, x_scale=x_scale, loss="soft_l1", f_scale=scale_px,
                          bounds=(lo, hi), max_nfev=40 + 20 * (residuals.n_free - 2))
