@@ -41,7 +41,7 @@ from wiper_sim.perception.cross import CrossMeasurement
 from wiper_sim.perception.endpoints import HALF_ORDER, EndpointResiduals, endpoint_frames, initial_guess
 from wiper_sim.perception.error_budget import (CalibrationReport, calibration_budget, fit_covariance,
                                                normal_sigma_deg)
-from wiper_sim.perception.parallax import (LATENCY_UNIT_MS, ModelFitSettings, PairResiduals, coarse_search, refine,
+from wiper_sim.perception.parallax import (ModelFitSettings, PairResiduals, coarse_search, refine,
                                            select_pairs)
 from wiper_sim.perception.pose_track import PoseTrack
 
