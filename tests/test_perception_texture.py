@@ -21,7 +21,7 @@ DT_S = 0.08  # time between views: 2 deg at ~25 deg/s, as the twin's 50 mm/s sca
 
 def _observe(scene, psi_deg, t_s, mist=True, mask_override=None):
     pose = camera_pose(np.deg2rad(psi_deg), 0.0)
-    image, _ = scene.render(pose, mist=mist, intr=INTR, noise_seed=int(1000 + 10 * psi_deg))
+    image, _ = scene.render(pose, mist=mist, intr=INTR, noise_seed=int(1000 + 10 * psi_deg), t_s=t_s)
     ref, _ = scene.render(pose, mist=False, intr=INTR, noise_seed=int(2000 + 10 * psi_deg))
     ctx = SegmentContext(reference=ref, rect=expected_cross_rect(INTR, pose, WORLD_T_STAGE, 50.0), intrinsics=INTR,
                          world_T_cam=pose, world_T_ref=pose, plane_point_world=WORLD_T_STAGE[:3, 3],
@@ -186,3 +186,51 @@ def test_pose_latency_is_fitted_on_an_out_and_back_scan():
     assert abs(fitted.azimuth_deg - az) < 0.5
     fitted_legs = fitted.details["legs_deg"]
     assert abs(fitted_legs["azimuth+"][0] - fitted_legs["azimuth-"][0]) < 0.3 * abs(legs["azimuth+"][0] - legs["azimuth-"][0])
+
+
+def test_the_drying_of_the_arms_is_modelled_on_an_out_and_back_scan():
+    """Arms that dry from their flanks in (30 % of their width a second) move the band-passed flanks between views
+    0.3 s apart: on its own that reads as a tilt whose sign follows the way the view turns, so the scan's two legs
+    disagree. The fit's drying shrink finds the rate and takes up much of it; the estimate keeps its accuracy."""
+    az, dt_s, rate_per_s = 15.0, 0.08, 0.3
+    path = np.concatenate([np.arange(0.0, -24.1, -2.0), np.arange(-22.0, 24.1, 2.0)])  # out, then across
+    scene = SyntheticScene(azimuth_deg=az, seed=3, narrowing_per_s=rate_per_s)
+    obs = [_observe(scene, psi, k * dt_s) for k, psi in enumerate(path)]
+    plain = estimate_model(obs, WORLD_T_STAGE, INTR, ModelFitSettings(fit_drying=False))
+    dried = estimate_model(obs, WORLD_T_STAGE, INTR)
+
+    def leg_gap(est):
+        legs = est.details["legs_deg"]
+        return abs(legs["azimuth+"][0] - legs["azimuth-"][0])
+
+    # measured: legs 2.5 deg apart without the drying term, 1.7 with it; rate fitted 0.31/s; azimuth 15.40 / 15.25
+    # (the synthetic arms' ends recede along the arms too, which the model leaves out: neutral on the twin's scans)
+    assert dried.valid, dried.reason
+    assert dried.details["drying_shrink"] is not None and plain.details["drying_shrink"] is None
+    assert leg_gap(plain) > 1.5
+    assert leg_gap(dried) < 0.8 * leg_gap(plain)
+    assert abs(dried.azimuth_deg - az) < 0.5
+    assert 0.5 * rate_per_s < dried.details["drying_shrink"][0] < 2.0 * rate_per_s  # 1/s at the scan's middle
+
+
+def test_the_dry_views_texture_is_taken_out_of_the_grain():
+    """The film veils the dry view's texture (a reflection, the photo behind glass) by its local opacity; the
+    local regression on the dry view's band-passed texture removes it and keeps the grain."""
+    import cv2
+
+    from wiper_sim.perception.segment import band_pass, without_reference_texture
+
+    rng = np.random.default_rng(0)
+    grain = band_pass(cv2.GaussianBlur(rng.standard_normal((200, 300)).astype(np.float32), (0, 0), 1.0), 2.0)
+    reference = band_pass(cv2.GaussianBlur(rng.standard_normal((200, 300)).astype(np.float32), (0, 0), 1.0), 2.0)
+    opacity = np.linspace(0.2, 0.8, 300, dtype=np.float32)[None, :].repeat(200, axis=0)
+    seen = grain - opacity * 5.0 * reference  # the reflection's texture five times the grain's
+
+    def corr(a, b):
+        return float(np.corrcoef(a[20:-20, 20:-20].ravel(), b[20:-20, 20:-20].ravel())[0, 1])
+
+    cleaned = without_reference_texture(seen, reference, 8.0)
+    assert corr(seen, grain) < 0.5
+    assert corr(cleaned, grain) > 0.9
+    # a plain dry view (no texture) leaves the grain as it is
+    assert np.allclose(without_reference_texture(grain, np.zeros_like(grain), 8.0), grain)

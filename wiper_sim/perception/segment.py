@@ -381,12 +381,31 @@ class MistTexture:
         return int(np.count_nonzero(self.values))
 
 
+def band_pass(grey: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Difference of Gaussians: Gaussian(sigma/2) - Gaussian(2 sigma), float32."""
+    return cv2.GaussianBlur(grey, (0, 0), 0.5 * sigma_px) - cv2.GaussianBlur(grey, (0, 0), 2.0 * sigma_px)
+
+
+def without_reference_texture(band: np.ndarray, reference_band: np.ndarray, window_px: float) -> np.ndarray:
+    """`band` minus its local least-squares share of `reference_band` (Gaussian windows of `window_px`).
+
+    The film veils what the dry plate shows (a mirror's reflection, the photo behind glass) by its local opacity,
+    so the wet-minus-dry difference carries that texture times -opacity; it moves with the reflection's or the
+    background's parallax, not the plate's. The opacity changes slowly beside the grain, so a local regression
+    on the dry view's own band-passed texture finds and removes it."""
+    num = cv2.GaussianBlur(band * reference_band, (0, 0), window_px)
+    den = cv2.GaussianBlur(reference_band * reference_band, (0, 0), window_px)
+    return band - (num / np.maximum(den, 1e-3)) * reference_band
+
+
 def mist_texture(image: np.ndarray, reference: np.ndarray, mask: np.ndarray, context: SegmentContext | None = None,
                  scale: float = 0.5, sigma_px: float = 2.0, erode_px: int = 2,
-                 margin_px: int = 8) -> MistTexture | None:
+                 margin_px: int = 8, reference_window_px: float = 8.0) -> MistTexture | None:
     """The band-passed mist grain inside `mask` (bool HxW, full resolution) at `scale`; None if the mask is empty.
 
-    sigma_px, erode_px, margin_px are at `scale`. Band: Gaussian(sigma/2) - Gaussian(2 sigma) of the grey difference.
+    sigma_px, erode_px, margin_px, reference_window_px are at `scale`. Band: Gaussian(sigma/2) - Gaussian(2 sigma)
+    of the grey difference, less the dry view's texture that the film veils (`without_reference_texture`, in
+    windows of `reference_window_px`, twice the band's outer sigma; 0: kept).
     """
     image = _check_image(image)
     reference = _check_image(reference, "reference")
@@ -410,8 +429,12 @@ def mist_texture(image: np.ndarray, reference: np.ndarray, mask: np.ndarray, con
     x1 = min(int((xs.max() + 1) * step * s) + pad + 1, ws)
     y1 = min(int((ys.max() + 1) * step * s) + pad + 1, hs)
     cur, _ = _resize(image, scale)
-    d = (cur[y0:y1, x0:x1].astype(np.float32) - ref_w[y0:y1, x0:x1]).mean(axis=2)
-    band = cv2.GaussianBlur(d, (0, 0), 0.5 * sigma_px) - cv2.GaussianBlur(d, (0, 0), 2.0 * sigma_px)
+    ref_crop = ref_w[y0:y1, x0:x1]
+    d = (cur[y0:y1, x0:x1].astype(np.float32) - ref_crop).mean(axis=2)
+    band = band_pass(d, sigma_px)
+    if reference_window_px > 0.0:
+        band = without_reference_texture(band, band_pass(ref_crop.mean(axis=2).astype(np.float32), sigma_px),
+                                         reference_window_px)
     m = cv2.resize(mask.astype(np.uint8), (ws, hs), interpolation=cv2.INTER_AREA)[y0:y1, x0:x1]
     m = (m > 0) & valid[y0:y1, x0:x1]
     if erode_px > 0:

@@ -78,6 +78,7 @@ class SyntheticScene:
     noise_std: float = 2.0
     blur_px: int = 5
     seed: int = 0
+    narrowing_per_s: float = 0.0  # 1/s: the arms dry from their flanks in, their width falling by this share a second
 
     def __post_init__(self):
         rng = np.random.default_rng(self.seed)
@@ -109,8 +110,8 @@ class SyntheticScene:
         p = np.atleast_2d(points_stage) @ cam_T_stage[:3, :3].T + cam_T_stage[:3, 3]
         return intr.project(p), p
 
-    def _density(self, y, z, x):
-        l, rho = self.arm_length_mm / 2000.0, self.arm_width_mm / 2000.0
+    def _density(self, y, z, x, t_s: float = 0.0):
+        l, rho = self.arm_length_mm / 2000.0, self.arm_width_mm / 2000.0 * max(1.0 - self.narrowing_per_s * t_s, 0.0)
         e = self.edge_mm / 1000.0
         ay, az = np.abs(y), np.abs(z)
         d_h = np.sqrt(np.maximum(ay - l, 0.0) ** 2 + az**2)
@@ -122,8 +123,8 @@ class SyntheticScene:
         return dens
 
     def render(self, world_T_cam, mist: bool = True, intr=INTRINSICS, world_T_stage=WORLD_T_STAGE,
-               noise_seed: int | None = None):
-        """(image HxWx3 uint8 RGB, truth mask HxW bool) of one view."""
+               noise_seed: int | None = None, t_s: float = 0.0):
+        """(image HxWx3 uint8 RGB, truth mask HxW bool) of one view, `t_s` seconds after spraying."""
         stage_T_cam = np.linalg.inv(world_T_stage) @ world_T_cam
         rays = intr.pixel_rays().astype(np.float32) @ stage_T_cam[:3, :3].T.astype(np.float32)
         o = stage_T_cam[:3, 3].astype(np.float32)
@@ -154,7 +155,7 @@ class SyntheticScene:
         truth = np.zeros((h, w), bool)
         img = bg
         if mist:
-            dens = self._density(p[..., 1], p[..., 2], p[..., 0])
+            dens = self._density(p[..., 1], p[..., 2], p[..., 0], t_s)
             truth = dens > 0.5
             gi = np.clip((p[..., 1] * 2000.0 + 120.0), 0, 239).astype(np.float32)
             gj = np.clip((120.0 - p[..., 2] * 2000.0), 0, 239).astype(np.float32)
