@@ -8,8 +8,9 @@ Groups (--groups, default all):
 - paper_ideal, paper_realistic: the paper's protocol (scenarios/paper_protocol.yaml: mirror and glass, background
   none, r = 100 mm, 50 mm/s, azimuth -20/0/+20 x seeds 0, 1, 2), under `reality.profile=ideal` / `realistic`.
   The paper's method is scored on its azimuth (it does not scan elevation), the model on azimuth and normal.
-- wide: azimuth -40..40 x elevation -20..20 (step 20) with `scan.elevation=true`, on each surface of
-  scenarios/wide_sweep.yaml's list (mirror over none; glass over coffee, rocket, chelsea), realistic profile.
+- wide: azimuth -40..40 x elevation -20..20 (step 20) with `scan.elevation=true`, each pose on the mirror (over
+  none) and on the glass over one of scenarios/wide_sweep.yaml's photos (coffee, rocket, chelsea, taken in turn
+  along the poses), realistic profile.
 - sensitivity: each error source ALONE (`reality.profile=ideal` plus that source's keys) at its realistic value
   (x1) and at twice it (x2), on a small fixed trial set (--sensitivity-trials). The sources are read at run time
   from wiper_sim/config/reality.py (SOURCE_KEYS; values from profile_values('realistic', camera)), grouped as
@@ -36,7 +37,7 @@ ideal and realistic baselines on it); grain (key, levels "0" / "0.5" / "1"); ran
 n_invalid, n_overconfident: normal error > 3 x the stated 1-sigma, by_scan); coverage_2sigma (+ _counts); trials
 (every trial's overrides, groups, truth, both estimates with their errors, stated sigma, flags and reason, or
 its error). A group left out by --groups leaves its keys empty. --dry-run lists the trials and runs nothing.
-Full run: 188 distinct trials (paper 18 + 18, wide 60, sensitivity 68, grain 12, random 24, of which 12 shared);
+Full run: 132 distinct trials (paper 18 + 18, wide 30, sensitivity 42, grain 6, random 24, of which 6 shared);
 --quick: 37.
 
 Trials whose resolved scenario is the same (e.g. a sensitivity baseline and a paper-protocol trial) run once and
@@ -79,7 +80,7 @@ MATERIALS = ("mirror", "glass")
 PAPER_BASE = ("background=none", "spray.distance_mm=100", "scan.speed_mm_s=50")  # scenarios/paper_protocol.yaml
 WIDE_SURFACES = (("mirror", "none"), ("glass", "coffee"), ("glass", "rocket"), ("glass", "chelsea"))
 WIDE_QUICK = ((("mirror", "none"), -40.0, -20.0), (("glass", "coffee"), 40.0, 20.0))
-SENSITIVITY_TRIALS = (("mirror", -20.0, 0), ("mirror", 20.0, 0), ("glass", -20.0, 0), ("glass", 20.0, 0))
+SENSITIVITY_TRIALS = (("mirror", 20.0, 0), ("glass", -20.0, 0))
 SENSITIVITY_TRIALS_QUICK = (("mirror", 20.0, 0),)
 SENSITIVITY_FACTOR = 2.0
 # Related keys measured together; a key of reality.SOURCE_KEYS in none of these is a source of its own.
@@ -358,6 +359,14 @@ def reality_setup():
     return tuple(R.SOURCE_KEYS), realistic, caps
 
 
+def wide_cases(poses: list[tuple[float, float]]) -> list[tuple]:
+    """The wide group's trials: every pose on the mirror (background none) and on the glass over a photo, the photos
+    taken in turn along the poses; ((material, background), azimuth, elevation, seed), seed = the trial's index."""
+    mirror, *glass = WIDE_SURFACES
+    surfaces = [s for k in range(len(poses)) for s in (mirror, glass[k % len(glass)])]
+    return [(surface, *poses[k // 2], k) for k, surface in enumerate(surfaces)]
+
+
 def build_plan(groups: tuple[str, ...], quick: bool, sensitivity_trials, extra: list[str]) -> tuple[Plan, dict]:
     plan = Plan(extra)
     meta: dict = {}
@@ -374,9 +383,7 @@ def build_plan(groups: tuple[str, ...], quick: bool, sensitivity_trials, extra: 
         if quick:
             cases = [(surface, az, el, k) for k, (surface, az, el) in enumerate(WIDE_QUICK)]
         else:
-            poses = [(az, el) for az in estimation.WIDE_AZIMUTHS for el in estimation.WIDE_ELEVATIONS]
-            cases = [(surface, az, el, k) for k, (surface, (az, el)) in
-                     enumerate((s, p) for s in WIDE_SURFACES for p in poses)]
+            cases = wide_cases([(az, el) for az in estimation.WIDE_AZIMUTHS for el in estimation.WIDE_ELEVATIONS])
         for (material, background), az, el, k in cases:
             plan.add("wide", {"material": material, "background": background, "azimuth_deg": az,
                               "elevation_deg": el, "seed": k},
