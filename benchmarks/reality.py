@@ -43,12 +43,15 @@ Full run: 132 distinct trials (paper 18 + 18, wide 30, sensitivity 42, grain 6, 
 Trials whose resolved scenario is the same (e.g. a sensitivity baseline and a paper-protocol trial) run once and
 count in every group that asks for them. A trial that does not finish (an exception, a refusal, a worker that
 died) is kept with its error. `coverage_2sigma` pools the valid model estimates of paper_realistic and random.
-Progress (a line per finished trial, done/total, ETA) goes to stderr; the JSON to stdout (and --save FILE).
+Progress (a line per finished trial, done/total, ETA) goes to stderr; the JSON to stdout (and --save FILE, which
+is rewritten after every trial with what has finished and a "partial" key until the run ends). The trials start in
+RUN_ORDER of their groups (paper_realistic, random, wide, paper_ideal, grain, sensitivity).
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import multiprocessing
@@ -278,6 +281,8 @@ def compact(run: dict) -> dict:
                      "normal_error_deg": est["normal_error_deg"], "uncertainty_deg": est["uncertainty_deg"],
                      "azimuth_std_deg": est.get("azimuth_std_deg"), "elevation_std_deg": est.get("elevation_std_deg"),
                      "flags": est.get("flags", [])}
+        if est.get("rejected"):
+            rec[name]["rejected"] = est["rejected"]  # what the validity gate turned down, scored (truth only)
     budget = (run.get("model_details") or {}).get("uncertainty_budget_deg")
     if budget is not None and "model" in rec:
         rec["model"]["uncertainty_budget_deg"] = budget
@@ -450,13 +455,20 @@ def _describe(trial: dict) -> str:
     return "; ".join(parts)
 
 
-def run_all(plan: Plan, workers: int, log=sys.stderr) -> float:
-    """Runs every trial of the plan without an error yet; fills each trial's record in place. Returns wall s.
+# The order the groups' trials are started in: the estimators' targets first, so that a run cut short (its
+# partial JSON is saved after every trial with --save) has the numbers that matter most.
+RUN_ORDER = ("paper_realistic", "random", "wide", "paper_ideal", "grain", "sensitivity")
+
+
+def run_all(plan: Plan, workers: int, log=sys.stderr, on_record=None) -> float:
+    """Runs every trial of the plan without an error yet, in RUN_ORDER of their groups; fills each trial's record
+    in place and calls `on_record(elapsed_s)` after each. Returns wall s.
 
     A worker that dies (a crash, the OOM killer) breaks the pool and every trial in it: those that were running
     are run again, each alone in a fresh one-worker pool, so that only the one that kills its worker is lost
     (recorded with the error); those that had not started go back to a fresh pool."""
-    todo = [t for t in plan.trials if not t.get("error")]
+    todo = sorted((t for t in plan.trials if not t.get("error")),
+                  key=lambda t: min(RUN_ORDER.index(g) if g in RUN_ORDER else len(RUN_ORDER) for g in t["groups"]))
     total, t0 = len(todo), time.perf_counter()
     state = {"done": 0}
     context = multiprocessing.get_context("spawn")
@@ -476,6 +488,8 @@ def run_all(plan: Plan, workers: int, log=sys.stderr) -> float:
         eta = elapsed / done * (total - done)
         print(f"[{done}/{total}] {elapsed / 60:.1f} min, ETA {eta / 60:.1f} min | "
               f"{','.join(trial['groups'])}: {_describe(trial)}", file=log, flush=True)
+        if on_record is not None:
+            on_record(elapsed)
 
     def run_pool(trials: list[dict], n_workers: int, final: bool, marks: Path) -> list[dict]:
         broken = []
@@ -636,6 +650,14 @@ def commit() -> str | None:
         return None
 
 
+def finished_part(plan: Plan) -> Plan:
+    """A view of the plan with only the trials that have finished (the partial report of a run in progress)."""
+    view = copy.copy(plan)
+    view.groups = {g: [(label, tid) for label, tid in members if "finished_at_s" in plan.trials[tid]]
+                   for g, members in plan.groups.items()}
+    return view  # view.trials stays the whole list (the groups index it); unfinished trials carry no results
+
+
 def report(plan: Plan, meta: dict, groups: tuple[str, ...], args, wall_s: float) -> dict:
     out: dict = {"benchmark": "reality", "commit": commit(), "machine": machine(),
                  "command": " ".join(["python", *sys.argv]), "workers": args.workers, "quick": args.quick,
@@ -700,7 +722,13 @@ def main() -> int:
                           "trials": [{"id": t["id"], "groups": t["groups"], "overrides": t["overrides"]}
                                      for t in plan.trials]}, indent=2))
         return 0
-    wall = run_all(plan, args.workers)
+    def save_partial(elapsed_s: float) -> None:
+        if args.save:
+            partial = report(finished_part(plan), meta, groups, args, elapsed_s)
+            partial["partial"] = {"finished": sum("finished_at_s" in t for t in plan.trials), "of": len(plan.trials)}
+            Path(args.save).write_text(json.dumps(partial, indent=2, default=float) + "\n")
+
+    wall = run_all(plan, args.workers, on_record=save_partial)
     result = report(plan, meta, groups, args, wall)
     text = json.dumps(result, indent=2 if args.json else None, default=float)
     if args.save:
