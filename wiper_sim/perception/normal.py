@@ -411,7 +411,8 @@ def _fit_pairs(observations, world_T_stage, intrinsics, screened: _Screened, pai
     drying = fits_drying(observations, pairs, settings)
     residuals = PairResiduals(observations, pairs, intrinsics, world_T_stage, settings.fit_offset,
                               settings.fit_pose_latency, track, readout_s=calibration.rolling_shutter_ms / 1000.0,
-                              pair_weights=weights, fit_drying=drying, drying_terms=settings.drying_terms)
+                              pair_weights=weights, fit_drying=drying, drying_terms=settings.drying_terms,
+                              drying_per_arm=settings.drying_per_arm)
     a0, e0, latency0 = coarse_search(residuals, screened.psis, settings)
     a0, e0 = np.deg2rad([a0, e0])
     scale_px = residuals.scale_px()
@@ -521,7 +522,8 @@ def _leg_estimates(observations, world_T_stage, intrinsics, pairs, track, settin
             continue
         leg = PairResiduals(observations, leg_pairs, intrinsics, world_T_stage, settings.fit_offset,
                             settings.fit_pose_latency, track, readout_s=calibration.rolling_shutter_ms / 1000.0,
-                            fixed_drying=joint.drying(x_all), drying_t_mid_s=joint.t_mid_s)
+                            drying_per_arm=joint.drying_per_arm, fixed_drying=joint.drying(x_all),
+                            drying_t_mid_s=joint.t_mid_s)
         latency0 = joint.unpack(x_all)[3]
         try:
             sol = refine(leg, float(x_all[0]), float(x_all[1]), latency0, scale_px, settings)

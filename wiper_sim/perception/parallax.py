@@ -45,6 +45,7 @@ class ModelFitSettings:
     min_grain_explained: float = 0.15  # the least share of the grain's variance the fitted plane must explain
     fit_drying: bool = True  # fit the arms' pattern shrinking toward their centrelines as the film dries
     drying_terms: int = 2  # that shrink's rate as a polynomial in time: its number of coefficients (1/s, 1/s^2, ...)
+    drying_per_arm: bool = True  # each arm its own rate (they were sprayed one after the other, and dry apart)
     max_drying_rate_per_s: float = 2.0  # bound of each coefficient (1/s, 1/s^2, ...)
 
 
@@ -120,7 +121,8 @@ class PairResiduals:
     the stage's axes (the arms lie along them) in frame j sat at y (1 + c dt) (vertical arm, |y| < |z|) or
     z (1 + c dt) (horizontal arm) in the earlier frame i, dt = t_j - t_i, with the rate c = c0 + c1 tau + ...
     (`drying_terms` coefficients) at the pair's middle time, tau = t - t_mid (t_mid: the mean time of the pairs'
-    frames). The pair's map is then no longer a
+    frames); with `drying_per_arm` each arm has its own coefficients (the vertical arm's first in x), since the
+    nozzle sprays one arm after the other and they dry apart. The pair's map is then no longer a
     homography: each textured pixel of frame j is carried to frame i through the plane. `fixed_drying` applies
     given coefficients without fitting them (the legs' check in normal.py), about `drying_t_mid_s` (default:
     these pairs' own t_mid).
@@ -139,7 +141,7 @@ class PairResiduals:
     def __init__(self, observations: list, pairs: list[tuple[int, int]], intrinsics: CameraIntrinsics,
                  world_T_stage: np.ndarray, fit_offset: bool, fit_pose_latency: bool, track=None,
                  readout_s: float = 0.0, pair_weights=None, fit_drying: bool = False, drying_terms: int = 2,
-                 fixed_drying: tuple = (), drying_t_mid_s: float | None = None):
+                 drying_per_arm: bool = True, fixed_drying: tuple = (), drying_t_mid_s: float | None = None):
         scale = observations[pairs[0][0]].texture.scale
         self.intrinsics, self.scale = intrinsics, scale
         self.k = scaled_intrinsics(intrinsics, scale).matrix
@@ -171,7 +173,12 @@ class PairResiduals:
         self.fit_drying = bool(fit_drying)
         if fit_drying and drying_terms < 1:
             raise ValueError(f"drying_terms = {drying_terms}: allowed: an integer >= 1")
-        self.drying_terms = int(drying_terms) if fit_drying else 0
+        self.drying_per_arm = bool(drying_per_arm)
+        # the number of drying coefficients in x: per arm (vertical, then horizontal) or one set for both
+        self.drying_terms = int(drying_terms) * (2 if drying_per_arm else 1) if fit_drying else 0
+        if not fit_drying and fixed_drying and self.drying_per_arm and len(fixed_drying) % 2:
+            raise ValueError(f"fixed_drying: {len(fixed_drying)} coefficients; allowed: an even number with "
+                             "drying_per_arm (the vertical arm's, then the horizontal arm's)")
         self.fixed_drying = () if fit_drying else tuple(float(c) for c in fixed_drying)
         self.t_mid_s = (float(drying_t_mid_s) if drying_t_mid_s is not None
                         else float(np.mean(times)) if (fit_drying or any(self.fixed_drying)) else 0.0)
@@ -305,9 +312,12 @@ class PairResiduals:
                 a, b = y_s @ rel, z_s @ rel
                 dt = fj.t_s - fi.t_s
                 tau = 0.5 * (fi.t_s + fj.t_s) - self.t_mid_s
-                grow = 1.0 + sum(c * tau ** n for n, c in enumerate(rate_terms)) * dt
+                half = len(rate_terms) // 2 if self.drying_per_arm else len(rate_terms)
+                v_terms, h_terms = rate_terms[:half], (rate_terms[half:] if self.drying_per_arm else rate_terms)
+                grow_v = 1.0 + sum(c * tau ** n for n, c in enumerate(v_terms)) * dt
+                grow_h = 1.0 + sum(c * tau ** n for n, c in enumerate(h_terms)) * dt
                 vertical = np.abs(a) < np.abs(b)
-                a, b = np.where(vertical, a * grow, a), np.where(vertical, b, b * grow)
+                a, b = np.where(vertical, a * grow_v, a), np.where(vertical, b, b * grow_h)
                 w = -(a * (n_w @ y_s) + b * (n_w @ z_s)) / (n_w @ x_s)  # back onto the plane along the stage's x
                 earlier = point_w[:, None] + y_s[:, None] * a + z_s[:, None] * b + x_s[:, None] * w
                 cam_T_world = invert(poses[i])
