@@ -78,12 +78,21 @@ class WrenchFilter:
         if self.state is None:
             self.state = np.array(wrench, dtype=float)
         else:
-            alpha = 1.0 - np.exp(-2.0 * np.pi * self.cutoff_hz * dt)
-            self.state = self.state + alpha * (wrench - self.state)
+            self.state = self.state + self._alpha(dt) * (wrench - self.state)
         out = self.state.copy()
-        out[:3][np.abs(out[:3]) < self.deadband_n] = 0.0
-        out[3:][np.abs(out[3:]) < self.deadband_nm] = 0.0
+        if self.deadband_n > 0.0:  # |x| < 0 holds for no x: without a deadband nothing to zero
+            out[:3][np.abs(out[:3]) < self.deadband_n] = 0.0
+        if self.deadband_nm > 0.0:
+            out[3:][np.abs(out[3:]) < self.deadband_nm] = 0.0
         return out
+
+    def _alpha(self, dt: float) -> float:
+        """The low-pass's step gain for a step of `dt` s (kept for the last dt and cut-off: every physics step asks)."""
+        key = (dt, self.cutoff_hz)
+        if getattr(self, "_alpha_key", None) != key:
+            self._alpha_key = key
+            self._alpha_value = 1.0 - np.exp(-2.0 * np.pi * self.cutoff_hz * dt)
+        return self._alpha_value
 
 
 @dataclass

@@ -67,6 +67,11 @@ def pad_contact_geoms(model: mujoco.MjModel) -> np.ndarray:
     return np.array(out, dtype=int)
 
 
+_NO_CONTACTS = (np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0))
+for _array in _NO_CONTACTS:
+    _array.flags.writeable = False  # shared by every reader: no contact this step
+
+
 class PadContacts:
     """The pad-plate contacts MuJoCo reports at the current step, read once per step for all who ask.
 
@@ -101,7 +106,7 @@ class PadContacts:
             return self._last
         self._stamp = stamp
         ncon = data.ncon
-        empty = (np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0))
+        empty = _NO_CONTACTS
         if ncon == 0:
             self._last = empty
             return empty
@@ -160,6 +165,7 @@ class SimArm:
         self.estimate = StackWrench(self, force)  # the profile's damping, deadband and point
         self.tau_ext = np.zeros(7)
         self._mass = np.zeros((model.nv, model.nv))
+        self._arm_ix = np.ix_(self.dof_adr, self.dof_adr)  # the arm's block of the mass matrix
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         self._set_joint_impedance_gains()
@@ -205,7 +211,7 @@ class SimArm:
         self._qd_set = np.zeros(7)
         mujoco.mj_forward(self.world.model, data)
         mujoco.mj_fullM(self.world.model, data, self._mass)
-        self._arm_mass = self._mass[np.ix_(self.dof_adr, self.dof_adr)].copy()
+        self._arm_mass = self._mass[self._arm_ix]
         self.observer.reset()
         self.filter.reset()
 
@@ -304,7 +310,7 @@ class SimArm:
     def _sense(self, world: SimWorld, dt: float) -> None:
         model, data = world.model, world.data
         mujoco.mj_fullM(model, data, self._mass)
-        mass = self._mass[np.ix_(self.dof_adr, self.dof_adr)]
+        mass = self._mass[self._arm_ix]  # a fresh array (fancy indexing copies)
         self._arm_mass = mass
         qvel = data.qvel[self.dof_adr]
         # qvel is the step's new velocity: the joint damping acted at it under the implicit integrator.

@@ -9,6 +9,7 @@ silently — FACTS.md).
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
 import cv2
@@ -160,6 +161,11 @@ class SimCamera:
         self._index = 0
         self._stream: list[Frame] | None = None
         self._next_stream_t = 0.0
+        # A stream's frames are developed (lens, blur, sensor) on a thread of their own while the physics goes on;
+        # the result is the same as developing each in turn (every generator is the camera's, seeded per frame).
+        self.develop_in_thread = True
+        self._develop_pool: ThreadPoolExecutor | None = None
+        self._pending: list = []
         self.rng = np.random.default_rng(world.rng.integers(2**63))
         self.reality: TrialReality = reality_of(world)
         self._configure_true_camera()
@@ -229,19 +235,20 @@ class SimCamera:
         pose = site_pose if offset == 0.0 else self._pose_offset(site_pose, self._site_velocity(), offset)
         return self.world.time + jitter, self.reality.arm.reported(pose)
 
-    def _blur(self, image: np.ndarray, world_T_cam: np.ndarray,
-              intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray | None]:
-        """The motion-blurred image and the image velocity of its content (px/s; None when it was not needed)."""
+    def _image_motion(self, world_T_cam: np.ndarray,
+                      intrinsics: CameraIntrinsics) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The blur's image displacement over the exposure (px; None: no blur) and the image velocity of the content
+        (px/s; None when it was not needed), from the camera's motion now."""
         exposure = self.config.exposure_ms / 1000.0
         want_velocity = self.reality.readout_s > 0.0
         if not self.config.motion_blur or exposure <= 0.0:
-            return image, self._image_velocity(world_T_cam, intrinsics, VELOCITY_WINDOW_S) if want_velocity else None
+            return None, self._image_velocity(world_T_cam, intrinsics, VELOCITY_WINDOW_S) if want_velocity else None
         velocity = self._site_velocity()
         start = self._pose_offset(world_T_cam, velocity, -exposure / 2.0)
         end = self._pose_offset(world_T_cam, velocity, exposure / 2.0)
         depth = self._depth_to_plate(world_T_cam)
         motion = image_motion_px(start, end, intrinsics, depth)
-        return motion_blur(image, motion), motion / exposure
+        return motion, motion / exposure
 
     def _image_velocity(self, world_T_cam: np.ndarray, intrinsics: CameraIntrinsics, window_s: float) -> np.ndarray:
         velocity = self._site_velocity()
@@ -260,11 +267,13 @@ class SimCamera:
                              borderMode=cv2.BORDER_REPLICATE)
         return out.astype(bool)
 
-    def _sensor(self, image: np.ndarray, velocity_px_s: np.ndarray | None) -> np.ndarray:
+    def _sensor(self, image: np.ndarray, velocity_px_s: np.ndarray | None, stamp_s: float | None = None) -> np.ndarray:
         """What the sensor and the webcam make of the image on the sensor: the rolling shutter, then the webcam's
-        pipeline (realistic) or the Gaussian read noise of `camera.noise_std` (ideal)."""
+        pipeline (realistic) or the Gaussian read noise of `camera.noise_std` (ideal). `stamp_s`: the simulated
+        time of the exposure (default: now)."""
         if self.webcam is not None:
-            return self.webcam.process(image, stamp_s=self.world.time, image_velocity_px_s=velocity_px_s)
+            stamp = self.world.time if stamp_s is None else stamp_s
+            return self.webcam.process(image, stamp_s=stamp, image_velocity_px_s=velocity_px_s)
         if velocity_px_s is not None:
             image = apply_rolling_shutter(image, velocity_px_s, self.reality.readout_s)
         return add_sensor_noise(image, self.config.noise_std, self.rng)
@@ -296,7 +305,19 @@ class SimCamera:
         occluded_small = ~(on_plate | background)
         return np.repeat(np.repeat(occluded_small, 4, axis=0), 4, axis=1)[: cfg.height, : cfg.width]
 
-    def _capture(self) -> Frame:
+    def _develop(self, image: np.ndarray, motion_px: np.ndarray | None, velocity_px_s: np.ndarray | None,
+                 stamp_s: float) -> tuple[np.ndarray, float]:
+        """The rendered image through the true lens, the motion blur and the sensor (or webcam); no world state is
+        read, so a stream's frames develop on the camera's own thread, in order. Returns (image, wall ms)."""
+        t0 = time.perf_counter()
+        image = self.reality.camera.distort_image(image)
+        if motion_px is not None:
+            image = motion_blur(image, motion_px)
+        return self._sensor(image, velocity_px_s, stamp_s), (time.perf_counter() - t0) * 1000.0
+
+    def _capture(self, defer: bool = False) -> Frame:
+        """One frame. The world is read now (render, motion, stamps, the true mask); with `defer` the image is
+        developed on the camera's thread and `frame.image` is set by `stop_stream`."""
         t0 = time.perf_counter()
         site_pose = self._site_pose()  # the nominal camera, where the arm truly has it
         errors = self.reality.camera
@@ -304,9 +325,14 @@ class SimCamera:
         t_render = time.perf_counter()
         image = self.renderer.render(self.camera_id)
         render_ms = (time.perf_counter() - t_render) * 1000.0
-        image = errors.distort_image(image)
-        image, velocity = self._blur(image, world_T_cam, errors.intrinsics)
-        image = self._sensor(image, velocity)
+        motion, velocity = self._image_motion(world_T_cam, errors.intrinsics)
+        exposure_stamp = self.world.time
+        pending = None
+        if defer:
+            pending = self._developer().submit(self._develop, image, motion, velocity, exposure_stamp)
+            image, develop_ms = None, 0.0
+        else:
+            image, develop_ms = self._develop(image, motion, velocity, exposure_stamp)
         stamp, paired = self._stamp_and_pose(site_pose)
         frame = Frame(image=image, stamp_s=stamp, world_T_cam=paired, intrinsics=self._intrinsics,
                       exposure_s=self.config.exposure_ms / 1000.0, meta={"index": self._index})
@@ -318,9 +344,24 @@ class SimCamera:
             else:  # no visible mist anywhere: the true mask is empty, no need to cast rays
                 self.truth_masks[self._index] = np.zeros((self.config.height, self.config.width), bool)
         frame.meta["render_ms"] = round(render_ms, 3)
-        frame.meta["capture_ms"] = round((time.perf_counter() - t0) * 1000.0, 3)
+        frame.meta["capture_ms"] = round((time.perf_counter() - t0) * 1000.0 + develop_ms, 3)
+        if pending is not None:
+            self._pending.append((frame, pending))
         self._index += 1
         return frame
+
+    def _developer(self) -> ThreadPoolExecutor:
+        """The camera's one developing thread (one, so that the webcam's state and generators go in frame order)."""
+        if self._develop_pool is None:
+            self._develop_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="camera-develop")
+        return self._develop_pool
+
+    def _collect(self) -> None:
+        """Wait for the stream's developing frames and put their images in."""
+        pending, self._pending = self._pending, []
+        for frame, future in pending:
+            frame.image, develop_ms = future.result()
+            frame.meta["capture_ms"] = round(frame.meta["capture_ms"] + develop_ms, 3)
 
     # ------------------------------------------------------------------ Camera interface
     def frame(self) -> Frame:
@@ -336,15 +377,21 @@ class SimCamera:
     def _stream_tick(self, world: SimWorld, dt: float) -> None:
         # Frames fall on the camera's own clock; a control tick may hold zero or one frame at 30 fps.
         while world.time + 1e-9 >= self._next_stream_t:
-            self._stream.append(self._capture())
+            self._stream.append(self._capture(defer=self.develop_in_thread))
             self._next_stream_t += 1.0 / self.config.fps
 
     def stop_stream(self) -> list[Frame]:
         self.world.remove_hook("camera_stream")
-        frames, self._stream = self._stream or [], None
+        try:
+            self._collect()
+        finally:
+            frames, self._stream = self._stream or [], None
         return frames
 
     def close(self) -> None:
+        if self._develop_pool is not None:
+            self._develop_pool.shutdown(wait=True, cancel_futures=True)
+            self._develop_pool = None
         self.renderer.close()
         if self._occlusion_renderer is not None:
             self._occlusion_renderer.close()

@@ -8,7 +8,9 @@ own commanded geometry (r, 2l); it never learns the plate's true pose here.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,6 +29,20 @@ from wiper_sim.trial.poses import spray_start_pose
 
 APPROACH_SPEED_M_S = 0.10
 SETTLE_S = 0.3
+# Threads that analyse a scan's frames: one per core this process may use, at most this many.
+MAX_PERCEPTION_WORKERS = 4
+
+
+def perception_workers() -> int:
+    """Threads for a scan's perception: the cores this process may run on (its affinity) and no more than OpenCV's
+    own thread count (a sweep's workers set it to their share of the cores), 1 to MAX_PERCEPTION_WORKERS."""
+    import cv2
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity on this platform
+        cores = os.cpu_count() or 1
+    return max(1, min(MAX_PERCEPTION_WORKERS, cores, cv2.getNumThreads()))
 
 
 class TrialRefused(ValueError):
@@ -235,15 +251,30 @@ def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame
     estimator does not count them as viewpoints. Pure perception on images, poses and commanded geometry and
     timing, so a recorded scan (tools/dump_scan.py) goes through exactly the code a trial runs.
     """
-    analyses = []
     scan_start = frames[0].stamp_s if frames else 0.0
-    for i, frame in enumerate(frames):
+
+    def analyse(frame: Frame) -> FrameAnalysis:
         background = matching_reference(frame, scan_start, references, reference)
         analysis = analyse_frame(frame, background, scenario, world_T_stage)
         analysis.hold = hold_after_s is not None and frame.stamp_s - scan_start >= hold_after_s - 1e-9
-        analyses.append(analysis)
-        if progress is not None:
-            progress((i + 1) / max(len(frames), 1))
+        return analysis
+
+    analyses = []
+    workers = perception_workers() if len(frames) > 1 else 1
+    if workers == 1:
+        for i, frame in enumerate(frames):
+            analyses.append(analyse(frame))
+            if progress is not None:
+                progress((i + 1) / max(len(frames), 1))
+    else:
+        # Each frame's perception is a pure function of its images and poses (GrabCut seeds OpenCV's per-thread
+        # generator before each call), so threads give the serial result, in frame order; OpenCV and most of
+        # numpy release the GIL.
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="perception") as pool:
+            for i, analysis in enumerate(pool.map(analyse, frames)):
+                analyses.append(analysis)
+                if progress is not None:
+                    progress((i + 1) / len(frames))
     observations = [ViewObservation(a.measurement, a.frame.world_T_cam, a.frame.stamp_s - scan_start, a.texture,
                                     a.hold) for a in analyses]
     paper_observations = [ViewObservation(a.paper_measurement, a.frame.world_T_cam, a.frame.stamp_s - scan_start,
