@@ -1,6 +1,6 @@
 """`wiper-sim run SCENARIO`: one full trial on the twin, or with --dry-run / --hardware CELL.yaml on the cell.
 
-    wiper-sim run SCENARIO [--set KEY=VALUE ...] [--seed N] [--out DIR] [--video PATH] [--record LOG]
+    wiper-sim run SCENARIO [--set KEY=VALUE ...] [--seed N] [--out DIR] [--video PATH [--video-profile fast|quality]] [--record LOG]
     wiper-sim run SCENARIO --dry-run [--hardware CELL.yaml] [--out DIR]
     wiper-sim run SCENARIO --hardware CELL.yaml --i-have-checked-the-cell [--record LOG] [--out DIR]
 
@@ -24,6 +24,8 @@ def add_command(sub) -> None:
     scenario_args(p)
     p.add_argument("--out", default=None, help="output folder for result.json (default runs/NAME-seedN)")
     p.add_argument("--video", default=None, metavar="PATH", help="also write an mp4 of the trial (slower)")
+    p.add_argument("--video-profile", default=None, choices=("fast", "quality"),
+                   help="how the video is rendered: fast (the default: no multisampling, no shadows) or quality")
     p.add_argument("--record", default=None, metavar="LOG", help="record the run to an MCAP log")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--hardware", default=None, metavar="CELL.yaml",
@@ -44,13 +46,16 @@ def cmd_run(args) -> int:
     record_path = Path(args.record) if args.record else None
     if record_path is not None and record_path.exists():
         raise ScenarioError("--record", "LOG", str(record_path), "the log exists already; choose a new path")
+    if args.video_profile is not None and args.video is None:
+        raise ScenarioError("--video-profile", "PROFILE", args.video_profile, "it needs --video PATH")
     if args.hardware is not None:
         return _hardware_run(args, scenario, out, record_path)
     from wiper_sim.app.twin import run_trial
 
     progress = PhaseProgress(enabled=not args.quiet)
     try:
-        outcome = run_trial(scenario, progress=progress, record_path=record_path, video_path=args.video)
+        outcome = run_trial(scenario, progress=progress, record_path=record_path, video_path=args.video,
+                            video_profile=args.video_profile or "fast")
     finally:
         progress.close()
     result_path = write_json(out / "result.json", outcome.record)

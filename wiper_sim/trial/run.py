@@ -152,7 +152,9 @@ def _camera_timings(outcome: TrialOutcome) -> dict:
 
 
 def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray,
-                   truth: Truth | None = None) -> TrialOutcome:
+                   truth: Truth | None = None, on_vapor=None) -> TrialOutcome:
+    """The trial on `devices`. `on_vapor(result)`, when given, is called with the ActiveVaporResult as soon as the
+    normal is estimated, before the wiping (a video writes the scan's frames with their analysis then)."""
     from wiper_sim.trial.wiping import run_wiping
 
     wall0 = time.perf_counter()
@@ -168,6 +170,8 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
         vapor = run_active_vapor(devices, scenario, world_T_stage)
         outcome.vapor = vapor
         phase_wall.update(vapor.wall_s)
+        if on_vapor is not None:
+            on_vapor(vapor)
         score_w = time.perf_counter()
         estimate = vapor.estimate_model if vapor.estimate_model.valid else vapor.estimate_paper
         record["estimator"] = "model" if vapor.estimate_model.valid else "paper"
