@@ -67,6 +67,8 @@ def pad_contact_geoms(model: mujoco.MjModel) -> np.ndarray:
     return np.array(out, dtype=int)
 
 
+_EYE7 = np.eye(7)
+_SOLVE_DAMPING6 = 1e-6 * np.eye(6)
 _NO_CONTACTS = (np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0))
 for _array in _NO_CONTACTS:
     _array.flags.writeable = False  # shared by every reader: no contact this step
@@ -327,18 +329,28 @@ class SimArm:
         jac = self._site_jacobian(site)
         qvel = data.qvel[self.dof_adr]
         twist = jac @ qvel
-        k = np.concatenate([self.stiffness.translational_n_per_m, self.stiffness.rotational_nm_per_rad])
-        # Damping from the stiffness and an effective Cartesian mass of a few kg (rotational inertia ~0.05).
-        mass = np.array([3.0, 3.0, 3.0, 0.05, 0.05, 0.05])
-        d = 2.0 * self.stiffness.damping_ratio * np.sqrt(k * mass)
+        k, d, limits = self._impedance_gains()
         force = k * error - d * twist
         tau = jac.T @ force
         q = data.qpos[self.qpos_adr]
         # J⁺J through a 6x6 solve (an SVD-based pinv every physics step costs more than the rest of the law).
-        null = np.eye(7) - jac.T @ np.linalg.solve(jac @ jac.T + 1e-6 * np.eye(6), jac)
+        null = _EYE7 - jac.T @ np.linalg.solve(jac @ jac.T + _SOLVE_DAMPING6, jac)
         tau += null @ (20.0 * (READY_QPOS - q) - 2.0 * qvel)
-        limits = self.world.model.actuator_forcerange[self.act_ids, 1]
         data.ctrl[self.act_ids] = np.clip(tau, -limits, limits)
+
+    def _impedance_gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The law's stiffness k, damping d (6,) and the actuators' torque limits (7,), kept while the stiffness and
+        the limits are the ones they were made from (the law runs every physics step)."""
+        stiffness = self.stiffness
+        limits = self.world.model.actuator_forcerange[self.act_ids, 1]
+        cached = getattr(self, "_gains", None)
+        if cached is None or cached[0] is not stiffness or not np.array_equal(cached[3], limits):
+            k = np.concatenate([stiffness.translational_n_per_m, stiffness.rotational_nm_per_rad])
+            # Damping from the stiffness and an effective Cartesian mass of a few kg (rotational inertia ~0.05).
+            mass = np.array([3.0, 3.0, 3.0, 0.05, 0.05, 0.05])
+            d = 2.0 * stiffness.damping_ratio * np.sqrt(k * mass)
+            cached = self._gains = (stiffness, k, d, limits)
+        return cached[1], cached[2], cached[3]
 
     def tool_pose_site(self, site: int) -> np.ndarray:
         """The true pose of a site (ground truth and the controller's own use)."""
@@ -352,28 +364,37 @@ class SimArm:
     def true_contact_wrench(self, tcp: str = "wiper") -> np.ndarray:
         """Sum of contact forces on the gripper's geoms, in the tcp frame (N, N·m about the tcp)."""
         model, data = self.world.model, self.world.data
-        root = model.body("ezgripper").id
         site = self._site(tcp)
         origin = data.site_xpos[site]
         rotation = data.site_xmat[site].reshape(3, 3)
         total = np.zeros(6)
         buf = np.zeros(6)
-        for i in range(data.ncon):
-            contact = data.contact[i]
-            bodies = (model.geom_bodyid[contact.geom1], model.geom_bodyid[contact.geom2])
-            on_tool = [self._in_subtree(b, root) for b in bodies]
-            if on_tool[0] == on_tool[1]:
-                continue
-            mujoco.mj_contactForce(model, data, i, buf)
-            frame = contact.frame.reshape(3, 3)
+        ncon = data.ncon
+        on_tool = self._tool_geoms()
+        contacts = data.contact
+        geoms = contacts.geom[:ncon]
+        first_on_tool = on_tool[geoms[:, 0]]
+        # Contacts between the tool and the rest, in MuJoCo's order (the sums as a loop over all of them adds).
+        for i in np.flatnonzero(first_on_tool != on_tool[geoms[:, 1]]):
+            mujoco.mj_contactForce(model, data, int(i), buf)
+            frame = contacts.frame[i].reshape(3, 3)
             # mj_contactForce gives the force geom1 exerts on geom2, in the contact frame.
             force_world = frame.T @ buf[:3]
-            if on_tool[0]:
+            if first_on_tool[i]:
                 force_world = -force_world
-            arm = contact.pos - origin
+            arm = contacts.pos[i] - origin
             total[:3] += force_world
             total[3:] += np.cross(arm, force_world)
         return np.concatenate([rotation.T @ total[:3], rotation.T @ total[3:]])
+
+    def _tool_geoms(self) -> np.ndarray:
+        """Per geom: whether it belongs to the gripper's subtree (made once)."""
+        if getattr(self, "_on_tool", None) is None:
+            model = self.world.model
+            root = model.body("ezgripper").id
+            self._on_tool = np.array([self._in_subtree(int(model.geom_bodyid[g]), root) for g in range(model.ngeom)],
+                                     dtype=bool)
+        return self._on_tool
 
     def true_pad_force(self) -> float:
         """The pad-plate normal force now (N): the sum over MuJoCo's contacts of the pad's tufts with the plate."""
