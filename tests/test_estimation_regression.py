@@ -82,3 +82,25 @@ def test_steep_plate_whose_mist_is_mostly_a_blob():
     assert model.valid, model.reason
     assert abs(model.azimuth_deg - 40.0) <= AZ_BOUND_DEG
     assert normal_err <= NORMAL_BOUND_DEG
+
+
+# The realistic cell (docs/reality.md: hand-eye, intrinsics, arm, time stamps, rolling shutter, webcam pipeline,
+# the physical mist), the same two cases. Measured by the reality benchmark at 4483aa7 (benchmarks/results/
+# reality.json, paper_realistic): mirror +20 seed 0 normal 0.82 deg (azimuth -0.37, stated 1-sigma 0.74), glass -20
+# seed 0 normal 0.49 deg (azimuth -0.49, 1-sigma 0.82); over the 18 paper-protocol trials the worst valid normal error
+# 1.4 deg. Bound: the target for the realistic RMSE (2 deg), and the stated 1-sigma must cover the error.
+REALISTIC_NORMAL_BOUND_DEG = 2.0
+REALISTIC_AZ_BOUND_DEG = 1.5
+
+
+@pytest.mark.parametrize("material,azimuth,seed", CASES)
+def test_model_estimator_accuracy_on_a_realistic_cell(material, azimuth, seed):
+    result, model, paper, normal_err = _run(material, azimuth, seed, "reality.profile=realistic")
+    print(f"\nrealistic {material} az {azimuth:+.0f} seed {seed}: model az error {model.azimuth_deg - azimuth:+.2f} deg, "
+          f"normal {normal_err:.2f} deg, 1-sigma {model.uncertainty_deg:.2f} deg, flags {model.flags}")
+    assert model.valid, model.reason
+    assert "evidence:grain" in model.flags
+    assert abs(model.azimuth_deg - azimuth) <= REALISTIC_AZ_BOUND_DEG
+    assert normal_err <= REALISTIC_NORMAL_BOUND_DEG
+    assert normal_err <= 3.0 * model.uncertainty_deg  # not overconfident
+    assert model.details["drying_shrink"] is not None
