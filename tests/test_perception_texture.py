@@ -234,3 +234,25 @@ def test_the_dry_views_texture_is_taken_out_of_the_grain():
     assert corr(cleaned, grain) > 0.9
     # a plain dry view (no texture) leaves the grain as it is
     assert np.allclose(without_reference_texture(grain, np.zeros_like(grain), 8.0), grain)
+
+
+def test_bilinear_sampling_takes_any_number_of_points():
+    """A frame with more textured pixels than cv2.remap takes in one map column (32767; a glass plate over a photo
+    seen square on, with the elevation scan, has them) is sampled like a small one."""
+    from wiper_sim.perception.parallax import sample_bilinear
+
+    rng = np.random.default_rng(1)
+    values = rng.standard_normal((300, 400)).astype(np.float32)
+    x = rng.uniform(-5.0, 405.0, 50_000)
+    y = rng.uniform(-5.0, 305.0, 50_000)
+    got = sample_bilinear(values, x, y)
+    assert got.shape == (50_000,)
+    inside = (x >= 0) & (x <= 398) & (y >= 0) & (y <= 298)
+    x0, y0 = np.floor(x[inside]).astype(int), np.floor(y[inside]).astype(int)
+    fx, fy = x[inside] - x0, y[inside] - y0
+    want = (values[y0, x0] * (1 - fx) * (1 - fy) + values[y0, x0 + 1] * fx * (1 - fy)
+            + values[y0 + 1, x0] * (1 - fx) * fy + values[y0 + 1, x0 + 1] * fx * fy)
+    assert np.allclose(got[inside], want, atol=0.05)  # OpenCV interpolates at 1/32 px
+    far = (x < -1.0) | (x > 401.0) | (y < -1.0) | (y > 301.0)
+    assert np.all(got[far] == 0.0)
+    assert np.array_equal(sample_bilinear(values, x[:100], y[:100]), got[:100])

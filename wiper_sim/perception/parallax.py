@@ -90,6 +90,21 @@ def select_pairs(observations: list, min_baseline_deg: float = 8.0, max_gap_s: f
     return pairs
 
 
+_SAMPLE_ROW = 4096  # points per row of the maps handed to cv2.remap, whose maps must stay under 32767 rows and columns
+
+
+def sample_bilinear(values: np.ndarray, x_px: np.ndarray, y_px: np.ndarray) -> np.ndarray:
+    """`values` (H, W) sampled bilinearly at the points (x_px, y_px) (n,), 0 outside; any n (cv2.remap's maps are
+    laid out in rows of _SAMPLE_ROW points, since it refuses maps of 32767 rows or more)."""
+    n = int(np.size(x_px))
+    rows = max(-(-n // _SAMPLE_ROW), 1)
+    maps = np.full((2, rows * _SAMPLE_ROW), -1.0e4, np.float32)  # the padding falls outside: border value 0
+    maps[0, :n], maps[1, :n] = np.ravel(x_px), np.ravel(y_px)
+    out = cv2.remap(values, maps[0].reshape(rows, _SAMPLE_ROW), maps[1].reshape(rows, _SAMPLE_ROW),
+                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    return out.ravel()[:n]
+
+
 def _shift(x, y):
     return np.array([[1.0, 0.0, x], [0.0, 1.0, y], [0.0, 0.0, 1.0]])
 
@@ -334,10 +349,7 @@ class PairResiduals:
         for p, src in zip(index, self.pair_sources(x, index)):
             i, j = self.pairs[p]
             fi, fj = self.frames[i], self.frames[j]
-            map_x = src[0].astype(np.float32).reshape(-1, 1)
-            map_y = src[1].astype(np.float32).reshape(-1, 1)
-            warped = cv2.remap(fi.values, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                               borderValue=0.0).ravel()
+            warped = sample_bilinear(fi.values, src[0], src[1])
             den = float(warped @ warped)
             g = float(warped @ fj.values_masked) / den if den > 0 else 0.0
             r = g * warped - fj.values_masked  # where frame i has no texture, warped = 0: the residual is -vj
