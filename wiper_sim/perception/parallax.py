@@ -292,18 +292,6 @@ class PairResiduals:
                                  else np.eye(3))
         return n_w, point_w, poses, shears
 
-    def pair_homographies(self, x, subset=None) -> list[np.ndarray]:
-        """For each pair (or each of `subset`, indices into `self.pairs`), the 3x3 map from frame i's crop to frame
-        j's crop for the plane of `x`, without the drying shrink (which a homography cannot carry)."""
-        index = list(range(len(self.pairs)) if subset is None else subset)
-        n_w, point_w, poses, shears = self._views(x, index)
-        out = []
-        for p in index:
-            i, j = self.pairs[p]
-            h = np.linalg.inv(shears[j]) @ plane_homography(self.k, poses[i], poses[j], point_w, n_w) @ shears[i]
-            out.append(self.frames[j].from_image @ h @ self.frames[i].to_image)
-        return out
-
     def pair_sources(self, x, subset=None) -> list[np.ndarray]:
         """For each pair (or each of `subset`), where frame j's textured pixels were in frame i's crop: (2, n) px,
         through the plane of x and, with `fit_drying`, the arms' shrink between the two frames' times."""
