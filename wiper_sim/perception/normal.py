@@ -41,8 +41,7 @@ from wiper_sim.perception.cross import CrossMeasurement
 from wiper_sim.perception.endpoints import HALF_ORDER, EndpointResiduals, endpoint_frames, initial_guess
 from wiper_sim.perception.error_budget import (CalibrationReport, calibration_budget, fit_covariance,
                                                normal_sigma_deg)
-from wiper_sim.perception.parallax import (ModelFitSettings, PairResiduals, coarse_search, refine,
-                                           select_pairs)
+from wiper_sim.perception.parallax import ModelFitSettings, PairResiduals, coarse_search, refine, select_pairs
 from wiper_sim.perception.pose_track import PoseTrack
 
 
@@ -475,6 +474,8 @@ def balanced_leg_weights(observations, world_T_stage, pairs) -> list[float] | No
         else:
             weights.append(1.0)
     return weights if balanced else None
+
+
 MIN_LEG_FRAMES = 10  # frames a leg needs for the mask-only model's own fit
 
 
