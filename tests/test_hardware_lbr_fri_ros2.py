@@ -166,15 +166,117 @@ def test_refuses_to_move_outside_commanding_active_in_the_expected_modes(bridge,
     assert [m for m in bridge.received if m["op"] == "publish"] == []
 
 
-def test_control_mode_is_the_sessions_and_cannot_be_switched(bridge, arm):
-    with pytest.raises(ControlModeError, match=r"CARTESIAN_IMPEDANCE_CONTROL \(1\).*runs POSITION_CONTROL .*LBRServer"):
-        arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, CartesianStiffness())
-    assert arm.mode is ControlMode.POSITION
+def _published(bridge) -> list:
+    return [m for m in bridge.received if m["op"] == "publish"]
+
+
+def _commanded_world_T_wiper(bridge) -> np.ndarray:
+    return forward_kinematics(bridge.commands[-1][1]) @ TOOLS["wiper"]
+
+
+def _push_along_wiper_z(bridge, force_n: float) -> None:
+    """A force on the wiper's origin along its z, as force_torque_broadcaster reports it at link_ee."""
+    flange_T_wiper = TOOLS["wiper"]
+    force_ee = flange_T_wiper[:3, 2] * force_n
+    bridge.set_wrench(force_ee, np.cross(flange_T_wiper[:3, 3], force_ee))
+
+
+def test_cartesian_impedance_on_a_position_session_is_a_host_spring(bridge, arm, caplog):
+    """POSITION_CONTROL session, Cartesian impedance asked at K = 500 N/m: the commanded tool position moves with
+    the reported wrench as the spring says, 5 N along the tool z -> 10 mm, -2.5 N -> -5 mm, and back with none."""
+    world_T_set = arm.tool_pose("wiper")
+    with caplog.at_level("WARNING", logger="wiper_sim.hardware.lbr_fri_ros2"):
+        served = arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE,
+                                      CartesianStiffness((500.0,) * 3, (200.0,) * 3))
+        arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, CartesianStiffness((500.0,) * 3, (200.0,) * 3))
+    assert "host admittance" in served and "500/500/500 N/m" in served and "POSITION_CONTROL (0)" in served
+    assert len([r for r in caplog.records if "host admittance" in r.getMessage()]) == 1  # once per mapping
+    for force_n, expected_m in ((5.0, 0.010), (-2.5, -0.005), (0.0, 0.0)):
+        _push_along_wiper_z(bridge, force_n)
+        time.sleep(0.05)  # the fake's next wrench message
+        arm.servo(world_T_set, 1.2, tcp="wiper")
+        world_T_cmd = _commanded_world_T_wiper(bridge)
+        offset_set_m = world_T_set[:3, :3].T @ (world_T_cmd[:3, 3] - world_T_set[:3, 3])
+        np.testing.assert_allclose(offset_set_m, [0.0, 0.0, expected_m], atol=2e-4)
+        assert np.linalg.norm(rotation_error(world_T_cmd[:3, :3], world_T_set[:3, :3])) < 1e-3
+    assert bridge.errors == []
+    steps = np.diff([q for _, q in bridge.commands], axis=0)
+    assert np.max(np.abs(steps)) <= 0.5 / 100.0 + 1e-9  # still max_joint_speed_rad_per_s / publish_rate_hz
+
+
+def test_cartesian_session_with_another_stiffness_is_refused_before_any_publish(tmp_path, bridge):
+    path = _cell(tmp_path, f"{{stack: lbr_fri_ros2, host: 127.0.0.1, port: {bridge.port}, control_mode: "
+                           "cartesian_impedance, cartesian_stiffness: {translational_n_per_m: 2000, "
+                           "rotational_nm_per_rad: [200, 200, 150]}}")
+    bridge.set_session(control_mode=1)
+    arm = robot_arm(CellConfig.load(path))
+    try:
+        with pytest.raises(ControlModeError) as info:
+            arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, CartesianStiffness((1500.0,) * 3, (200.0,) * 3))
+        message = str(info.value)
+        assert f"{path}: robot.cartesian_stiffness = 2000/2000/2000 N/m, 200/200/150 N·m/rad" in message
+        assert "1500/1500/1500 N/m" in message
+        assert _published(bridge) == []
+        assert [r for r in bridge.service_requests if r["service"].endswith("switch_controller")] == []
+    finally:
+        arm.close()
+
+
+def test_cartesian_session_with_the_stated_stiffness_leaves_the_spring_to_the_controller(bridge):
+    stiffness = CartesianStiffness((1500.0,) * 3, (200.0,) * 3)
+    arm = LbrFriRos2Arm("127.0.0.1", bridge.port, flange_T_tcp=TOOLS, control_mode=ControlMode.CARTESIAN_IMPEDANCE,
+                        session_stiffness=stiffness)
+    try:
+        bridge.set_session(control_mode=1)
+        time.sleep(0.05)
+        assert "the session's own mode" in arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, stiffness)
+        _push_along_wiper_z(bridge, 5.0)
+        world_T_set = arm.tool_pose("wiper")
+        world_T_set[:3, 3] += world_T_set[:3, 2] * 0.004
+        arm.servo(world_T_set, 0.5, tcp="wiper")
+        np.testing.assert_allclose(_commanded_world_T_wiper(bridge), world_T_set, atol=1e-5)  # no host spring
+        with pytest.raises(ControlModeError, match="robot.cartesian_stiffness is not set"):
+            LbrFriRos2Arm("127.0.0.1", bridge.port, control_mode=ControlMode.CARTESIAN_IMPEDANCE).set_control_mode(
+                ControlMode.CARTESIAN_IMPEDANCE, stiffness)
+    finally:
+        arm.close()
+
+
+def test_joint_impedance_on_a_position_session_is_mapped_and_recorded(tmp_path, bridge, arm, caplog):
+    from wiper_sim.hardware.backend import WallClock
+    from wiper_sim.record import RecordingArm, RunLog, read_run_log
+
+    with caplog.at_level("WARNING", logger="wiper_sim.hardware.lbr_fri_ros2"):
+        with RunLog(tmp_path / "run.mcap", WallClock()) as log:
+            recording = RecordingArm(arm, log)
+            served = recording.set_control_mode(ControlMode.JOINT_IMPEDANCE)
+            recording.set_control_mode(ControlMode.POSITION)
+            recording.set_control_mode(ControlMode.JOINT_IMPEDANCE)
+    assert served == "joint_impedance on FRI POSITION_CONTROL (0): joint positions streamed, stiff, no compliance"
+    assert arm.mode is ControlMode.JOINT_IMPEDANCE and arm.session_mode is ControlMode.POSITION
+    assert [r.getMessage().split(": ", 1)[1] for r in caplog.records] == [served]  # one warning, once
+    modes = read_run_log(tmp_path / "run.mcap").control_modes
+    assert [(m.mode, m.served_as) for m in modes] == [
+        ("joint_impedance", served), ("position", "position on FRI POSITION_CONTROL (0): the session's own mode"),
+        ("joint_impedance", served)]
+    target = arm.tool_pose()
+    target[2, 3] -= 0.01
+    arm.servo(target, 0.5)  # streamed, no host spring
+    np.testing.assert_allclose(forward_kinematics(bridge.commands[-1][1]), target, atol=1e-5)
+    assert bridge.errors == []
+
+
+def test_a_session_other_than_the_cells_mode_is_refused_before_motion(bridge, arm):
     bridge.set_session(control_mode=1)
     time.sleep(0.05)
-    arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, CartesianStiffness())
-    assert arm.mode is ControlMode.CARTESIAN_IMPEDANCE
-    arm.servo(arm.tool_pose(), 0.1)  # now the expected mode
+    with pytest.raises(ControlModeError, match=r"runs CARTESIAN_IMPEDANCE_CONTROL \(1\), the cell's "
+                                               r"robot.control_mode position says POSITION_CONTROL \(0\)"):
+        arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, CartesianStiffness())
+    bridge.set_session(control_mode=0, client_command_mode=3)
+    time.sleep(0.05)
+    with pytest.raises(ControlModeError, match=r"client command mode .* TORQUE \(3\)"):
+        arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
+    assert arm.mode is ControlMode.POSITION and _published(bridge) == []
 
 
 def test_session_leaving_commanding_active_mid_motion_stops_the_stream(bridge, arm):
@@ -233,10 +335,11 @@ def _cell(tmp_path, robot: str):
 
 def test_cell_robot_stack_selects_the_arm(tmp_path, bridge):
     config = CellConfig.load(_cell(tmp_path, f"{{stack: lbr_fri_ros2, host: 127.0.0.1, port: {bridge.port}, "
-                                             "control_mode: position}"))
+                                             "control_mode: position, admittance_cutoff_hz: 0.5}"))
     arm = robot_arm(config)
     try:
         assert isinstance(arm, LbrFriRos2Arm) and arm.ns == "/lbr" and arm.mode is ControlMode.POSITION
+        assert arm.admittance_limits.cutoff_hz == 0.5 and arm.session_stiffness is None
         np.testing.assert_allclose(arm.joint_positions(), Q0)
     finally:
         arm.close()
@@ -248,6 +351,14 @@ def test_cell_robot_stack_selects_the_arm(tmp_path, bridge):
     ("{stack: iiwa_stack, control_mode: position}", "robot.control_mode", "only with robot.stack: lbr_fri_ros2"),
     ("{stack: lbr_fri_ros2, control_mode: torque}", "robot.control_mode", "allowed: position, joint_impedance"),
     ("{stack: lbr_fri_ros2, command_controller: jtc}", "robot.command_controller", "forward_position_controller"),
+    ("{stack: lbr_fri_ros2, control_mode: position, cartesian_stiffness: {translational_n_per_m: 500, "
+     "rotational_nm_per_rad: 200}}", "robot.cartesian_stiffness", "only with robot.control_mode: cartesian_impedance"),
+    ("{stack: lbr_fri_ros2, control_mode: cartesian_impedance, cartesian_stiffness: {translational_n_per_m: [500, "
+     "500], rotational_nm_per_rad: 200}}", "robot.cartesian_stiffness.translational_n_per_m", "a list of three"),
+    ("{stack: lbr_fri_ros2, control_mode: cartesian_impedance, cartesian_stiffness: {translational_n_per_m: 500}}",
+     "robot.cartesian_stiffness", "rotational_nm_per_rad"),
+    ("{stack: iiwa_stack, admittance_cutoff_hz: 1.0}", "robot.admittance_cutoff_hz", "only with robot.stack"),
+    ("{stack: lbr_fri_ros2, admittance_cutoff_hz: -1}", "robot.admittance_cutoff_hz", "above 0"),
 ])
 def test_bad_robot_stack_names_the_file_field_value_and_choices(tmp_path, robot, key, allowed):
     path = _cell(tmp_path, robot)

@@ -39,13 +39,18 @@ def robot_arm(config: CellConfig):
                   flange_T_tcp={k: v for k, v in config.tools.items() if k != "flange"},
                   world_T_base=robot.get("world_T_base"))
     if robot.get("stack", "iiwa_stack") == "lbr_fri_ros2":
+        from wiper_sim.hardware.admittance import AdmittanceLimits
         from wiper_sim.hardware.lbr_fri_ros2 import LbrFriRos2Arm
         from wiper_sim.robot.interfaces import ControlMode
 
         return LbrFriRos2Arm(namespace=str(robot.get("namespace", "/lbr")),
                              control_mode=ControlMode(robot.get("control_mode", "position")),
                              command_controller=str(robot.get("command_controller",
-                                                              "lbr_joint_position_command_controller")), **common)
+                                                              "lbr_joint_position_command_controller")),
+                             session_stiffness=robot.get("cartesian_stiffness"),
+                             stiffness_source=f"{config.source}: robot.cartesian_stiffness",
+                             admittance=AdmittanceLimits(cutoff_hz=float(robot.get("admittance_cutoff_hz", 1.0))),
+                             **common)
     from wiper_sim.hardware.iiwa_ros import IiwaRosArm
 
     return IiwaRosArm(namespace=str(robot.get("namespace", "/iiwa")), **common)

@@ -6,7 +6,10 @@ The cell YAML (every section optional except where a real device needs it; lengt
                  world_T_base: <4x4>}            # default identity: the robot base is the world origin
                 # stack: iiwa_stack (ROS 1, default) | lbr_fri_ros2 (ROS 2; namespace default /lbr, and
                 #        control_mode: position | joint_impedance | cartesian_impedance, the LBRServer's FRI mode;
-                #        command_controller: lbr_joint_position_command_controller | forward_position_controller)
+                #        command_controller: lbr_joint_position_command_controller | forward_position_controller;
+                #        cartesian_stiffness: {translational_n_per_m: 1500 | [x, y, z], rotational_nm_per_rad: 200 |
+                #        [x, y, z]}, the LBRServer's, with control_mode: cartesian_impedance only;
+                #        admittance_cutoff_hz: 1.0, the host admittance's low-pass, hardware/admittance.py)
     tools:      {nozzle: <4x4>, camera: <4x4>, wiper: <4x4>}   # flange_T_tcp; defaults: NOMINAL_FLANGE_T_TCP
     humidifier: {port: /dev/ttyACM0, baudrate: 115200, watchdog_ms: 1000, timeout_s: 0.5}
     camera:     {device: 0, width: 1280, height: 720, fps: 30, intrinsics: {fx: , fy: , cx: , cy: }}
@@ -45,7 +48,7 @@ _NOMINAL_FLANGE_T_TCP = {
 DEFAULT_DRY_START = make_pose(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]), (0.55, 0.0, 0.65))
 
 STACKS = ("iiwa_stack", "lbr_fri_ros2")
-_LBR_ONLY = ("control_mode", "command_controller")
+_LBR_ONLY = ("control_mode", "command_controller", "cartesian_stiffness", "admittance_cutoff_hz")
 _SECTIONS = {"robot": {"stack", "host", "port", "namespace", "timeout_s", "world_T_base", *_LBR_ONLY},
              "tools": set(TOOLS),
              "humidifier": {"port", "baudrate", "watchdog_ms", "timeout_s", "keepalive_s"},
@@ -88,7 +91,7 @@ def _number(source: str, key: str, value, lo: float | None = 0.0, integer: bool 
 
 def _robot_stack(source: str, robot: dict) -> str:
     """robot.stack (default iiwa_stack), checked with the keys only lbr_fri_ros2 knows."""
-    from wiper_sim.hardware.lbr_fri_ros2 import COMMAND_CONTROLLERS
+    from wiper_sim.hardware.lbr_messages import COMMAND_CONTROLLERS
     from wiper_sim.robot.interfaces import ControlMode
 
     stack = robot.get("stack", "iiwa_stack")
@@ -104,7 +107,34 @@ def _robot_stack(source: str, robot: dict) -> str:
     if "command_controller" in robot and robot["command_controller"] not in COMMAND_CONTROLLERS:
         raise CellConfigError(source, "robot.command_controller", robot["command_controller"],
                               "allowed: " + ", ".join(sorted(COMMAND_CONTROLLERS)))
+    if "cartesian_stiffness" in robot:
+        if robot.get("control_mode") != "cartesian_impedance":
+            raise CellConfigError(source, "robot.cartesian_stiffness", robot["cartesian_stiffness"],
+                                  "the LBRServer's Cartesian stiffness: only with robot.control_mode: "
+                                  "cartesian_impedance")
+        robot["cartesian_stiffness"] = _stiffness(source, robot["cartesian_stiffness"])
+    if "admittance_cutoff_hz" in robot:
+        _number(source, "robot.admittance_cutoff_hz", robot["admittance_cutoff_hz"])
     return stack
+
+
+def _stiffness(source: str, value):
+    """robot.cartesian_stiffness as a CartesianStiffness: each part a positive number or a list of three."""
+    from wiper_sim.robot.interfaces import CartesianStiffness
+
+    key = "robot.cartesian_stiffness"
+    parts = {"translational_n_per_m": "N/m", "rotational_nm_per_rad": "N·m/rad"}
+    if not isinstance(value, dict) or set(value) != set(parts):
+        raise CellConfigError(source, key, value, "must be {translational_n_per_m: N/m, rotational_nm_per_rad: "
+                                                  "N·m/rad}, each a number or a list of three")
+    springs = {}
+    for part, unit in parts.items():
+        v = value[part]
+        items = v if isinstance(v, list) else [v] * 3
+        if len(items) != 3:
+            raise CellConfigError(source, f"{key}.{part}", v, f"must be a number or a list of three ({unit})")
+        springs[part] = tuple(float(_number(source, f"{key}.{part}", x)) for x in items)
+    return CartesianStiffness(**springs)
 
 
 @dataclass

@@ -21,13 +21,15 @@ FRI has no Cartesian pose command in the stack's position mode, so `servo` solve
 at most `max_joint_speed_rad_per_s` × period from the last; `tool_pose` is the forward kinematics of
 `measured_joint_position`. The FRI control mode (position, joint or Cartesian impedance, and the impedance itself) is
 chosen in the LBRServer app on the smartPAD when the session starts and cannot be switched from ROS: the arm expects
-`control_mode` (the cell file's `robot.control_mode`), `set_control_mode` checks the session's mode and raises
-`ControlModeError` when it differs, and every motion is refused with `FriSessionError` unless the session is
-COMMANDING_ACTIVE (4), the control mode is the expected one and the client command mode is JOINT_POSITION (1).
+`control_mode` (the cell file's `robot.control_mode`), and `set_control_mode` serves what the trial asks on that
+fixed mode (hardware/fri_modes.py): natively, as position streaming into the session's spring, or, for Cartesian
+impedance on a position or joint impedance session, through a host admittance (hardware/admittance.py) that streams
+the joints of the set-point moved by K⁻¹ · F_ext, F_ext the stack's wrench estimate. Every motion is refused with
+`FriSessionError` unless the session is COMMANDING_ACTIVE (4), the control mode is the expected one and the client
+command mode is JOINT_POSITION (1).
 
-Numbers (KUKA FRI, friClientIf.h): session IDLE 0, MONITORING_WAIT 1, MONITORING_READY 2, COMMANDING_WAIT 3,
-COMMANDING_ACTIVE 4; control mode POSITION 0, CART_IMP 1, JOINT_IMP 2, NO_CONTROL 3; client command mode
-NO_COMMAND_MODE 0, JOINT_POSITION 1 (POSITION in FRI 1.x), WRENCH 2, TORQUE 3, CARTESIAN_POSE 4.
+The FRI numbers (session states, control and client command modes) are in hardware/lbr_messages.py and
+hardware/fri_modes.py.
 
 Where the names come from (lbr-stack/lbr_fri_ros2_stack and lbr_fri_idl): LBRState.msg, the controllers of
 lbr_ros2_control/config/lbr_controllers.yaml and its docs (`command/joint_position`, `state`), lbr_bringup's
@@ -51,90 +53,35 @@ from collections.abc import Mapping
 import numpy as np
 
 from wiper_sim.geometry import invert
+from wiper_sim.hardware.admittance import Admittance, AdmittanceLimits, offset_pose
 from wiper_sim.hardware.arm_frames import check_target, flange_T, tool_frames, transform_wrench
-from wiper_sim.hardware.lbr_kinematics import JOINT_NAMES, forward_kinematics, inverse_kinematics
+from wiper_sim.hardware.fri_modes import FRI_CONTROL_MODE_OF, FRI_CONTROL_MODES, NATIVE, ServedMode, fri_name, serve
+from wiper_sim.hardware.lbr_kinematics import forward_kinematics, inverse_kinematics
+from wiper_sim.hardware.lbr_messages import (
+    CLAIMING_CONTROLLERS,
+    CLIENT_COMMAND_MODES,
+    COMMAND_CONTROLLERS,
+    COMMANDING_ACTIVE,
+    JOINT_POSITION_COMMAND_MODE,
+    SESSION_STATES,
+    STATE_TYPES,
+    STRICT,
+    command_message,
+    joint_state_velocities,
+    seven,
+    state_number,
+    step_toward,
+    wrench_stamped,
+)
 from wiper_sim.hardware.rosbridge import ControlModeError, LinkedArm, RosbridgeLink, RosMessageError
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode
 
 LOGGER = logging.getLogger(__name__)
-
-COMMANDING_ACTIVE = 4
-SESSION_STATES = {0: "IDLE", 1: "MONITORING_WAIT", 2: "MONITORING_READY", 3: "COMMANDING_WAIT", 4: "COMMANDING_ACTIVE"}
-FRI_CONTROL_MODES = {0: "POSITION_CONTROL", 1: "CARTESIAN_IMPEDANCE_CONTROL", 2: "JOINT_IMPEDANCE_CONTROL",
-                     3: "NO_CONTROL"}
-FRI_CONTROL_MODE_OF = {ControlMode.POSITION: 0, ControlMode.CARTESIAN_IMPEDANCE: 1, ControlMode.JOINT_IMPEDANCE: 2}
-CLIENT_COMMAND_MODES = {0: "NO_COMMAND_MODE", 1: "JOINT_POSITION", 2: "WRENCH", 3: "TORQUE", 4: "CARTESIAN_POSE"}
-JOINT_POSITION_COMMAND_MODE = 1
-STRICT = 2
-# command controller -> (topic relative to the namespace, message type)
-COMMAND_CONTROLLERS = {
-    "lbr_joint_position_command_controller": ("command/joint_position", "lbr_fri_idl/msg/LBRJointPositionCommand"),
-    "forward_position_controller": ("forward_position_controller/commands", "std_msgs/msg/Float64MultiArray"),
-}
-# controllers of lbr_controllers.yaml that claim the joints' command interfaces (one may be active at a time)
-CLAIMING_CONTROLLERS = ("joint_trajectory_controller", "forward_position_controller",
-                        "lbr_joint_position_command_controller", "lbr_torque_command_controller",
-                        "lbr_wrench_command_controller")
-STATE_TYPES = {"state": "lbr_fri_idl/msg/LBRState", "joint_states": "sensor_msgs/msg/JointState",
-               "force_torque_broadcaster/wrench": "geometry_msgs/msg/WrenchStamped"}
+__all__ = ["COMMAND_CONTROLLERS", "FriSessionError", "LbrFriRos2Arm"]
 
 
 class FriSessionError(RuntimeError):
     """A motion refused because the FRI session is not commanding in the expected modes; names what it found."""
-
-
-# -- messages ------------------------------------------------------------------------------------------------
-def seven(msg: Mapping, field: str, topic: str) -> np.ndarray:
-    """A float64[7] field of a message."""
-    try:
-        values = np.array([float(v) for v in msg[field]])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise RosMessageError(f"{topic}: needs {field}[7] ({exc!r}) in {msg!r}") from exc
-    if values.shape != (7,) or not np.all(np.isfinite(values)):
-        raise RosMessageError(f"{topic}: {field} must hold 7 finite numbers, got {msg[field]!r}")
-    return values
-
-
-def state_number(msg: Mapping, field: str, topic: str) -> int:
-    try:
-        return int(msg[field])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise RosMessageError(f"{topic}: an LBRState needs the integer {field} ({exc!r})") from exc
-
-
-def wrench_stamped(msg: Mapping, topic: str) -> np.ndarray:
-    """(fx, fy, fz, tx, ty, tz) of a geometry_msgs/msg/WrenchStamped."""
-    try:
-        wrench = msg["wrench"]
-        return np.array([float(wrench["force"][k]) for k in "xyz"] + [float(wrench["torque"][k]) for k in "xyz"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise RosMessageError(f"{topic}: a geometry_msgs/msg/WrenchStamped needs wrench.force and wrench.torque "
-                              f"x/y/z ({exc!r}) in {msg!r}") from exc
-
-
-def joint_state_velocities(msg: Mapping, topic: str) -> np.ndarray:
-    """A1..A7 velocities (rad/s) of a sensor_msgs/msg/JointState, by joint name."""
-    try:
-        by_name = dict(zip(msg["name"], msg["velocity"]))
-        return np.array([float(by_name[name]) for name in JOINT_NAMES])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise RosMessageError(f"{topic}: a sensor_msgs/msg/JointState with name and velocity for "
-                              f"{', '.join(JOINT_NAMES)} expected ({exc!r})") from exc
-
-
-def command_message(controller: str, q_rad: np.ndarray) -> dict:
-    """The joint position command of `controller` (rad)."""
-    values = [float(v) for v in q_rad]
-    if controller == "forward_position_controller":
-        return {"layout": {"dim": [], "data_offset": 0}, "data": values}
-    return {"joint_position": values}
-
-
-def step_toward(q_from: np.ndarray, q_to: np.ndarray, max_step_rad: float) -> np.ndarray:
-    """q_from moved toward q_to by at most max_step_rad on every joint (all joints scaled alike)."""
-    delta = q_to - q_from
-    largest = float(np.max(np.abs(delta)))
-    return q_to.copy() if largest <= max_step_rad else q_from + delta * (max_step_rad / largest)
 
 
 # -- the adapter -------------------------------------------------------------------------------------------------
@@ -147,10 +94,15 @@ class LbrFriRos2Arm(LinkedArm):
         timeout_s: limit on every wait (connection, state messages, service answers).
         flange_T_tcp: name -> 4x4 flange_T_tcp for "nozzle", "camera", "wiper"; "flange" (link_ee) is identity.
         world_T_base: the robot base `link_0` in the world.
-        control_mode: the FRI control mode the LBRServer session runs in (chosen on the smartPAD).
+        control_mode: the FRI control mode the LBRServer session runs in (chosen on the smartPAD; the cell's
+            robot.control_mode).
         command_controller: "lbr_joint_position_command_controller" or "forward_position_controller".
         publish_rate_hz: the joint set-point stream's rate (the controller_manager's update_rate is 100 Hz).
         max_joint_speed_rad_per_s: the set-point stream's speed limit on every joint.
+        session_stiffness: the LBRServer's Cartesian stiffness (CARTESIAN_IMPEDANCE_CONTROL), as the cell file
+            states it in robot.cartesian_stiffness (`stiffness_source` names that field in errors); None: unstated.
+        admittance: the host admittance's filter and limits (hardware/admittance.py) where a Cartesian spring is
+            emulated.
         max_state_age_s, reconnect_timeout_s, transport: as for IiwaRosArm.
     """
 
@@ -159,7 +111,9 @@ class LbrFriRos2Arm(LinkedArm):
                  control_mode: ControlMode = ControlMode.POSITION,
                  command_controller: str = "lbr_joint_position_command_controller", publish_rate_hz: float = 100.0,
                  max_joint_speed_rad_per_s: float = 0.5, max_state_age_s: float = 0.5,
-                 reconnect_timeout_s: float = 5.0, transport: str | None = None):
+                 reconnect_timeout_s: float = 5.0, transport: str | None = None,
+                 session_stiffness: CartesianStiffness | None = None,
+                 stiffness_source: str = "robot.cartesian_stiffness", admittance: AdmittanceLimits | None = None):
         if command_controller not in COMMAND_CONTROLLERS:
             raise ValueError(f"command_controller {command_controller!r}: one of {sorted(COMMAND_CONTROLLERS)}")
         if not publish_rate_hz > 0 or not max_joint_speed_rad_per_s > 0:
@@ -167,7 +121,14 @@ class LbrFriRos2Arm(LinkedArm):
                              f"{max_joint_speed_rad_per_s} must be positive")
         self.ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
         self.timeout_s = float(timeout_s)
-        self.mode = ControlMode(control_mode)
+        self.session_mode = ControlMode(control_mode)  # what the LBRServer runs
+        self.mode = self.session_mode  # what the trial last asked for
+        self.session_stiffness = session_stiffness
+        self.stiffness_source = stiffness_source
+        self.admittance_limits = admittance or AdmittanceLimits()
+        self.served = ServedMode(self.mode, FRI_CONTROL_MODE_OF[self.mode], NATIVE)
+        self._admittance: Admittance | None = None
+        self._warned: set[tuple[str, int, str]] = set()
         self.command_controller = command_controller
         self.publish_rate_hz = float(publish_rate_hz)
         self.max_joint_speed_rad_per_s = float(max_joint_speed_rad_per_s)
@@ -198,7 +159,7 @@ class LbrFriRos2Arm(LinkedArm):
         session = state_number(state, "session_state", name)
         control = state_number(state, "control_mode", name)
         command = state_number(state, "client_command_mode", name)
-        expected = FRI_CONTROL_MODE_OF[self.mode]
+        expected = FRI_CONTROL_MODE_OF[self.session_mode]
         if session != COMMANDING_ACTIVE:
             self._q_command = None  # the next motion starts from the measured joints again
             raise FriSessionError(
@@ -208,7 +169,8 @@ class LbrFriRos2Arm(LinkedArm):
         if control != expected:
             raise FriSessionError(
                 f"refusing to {what}: the FRI control mode on {name} is {FRI_CONTROL_MODES.get(control, control)} "
-                f"({control}), this arm expects {FRI_CONTROL_MODES[expected]} ({expected}) for {self.mode.value}")
+                f"({control}), this arm expects {FRI_CONTROL_MODES[expected]} ({expected}), the cell's "
+                f"robot.control_mode {self.session_mode.value}")
         if command != JOINT_POSITION_COMMAND_MODE:
             raise FriSessionError(
                 f"refusing to {what}: the FRI client command mode on {name} is "
@@ -286,48 +248,86 @@ class LbrFriRos2Arm(LinkedArm):
         return transform_wrench(wrench_stamped(self._link.fresh(name), name), self._reported_T_tcp(tcp))
 
     def servo(self, world_T_tcp: np.ndarray, duration_s: float, tcp: str = "flange") -> None:
-        """Solve the IK for the set-point and stream joint positions toward it for duration_s (at most
-        max_joint_speed_rad_per_s), checking the session before every set-point."""
+        """Stream joint positions toward the set-point for duration_s (at most max_joint_speed_rad_per_s), checking
+        the session before every one: the set-point's IK solution, or, where a Cartesian spring is emulated, the IK
+        solution of the set-point moved by the admittance's offset, recomputed every period."""
         world_T_tcp = check_target(world_T_tcp, duration_s)
         state = self._require_commanding("move")
         if not self._controller_active:
             self.activate_command_controller()
         if self._q_command is None:
             self._q_command = seven(state, "measured_joint_position", self.topic("state"))
-        base_T_flange = invert(self._world_T_base) @ world_T_tcp @ invert(self._reported_T_tcp(tcp))
-        q_goal = inverse_kinematics(base_T_flange, self._q_command)
-        self._stream(q_goal, float(duration_s))
+            if self._admittance is not None:
+                self._admittance.reset()  # a new session: the spring starts from the set-point again
+        if self._admittance is None:
+            q_goal = inverse_kinematics(self._base_T_flange(world_T_tcp, tcp), self._q_command)
+            self._stream(lambda _state: q_goal, float(duration_s), state)
+        else:
+            period_s = 1.0 / self.publish_rate_hz
+            self._stream(lambda now: self._compliant_goal(now, world_T_tcp, tcp, period_s), float(duration_s), state)
 
-    def _stream(self, q_goal: np.ndarray, duration_s: float) -> None:
-        """One set-point per period for duration_s (at least one), each a bounded step toward q_goal."""
+    def _base_T_flange(self, world_T_tcp: np.ndarray, tcp: str) -> np.ndarray:
+        return invert(self._world_T_base) @ world_T_tcp @ invert(self._reported_T_tcp(tcp))
+
+    def _compliant_goal(self, state: dict, world_T_set: np.ndarray, tcp: str, period_s: float) -> np.ndarray:
+        """The joints of world_T_set · set_T_cmd(K⁻¹ F_ext): the estimated wrench at the tcp, turned from the
+        measured tcp's axes into the set-point's, through the admittance."""
+        q_measured = seven(state, "measured_joint_position", self.topic("state"))
+        world_T_tcp = self._world_T_base @ forward_kinematics(q_measured) @ self._reported_T_tcp(tcp)
+        wrench_tcp = self.wrench(tcp)
+        set_R_tcp = world_T_set[:3, :3].T @ world_T_tcp[:3, :3]
+        wrench_set = np.concatenate([set_R_tcp @ wrench_tcp[:3], set_R_tcp @ wrench_tcp[3:]])
+        offset_set = self._admittance.update(wrench_set, period_s)
+        world_T_cmd = world_T_set @ offset_pose(offset_set)
+        return inverse_kinematics(self._base_T_flange(world_T_cmd, tcp), self._q_command)
+
+    def _stream(self, goal, duration_s: float, state: dict) -> None:
+        """One set-point per period for duration_s (at least one), each a bounded step toward goal(state)."""
         period = 1.0 / self.publish_rate_hz
         max_step = self.max_joint_speed_rad_per_s * period
         start = time.monotonic()
         deadline = start + duration_s
         for tick in range(max(1, int(np.ceil(duration_s / period - 1e-9)))):
             if tick:
-                self._require_commanding("go on moving")
-            self._publish(step_toward(self._q_command, q_goal, max_step))
+                state = self._require_commanding("go on moving")
+            self._publish(step_toward(self._q_command, goal(state), max_step))
             time.sleep(max(0.0, min(start + (tick + 1) * period, deadline) - time.monotonic()))
 
-    def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> None:
-        """Check that the FRI session runs in `mode` (it cannot be switched from ROS) and activate the command
-        controller; ControlModeError names both modes when they differ. The impedance is the LBRServer's."""
+    def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> str:
+        """Serve `mode` on the session's fixed FRI control mode (hardware/fri_modes.py: natively, by position
+        streaming, or by a host admittance with `stiffness`) and activate the command controller. Returns how it
+        is served (one line; a logging warning the first time a request is mapped to something else). Raises
+        ControlModeError, before anything moves, where the session is not the cell's robot.control_mode, does not
+        take joint positions, or cannot serve the mode safely."""
         mode = ControlMode(mode)
         name = self.topic("state")
-        control = state_number(self._state(), "control_mode", name)
-        wanted = FRI_CONTROL_MODE_OF[mode]
-        if control != wanted:
-            found = FRI_CONTROL_MODES.get(control, str(control))
+        state = self._state()
+        control = state_number(state, "control_mode", name)
+        expected = FRI_CONTROL_MODE_OF[self.session_mode]
+        if control != expected:
             raise ControlModeError(
-                f"{mode.value} needs FRI control mode {FRI_CONTROL_MODES[wanted]} ({wanted}), the session on {name} "
-                f"runs {found} ({control}); lbr_fri_ros2_stack cannot switch it: restart LBRServer on the smartPAD "
-                f"with FRI control mode {FRI_CONTROL_MODES[wanted]}", found)
-        if stiffness is not None and mode is ControlMode.CARTESIAN_IMPEDANCE:
-            LOGGER.info("LbrFriRos2Arm: Cartesian stiffness %s is not sent: FRI takes the impedance the LBRServer "
-                        "app was started with", stiffness)
+                f"{mode.value} refused: the FRI session on {name} runs {fri_name(control)}, the cell's "
+                f"robot.control_mode {self.session_mode.value} says {fri_name(expected)}; restart LBRServer on the "
+                f"smartPAD with {FRI_CONTROL_MODES[expected]} or correct robot.control_mode", fri_name(control))
+        command = state_number(state, "client_command_mode", name)
+        if command != JOINT_POSITION_COMMAND_MODE:
+            raise ControlModeError(
+                f"{mode.value} refused: the FRI client command mode on {name} is "
+                f"{CLIENT_COMMAND_MODES.get(command, command)} ({command}); this arm only streams joint positions: "
+                "select client command mode POSITION in LBRServer", CLIENT_COMMAND_MODES.get(command, str(command)))
+        served = serve(mode, stiffness, control, self.session_stiffness, self.stiffness_source)
         self.activate_command_controller()
-        self.mode = mode
+        key = (mode.value, control, served.how)
+        if served.how != NATIVE and key not in self._warned:
+            self._warned.add(key)
+            LOGGER.warning("LbrFriRos2Arm %s: %s", self.url, served.line())
+        if self._admittance is not None and np.any(self._admittance.offset_set):
+            LOGGER.info("LbrFriRos2Arm: the emulated spring's offset %s (m, rad) is dropped; the next set-point is "
+                        "taken as it is", np.round(self._admittance.offset_set, 4).tolist())
+        cutoff = self.admittance_limits.cutoff_hz
+        self._admittance = Admittance(served.stiffness, self.admittance_limits) if served.admittance else None
+        self.mode, self.served = mode, served
+        return served.line() + (f" (cutoff {cutoff:g} Hz)" if served.admittance else "")
 
     def stop(self) -> None:
         """Hold: command the measured joint position once (nothing to do unless the session is commanding)."""

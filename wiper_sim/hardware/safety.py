@@ -133,8 +133,8 @@ class SafeArm:
     def joint_positions(self) -> np.ndarray:
         return self.arm.joint_positions()
 
-    def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> None:
-        self.arm.set_control_mode(mode, stiffness)
+    def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> str | None:
+        return self.arm.set_control_mode(mode, stiffness)
 
     def stop(self) -> None:
         self.arm.stop()

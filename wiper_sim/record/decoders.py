@@ -146,7 +146,8 @@ def _control_mode(d):
     stiffness = d["stiffness"]
     if stiffness is not None and not isinstance(stiffness, dict):
         raise ValueError(f"stiffness must be an object, got {stiffness!r}")
-    return ControlModeSample(**base(d), mode=mode, stiffness=stiffness)
+    return ControlModeSample(**base(d), mode=mode, stiffness=stiffness,
+                             served_as=_opt(d.get("served_as"), _text))
 
 
 @_decoder("/humidifier/state")

@@ -103,12 +103,13 @@ class RecordingArm:
                        self._arm.joint_positions,
                        lambda q: {"positions_rad": np.asarray(q, float).reshape(-1)})
 
-    def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> None:
+    def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> str | None:
         mode = ControlMode(mode)
         request = {"mode": mode.value, "ros_id": mode.ros_id,
                    "stiffness": None if stiffness is None else dataclasses.asdict(stiffness)}
-        _logged(self._log, "/arm/control_mode", request, lambda: self._arm.set_control_mode(mode, stiffness),
-                lambda _: {})
+        return _logged(self._log, "/arm/control_mode", request,
+                       lambda: self._arm.set_control_mode(mode, stiffness),
+                       lambda served: {"served_as": served} if isinstance(served, str) else {})
 
     def stop(self) -> None:
         try:

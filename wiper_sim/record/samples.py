@@ -60,10 +60,12 @@ class CommandSample(Sample):
 
 @dataclass(frozen=True, kw_only=True)
 class ControlModeSample(Sample):
-    """A set_control_mode() call; `error` holds the refusal where the backend refused."""
+    """A set_control_mode() call; `error` holds the refusal where the backend refused, `served_as` how a backend
+    with a fixed mode served it (None where it was served as asked, or not said)."""
 
     mode: str
     stiffness: dict | None
+    served_as: str | None = None
 
 
 @dataclass(frozen=True, kw_only=True)

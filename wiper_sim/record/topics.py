@@ -78,7 +78,10 @@ TOPIC_SCHEMAS: dict[str, tuple[str, dict]] = {
         ["kind"])),
     "/arm/control_mode": ("wiper_sim.ControlMode", _schema("control mode", {
         "mode": {"enum": [m.value for m in ControlMode]}, "ros_id": _INT,
-        "stiffness": {"type": ["object", "null"]}})),
+        "stiffness": {"type": ["object", "null"]},
+        "served_as": {**_OPT_STR, "description": "how a backend with a fixed mode served the request "
+                                                 "(lbr_fri_ros2: hardware/fri_modes.py); absent where as asked"}},
+        ["mode", "ros_id", "stiffness"])),
     "/humidifier/state": ("wiper_sim.HumidifierState", _schema("humidifier", {
         "command": {"enum": ["on", "off", "query"]}, "intensity": _OPT_NUM, "is_on": {"type": ["boolean", "null"]}})),
     "/camera/info": ("foxglove.CameraCalibration", _schema("camera calibration", {

@@ -84,8 +84,9 @@ class Arm(Protocol):
     def joint_positions(self) -> np.ndarray:
         """Measured joint angles a1..a7 in rad."""
 
-    def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> None:
-        """Switch between position control and impedance; raises on a refused switch."""
+    def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> str | None:
+        """Switch between position control and impedance; raises on a refused switch. A backend that serves the
+        mode another way than it was asked (lbr_fri_ros2's fixed FRI mode) returns one line saying how; else None."""
 
     def stop(self) -> None:
         """Hold the current pose; on hardware also cancel any queued motion."""
