@@ -145,7 +145,8 @@ def test_unservable_requests_are_refused():
     with pytest.raises(ControlModeError, match=r"NO_CONTROL \(3\), which takes no commands"):
         serve(ControlMode.POSITION, None, NO_CONTROL, None, "x")
     with pytest.raises(ControlModeError, match="c.yaml: robot.cartesian_stiffness is not set"):
-        serve(ControlMode.CARTESIAN_IMPEDANCE, K500, CARTESIAN_IMPEDANCE_CONTROL, None, "c.yaml: robot.cartesian_stiffness")
+        serve(ControlMode.CARTESIAN_IMPEDANCE, K500, CARTESIAN_IMPEDANCE_CONTROL, None,
+              "c.yaml: robot.cartesian_stiffness")
     with pytest.raises(ControlModeError, match=r"positive"):
         serve(ControlMode.CARTESIAN_IMPEDANCE, CartesianStiffness((-1.0, 1.0, 1.0)), POSITION_CONTROL, None, "x")
     session = CartesianStiffness((503.0, 500.0, 500.0), (50.0, 50.0, 50.0))  # within 1 %

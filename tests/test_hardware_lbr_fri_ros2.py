@@ -204,6 +204,29 @@ def test_cartesian_impedance_on_a_position_session_is_a_host_spring(bridge, arm,
     assert np.max(np.abs(steps)) <= 0.5 / 100.0 + 1e-9  # still max_joint_speed_rad_per_s / publish_rate_hz
 
 
+def test_the_wiping_trials_mode_sequence_runs_whole_on_a_position_session(bridge, arm):
+    """As trial/wiping.py asks, behind SafeArm: Cartesian impedance (the scenario's default spring) for a stroke
+    pressed by 6 N, then joint impedance for the retreat; nothing refused, the spring drops with the switch."""
+    from wiper_sim.hardware.safety import SafeArm, SafetyLimits
+
+    safe = SafeArm(arm, SafetyLimits(workspace_min_m=(-1.5, -1.5, -0.5), workspace_max_m=(1.5, 1.5, 1.6)))
+    start = safe.tool_pose("wiper")
+    assert "host admittance" in safe.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, CartesianStiffness(
+        (1500.0,) * 3, (200.0,) * 3, 0.7))
+    _push_along_wiper_z(bridge, -6.0)  # the plate pushes the pad back along -z
+    time.sleep(0.05)
+    for step in range(1, 6):  # a 10 mm stroke along the wiper's x, in 2 mm set-points of 0.2 s
+        world_T_set = start.copy()
+        world_T_set[:3, 3] += start[:3, 0] * 0.002 * step
+        safe.servo(world_T_set, 0.2, "wiper")
+    offset_set_m = world_T_set[:3, :3].T @ (_commanded_world_T_wiper(bridge)[:3, 3] - world_T_set[:3, 3])
+    np.testing.assert_allclose(offset_set_m, [0.0, 0.0, -0.004], atol=3e-4)  # 6 N / 1500 N/m
+    assert safe.set_control_mode(ControlMode.JOINT_IMPEDANCE).endswith("stiff, no compliance")
+    safe.servo(start, 0.6, "wiper")
+    np.testing.assert_allclose(_commanded_world_T_wiper(bridge), start, atol=1e-5)  # no spring any more
+    assert bridge.errors == []
+
+
 def test_cartesian_session_with_another_stiffness_is_refused_before_any_publish(tmp_path, bridge):
     path = _cell(tmp_path, f"{{stack: lbr_fri_ros2, host: 127.0.0.1, port: {bridge.port}, control_mode: "
                            "cartesian_impedance, cartesian_stiffness: {translational_n_per_m: 2000, "
