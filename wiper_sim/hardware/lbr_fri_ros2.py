@@ -321,11 +321,13 @@ class LbrFriRos2Arm(LinkedArm):
         if served.how != NATIVE and key not in self._warned:
             self._warned.add(key)
             LOGGER.warning("LbrFriRos2Arm %s: %s", self.url, served.line())
-        if self._admittance is not None and np.any(self._admittance.offset_set):
-            LOGGER.info("LbrFriRos2Arm: the emulated spring's offset %s (m, rad) is dropped; the next set-point is "
-                        "taken as it is", np.round(self._admittance.offset_set, 4).tolist())
+        keep = served.admittance and self._admittance is not None and self._admittance.stiffness == served.stiffness
+        if not keep:  # the same spring asked again goes on from where it is
+            if self._admittance is not None and np.any(self._admittance.offset_set):
+                LOGGER.info("LbrFriRos2Arm: the emulated spring's offset %s (m, rad) is dropped; the next set-point "
+                            "is taken as it is", np.round(self._admittance.offset_set, 4).tolist())
+            self._admittance = Admittance(served.stiffness, self.admittance_limits) if served.admittance else None
         cutoff = self.admittance_limits.cutoff_hz
-        self._admittance = Admittance(served.stiffness, self.admittance_limits) if served.admittance else None
         self.mode, self.served = mode, served
         return served.line() + (f" (cutoff {cutoff:g} Hz)" if served.admittance else "")
 
