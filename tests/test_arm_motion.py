@@ -13,7 +13,8 @@ from wiper_sim.trial.poses import look_pose, spray_start_pose
 
 @pytest.fixture(scope="module")
 def world_and_arm():
-    world = SimWorld(load_scenario())
+    # the controller's tracking on the exact kinematics: the realistic arm reports poses off by its accuracy
+    world = SimWorld(load_scenario(None, ["reality.profile=ideal"]))
     return world, SimArm(world)
 
 

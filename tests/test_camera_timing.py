@@ -12,7 +12,9 @@ from wiper_sim.trial.poses import spray_start_pose
 
 def _frames_on_an_arc(latency_ms: float):
     """(paired pose, true pose, camera speed m/s) of frames taken while the camera orbits the plate centre."""
-    scenario = load_scenario(None, ["camera.width=160", "camera.height=90", f"camera.pose_latency_ms={latency_ms}"])
+    # the exact cell: the pairing of a frame with its pose, without hand-eye, arm or stamp errors on top
+    scenario = load_scenario(None, ["reality.profile=ideal", "camera.width=160", "camera.height=90",
+                                    f"camera.pose_latency_ms={latency_ms}"])
     backend = SimBackend(scenario, with_ink=False)
     try:
         arm, camera = backend.arm, backend.camera

@@ -219,11 +219,14 @@ def test_the_uploaded_decal_is_shaded_for_the_rendering_cameras_true_pose():
 
 
 def test_the_profiles_resolve_the_mist_keys():
-    ideal = resolve_reality(load_scenario(None, []).reality, load_scenario(None, []).camera)
+    pinned = load_scenario(None, ["reality.profile=ideal"])
+    ideal = resolve_reality(pinned.reality, pinned.camera)
     assert (ideal.mist_grain, ideal.mist_grain_amplitude, ideal.mist_forward_scattering_g) == ("static", 0.03, 0.0)
-    real = load_scenario(None, ["reality.profile=realistic"]).reality
+    real = load_scenario(None, []).reality  # the default
+    assert real.profile == "realistic"
     assert (real.mist_grain, real.mist_grain_amplitude, real.mist_forward_scattering_g) == ("physical", 0.03, 0.8)
-    mixed = load_scenario(None, ["reality.mist_grain=physical", "reality.mist_grain_amplitude=0"]).reality
+    mixed = load_scenario(None, ["reality.profile=ideal", "reality.mist_grain=physical",
+                                 "reality.mist_grain_amplitude=0"]).reality
     assert (mixed.profile, mixed.mist_grain, mixed.mist_grain_amplitude) == ("ideal", "physical", 0.0)
     for bad in ("reality.mist_grain=speckle", "reality.mist_grain_amplitude=0.9",
                 "reality.mist_forward_scattering_g=-0.1", "mist.grain_cutoff_mm=0"):
@@ -232,7 +235,7 @@ def test_the_profiles_resolve_the_mist_keys():
 
 
 def test_the_ideal_profile_keeps_the_static_mist_bit_for_bit():
-    scenario = load_scenario(None, [])
+    scenario = load_scenario(None, ["reality.profile=ideal"])
     field = MistField.from_scenario(scenario, np.random.default_rng(7))
     assert field.appearance.grain == "static" and not field.appearance.view_dependent
     expected = speckle_field(field.n, field.cell_mm, scenario.mist, np.random.default_rng(7))
@@ -242,7 +245,7 @@ def test_the_ideal_profile_keeps_the_static_mist_bit_for_bit():
     shade = np.clip(1.0 + MIST_SHADE * (expected - 1.0) / scenario.mist.grain_std, 0.0, None)
     for k, value in enumerate(MIST_RGB):
         np.testing.assert_array_equal(decal.rgba()[..., k], np.clip(value * shade, 0, 255).astype(np.uint8))
-    backend = _twin()
+    backend = _twin("reality.profile=ideal")
     try:
         assert not backend.world.decals.view_dependent["mist_decal"]
         assert not hasattr(backend.mist_layer, "shading")

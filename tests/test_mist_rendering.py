@@ -16,7 +16,8 @@ OUTSIDE_MAX_DN = 3.0  # away from the mist the image must not change (noise is o
 
 @pytest.fixture(scope="module", params=["mirror", "glass"])
 def before_after(request):
-    scenario = load_scenario(None, [f"plate.material={request.param}", "camera.noise_std=0",
+    # the ideal cell: the realistic webcam's auto exposure moves every pixel when the bright mist appears
+    scenario = load_scenario(None, ["reality.profile=ideal", f"plate.material={request.param}", "camera.noise_std=0",
                                     "camera.motion_blur=false"])
     backend = SimBackend(scenario, with_ink=False)
     arm, camera = backend.arm, backend.camera

@@ -33,10 +33,13 @@ LARGE = ["reality.profile=realistic", "reality.webcam=ideal", "camera.noise_std=
 # --------------------------------------------------------------------------------------------- keys
 
 
-def test_default_is_the_ideal_profile_with_every_source_off():
+def test_default_is_the_realistic_profile_and_ideal_turns_every_source_off():
     s = load_scenario(SCENARIOS / "paper_mirror.yaml")
-    assert s.reality.profile == "ideal" and is_ideal(s.reality)
-    assert s.reality.webcam == "ideal" and s.reality.hand_eye_rotation_deg == 0.0
+    assert s.reality.profile == "realistic" and not is_ideal(s.reality)
+    assert s.reality.webcam == "realistic" and s.reality.hand_eye_rotation_deg > 0.0
+    ideal = load_scenario(SCENARIOS / "paper_mirror.yaml", ["reality.profile=ideal"])
+    assert is_ideal(ideal.reality)
+    assert ideal.reality.webcam == "ideal" and ideal.reality.hand_eye_rotation_deg == 0.0
 
 
 def test_realistic_profile_sets_the_sourced_values_scaled_to_the_camera():
@@ -251,7 +254,7 @@ def test_an_ideal_frame_is_the_pipeline_as_it_was():
     from wiper_sim.sim.optics import add_sensor_noise, image_motion_px, motion_blur
     from wiper_sim.sim.scene import build_cell
 
-    backend = _at_spray_pose([])
+    backend = _at_spray_pose(["reality.profile=ideal"])
     try:
         camera, arm = backend.camera, backend.arm
         fresh = build_cell(backend.scenario).model

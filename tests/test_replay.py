@@ -21,7 +21,9 @@ from wiper_sim.app.replay import TIMING_KEYS, compare_records, replay_log, scena
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 # A twin trial at reduced cost: a 640x360 camera and one wiping round trip (about 40 s here).
-CHEAP = ["camera.width=640", "camera.height=360", "wipe.round_trips=1"]
+# The ideal cell: the replay's bounds below were measured on it (the realistic webcam's noise and MJPEG add ~0.3 DN
+# to every frame's difference); tests/test_reality.py replays a realistic trial and checks its record.
+CHEAP = ["reality.profile=ideal", "camera.width=640", "camera.height=360", "wipe.round_trips=1"]
 
 
 def _replay_cli(*argv: str) -> int:

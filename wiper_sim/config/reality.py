@@ -13,7 +13,8 @@ Magnitudes are the 1-sigma spreads of zero-mean normal draws, fixed per trial an
 appearance keys (`mist_grain`, `mist_grain_amplitude`, `mist_forward_scattering_g`) describe the mist rather than an
 error: `is_ideal` reads their modes (static grain, isotropic scattering), not the grain's amplitude.
 
-The profile is `ideal` by default for now: the project turns it to `realistic` once its estimator is robust to it.
+The profile is `realistic` by default (since 2026-12-15): `--set reality.profile=ideal` gives the exactly calibrated
+cell the twin was before the profile existed.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ READOUT_FRACTION = 0.75
 class RealityConfig:
     """The real cell's error sources (unset: the profile's value). See docs/reality.md for each one's source."""
 
-    profile: str = param("ideal", choices=PROFILES,
+    profile: str = param("realistic", choices=PROFILES,
                          doc="ideal: every error source off; realistic: each at its sourced value (a key set "
                              "explicitly wins over the profile)")
     hand_eye_translation_mm: float | None = param(

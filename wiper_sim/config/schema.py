@@ -257,6 +257,10 @@ class WipeConfig:
     force_limit_n: float = param(15.0, unit="N", lo=0.0, hi=200.0, lo_open=True, doc="stop and retract above")
     normal_error_deg: float | None = param(None, unit="deg", lo=0.0, hi=45.0,
                                            doc="unset: wipe along the estimated normal; else the true one turned by it")
+    max_estimate_uncertainty_deg: float = param(
+        6.0, unit="deg", lo=0.0, hi=45.0,
+        doc="an invalid model estimate whose only fault is its stated 1-sigma (over the estimator's bound) is still "
+            "wiped along up to this 1-sigma, before the paper's estimate; 0: only valid estimates")
     round_trips: int = param(3, lo=1, hi=50, doc="round trips along the line (paper: three)")
     speed_mm_s: float = param(50.0, unit="mm/s", lo=1.0, hi=300.0, doc="stroke speed")
     target_alpha_pct: float = param(95.0, unit="%", lo=0.0, hi=100.0, doc="closed loop: stop when α reaches it")

@@ -97,6 +97,7 @@ class Estimate:
     azimuth_std_deg: float = float("nan")
     elevation_std_deg: float = float("nan")
     details: dict = field(default_factory=dict)
+    rejection: str = ""
 
     @property
     def azimuth_deg(self) -> float:
@@ -108,7 +109,8 @@ class Estimate:
 
 
 def _invalid(method: str, reason: str, n_valid: int = 0, **kw) -> Estimate:
-    return Estimate(float("nan"), float("nan"), np.full(3, np.nan), float("nan"), n_valid, method, False, reason, **kw)
+    return Estimate(float("nan"), float("nan"), np.full(3, np.nan), float("nan"), n_valid, method, False, reason,
+                    rejection="no_fit", **kw)
 
 
 def viewpoint_angles(world_T_cam: np.ndarray, world_T_stage: np.ndarray) -> tuple[float, float]:
@@ -241,16 +243,16 @@ def estimate_endpoints(observations: list[ViewObservation], world_T_stage: np.nd
     psis = np.array([f["psi"] for f in frames])
     span = np.rad2deg([psis[:, 0].min(), psis[:, 0].max()])
     if not (span[0] - max_extrapolation_deg <= np.rad2deg(theta) <= span[1] + max_extrapolation_deg):
-        est.valid = False
+        est.valid, est.rejection = False, "out_of_range"
         est.reason = (f"estimated azimuth {np.rad2deg(theta):.1f} deg lies outside the scanned range "
                       f"[{span[0]:.1f}, {span[1]:.1f}] deg by more than {max_extrapolation_deg} deg")
     elif details["rms_px"] > max_rms_px:
         # The masks' edges scatter by 1-2 px; far more means the arms' ends do not follow the model (a blob, a
         # reflection in the mask), and its 1-sigma, read off the same misfit, cannot be trusted either.
-        est.valid = False
+        est.valid, est.rejection = False, "misfit"
         est.reason = (f"the arms' ends do not follow the model: rms {details['rms_px']:.1f} px > {max_rms_px} px")
     elif not np.isfinite(unc) or unc > max_uncertainty_deg:
-        est.valid = False
+        est.valid, est.rejection = False, "uncertain"
         est.reason = f"fit too uncertain: {unc:.1f} deg > {max_uncertainty_deg} deg (rms {details['rms_px']:.1f} px)"
     if np.rad2deg(np.ptp(psis[:, 1])) < 2.0:
         est.flags = est.flags + ("elevation_from_azimuth_scan_parallax",)
@@ -567,13 +569,16 @@ def _judge_fit(est: Estimate, settings: ModelFitSettings) -> Estimate:
     """`est` made invalid, with the reason, when it ran beyond max_abs_deg or is too uncertain."""
     theta, phi, unc = est.azimuth_rad, est.elevation_rad, est.uncertainty_deg
     if abs(np.rad2deg(theta)) > settings.max_abs_deg or abs(np.rad2deg(phi)) > settings.max_abs_deg:
-        est.valid, est.reason = False, (f"texture fit ran to the bounds (azimuth {np.rad2deg(theta):.1f}, elevation "
-                                        f"{np.rad2deg(phi):.1f} deg): no consistent plane")
+        est.valid, est.rejection = False, "bounds"
+        est.reason = (f"texture fit ran to the bounds (azimuth {np.rad2deg(theta):.1f}, elevation "
+                      f"{np.rad2deg(phi):.1f} deg): no consistent plane")
     elif est.details["grain_explained"] < settings.min_grain_explained:
-        est.valid, est.reason = False, (f"the mist's grain does not register between views: the fitted plane "
-                                        f"explains {100 * est.details['grain_explained']:.0f} % of its variance "
-                                        f"(< {100 * settings.min_grain_explained:.0f} %)")
+        est.valid, est.rejection = False, "no_grain"
+        est.reason = (f"the mist's grain does not register between views: the fitted plane "
+                      f"explains {100 * est.details['grain_explained']:.0f} % of its variance "
+                      f"(< {100 * settings.min_grain_explained:.0f} %)")
     elif not np.isfinite(unc) or unc > settings.max_uncertainty_deg:
-        est.valid, est.reason = False, (f"fit too uncertain: {unc:.1f} deg > {settings.max_uncertainty_deg} deg "
-                                        f"({est.details['pairs']} pairs)")
+        est.valid, est.rejection = False, "uncertain"
+        est.reason = (f"fit too uncertain: {unc:.1f} deg > {settings.max_uncertainty_deg} deg "
+                      f"({est.details['pairs']} pairs)")
     return est

@@ -87,6 +87,22 @@ def _estimate_record(vapor: ActiveVaporResult) -> dict:
     return out
 
 
+def _wipe_normal(vapor: ActiveVaporResult, max_uncertainty_deg: float) -> tuple[np.ndarray, str]:
+    """The normal to wipe along, and where it came from: the model's estimate when valid; else the model's fit when
+    only its stated 1-sigma failed the estimator's bound and stays within `max_uncertainty_deg` (its angle is still
+    the best answer the scan gives: on the realistic cell those fits are 1-5 deg off, the paper's method ~15 deg);
+    else the paper's estimate when valid; else the trial is refused."""
+    model, paper = vapor.estimate_model, vapor.estimate_paper
+    if model.valid:
+        return model.normal, "estimate (model)"
+    if model.rejection == "uncertain" and model.uncertainty_deg <= max_uncertainty_deg:
+        return model.normal, (f"estimate (model beyond its claim: {model.uncertainty_deg:.1f} deg 1-sigma "
+                              f"<= wipe.max_estimate_uncertainty_deg {max_uncertainty_deg:g})")
+    if paper.valid:
+        return paper.normal, f"estimate (paper; model: {model.reason})"
+    raise TrialRefused(f"no valid normal estimate to wipe along: {model.reason}; {paper.reason}")
+
+
 def _scan_frames_record(vapor: ActiveVaporResult, world_T_stage: np.ndarray) -> dict:
     """Per-frame viewpoint and arm lengths, as lists (for plots of L against the viewpoint)."""
     from wiper_sim.perception.normal import viewpoint_angles
@@ -200,12 +216,8 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
             wipe_normal = turned_normal(truth.normal_stage(), scenario.wipe.normal_error_deg,
                                         np.random.default_rng(scenario.seed + 7919))
             record["wipe_normal_source"] = f"true normal turned by {scenario.wipe.normal_error_deg} deg"
-        elif estimate.valid:
-            wipe_normal = estimate.normal
-            record["wipe_normal_source"] = f"estimate ({record['estimator']})"
         else:
-            raise TrialRefused(f"no valid normal estimate to wipe along: {vapor.estimate_model.reason}; "
-                               f"{vapor.estimate_paper.reason}")
+            wipe_normal, record["wipe_normal_source"] = _wipe_normal(vapor, scenario.wipe.max_estimate_uncertainty_deg)
         wiping = run_wiping(devices, scenario, world_T_stage, wipe_normal, truth)
         outcome.wiping = wiping
         score_w = time.perf_counter()

@@ -1,0 +1,54 @@
+"""Which normal a trial wipes along when the model's estimate is not within its claim (trial/run._wipe_normal)."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from wiper_sim.perception.normal import Estimate, normal_from_angles
+from wiper_sim.trial.active_vapor import TrialRefused
+from wiper_sim.trial.run import _wipe_normal
+
+
+def _estimate(az_deg: float, method: str, valid: bool, unc_deg: float, rejection: str = "") -> Estimate:
+    az = np.deg2rad(az_deg)
+    return Estimate(az, 0.0, normal_from_angles(az, 0.0), unc_deg, 20, method, valid,
+                    "" if valid else f"rejected: {rejection}", rejection=rejection)
+
+
+def _vapor(model: Estimate, paper: Estimate) -> SimpleNamespace:
+    return SimpleNamespace(estimate_model=model, estimate_paper=paper)
+
+
+PAPER = _estimate(-5.0, "paper", True, 2.5)
+
+
+def test_a_valid_model_estimate_is_wiped_along():
+    normal, source = _wipe_normal(_vapor(_estimate(-20.0, "model", True, 0.4), PAPER), 6.0)
+    assert np.allclose(normal, normal_from_angles(np.deg2rad(-20.0), 0.0))
+    assert source == "estimate (model)"
+
+
+def test_a_model_fit_only_too_uncertain_beats_the_paper_within_the_bound():
+    model = _estimate(-19.0, "model", False, 2.8, "uncertain")
+    normal, source = _wipe_normal(_vapor(model, PAPER), 6.0)
+    assert np.allclose(normal, model.normal)
+    assert "beyond its claim" in source and "2.8" in source
+
+
+def test_the_paper_takes_over_past_the_bound_or_for_another_fault():
+    for model in (_estimate(-19.0, "model", False, 8.7, "uncertain"),
+                  _estimate(-43.0, "model", False, 3.5, "out_of_range")):
+        normal, source = _wipe_normal(_vapor(model, PAPER), 6.0)
+        assert np.allclose(normal, PAPER.normal)
+        assert source.startswith("estimate (paper; model: rejected")
+    # 0 keeps only valid estimates
+    _, source = _wipe_normal(_vapor(_estimate(-19.0, "model", False, 2.8, "uncertain"), PAPER), 0.0)
+    assert source.startswith("estimate (paper")
+
+
+def test_no_usable_estimate_refuses_the_trial():
+    model = _estimate(-19.0, "model", False, 9.0, "uncertain")
+    paper = _estimate(float("nan"), "paper", False, float("nan"), "no_fit")
+    with pytest.raises(TrialRefused, match="no valid normal estimate"):
+        _wipe_normal(_vapor(model, paper), 6.0)
