@@ -52,3 +52,14 @@ def test_no_usable_estimate_refuses_the_trial():
     paper = _estimate(float("nan"), "paper", False, float("nan"), "no_fit")
     with pytest.raises(TrialRefused, match="no valid normal estimate"):
         _wipe_normal(_vapor(model, paper), 6.0)
+
+
+def test_the_summary_line_says_when_the_trial_wiped_beyond_the_claim():
+    from wiper_sim.cli.common import trial_summary
+
+    record = {"status": "ok", "azimuth_est_deg": -6.1, "elevation_est_deg": 0.0, "estimator": "paper",
+              "normal_error_deg": 6.1, "wipe_normal_error_deg": 3.03,
+              "wipe_normal_source": "estimate (model beyond its claim: 2.2 deg 1-sigma <= ...)"}
+    assert "wiped along the model's fit beyond its claim, 3.03° off" in trial_summary(record)
+    record["wipe_normal_source"] = "estimate (model)"
+    assert "beyond its claim" not in trial_summary(record)

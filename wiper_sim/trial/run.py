@@ -218,6 +218,8 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
             record["wipe_normal_source"] = f"true normal turned by {scenario.wipe.normal_error_deg} deg"
         else:
             wipe_normal, record["wipe_normal_source"] = _wipe_normal(vapor, scenario.wipe.max_estimate_uncertainty_deg)
+        if truth is not None:
+            record["wipe_normal_error_deg"] = angle_between_deg(wipe_normal, truth.normal_stage())
         wiping = run_wiping(devices, scenario, world_T_stage, wipe_normal, truth)
         outcome.wiping = wiping
         score_w = time.perf_counter()
