@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fakes.spring_arm import SpringArm, tool_pose
 from wiper_sim.config import ForceConfig, ScenarioError, force_profile_values, load_scenario, resolve_force
 from wiper_sim.sim.arm import SimArm
 from wiper_sim.sim.force_estimate import deadband, move_wrench
@@ -112,53 +113,15 @@ def test_flange_point_without_damping_or_deadband_agrees_with_the_tcp_point():
 
 # ------------------------------------------------------------------------------------------- the calibration
 
-class _SpringArm:
-    """A tool on a plate along world +x (the tool axis), through an impedance spring K and a pad k in series;
-    the stack reads F_est = soft_deadband(gain F, t) on f_z (F_n = -f_z)."""
-
-    def __init__(self, k_arm=1500.0, k_pad=2000.0, plate_x=0.0, gain=0.6, threshold=2.0):
-        self.k_arm, self.k_pad, self.plate_x, self.gain, self.threshold = k_arm, k_pad, plate_x, gain, threshold
-        self.set_point = _tool_pose(plate_x - 0.01)
-        self.servos = 0
-
-    def force(self) -> float:
-        """K k / (K + k) times how far the set-point lies past the plate."""
-        return max(0.0, self.set_point[0, 3] - self.plate_x) * self.k_arm * self.k_pad / (self.k_arm + self.k_pad)
-
-    def _x(self) -> float:
-        f = self.force()
-        return self.plate_x + f / self.k_pad if f > 0 else self.set_point[0, 3]
-
-    def servo(self, world_T_tcp, duration_s, tcp="flange"):
-        self.set_point = np.array(world_T_tcp, float)
-        self.servos += 1
-
-    def tool_pose(self, tcp="flange"):
-        pose = self.set_point.copy()
-        pose[0, 3] = self._x()
-        return pose
-
-    def wrench(self, tcp="wiper"):
-        est = deadband(np.array([self.gain * self.force()]), self.threshold, soft=True)[0]
-        return np.array([0.0, 0.0, -est, 0.0, 0.0, 0.0])
-
-
-def _tool_pose(x: float) -> np.ndarray:
-    pose = np.eye(4)
-    pose[:3, :3] = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]  # tool z along world +x
-    pose[0, 3] = x
-    return pose
-
-
 def test_calibration_recovers_gain_and_offset_from_the_spring():
     scenario = load_scenario(None, ["force.profile=lbr_fri_ros2"])
-    inner = _SpringArm()
+    inner = SpringArm()
     arm = calibrated_arm(inner, scenario)
     assert isinstance(arm, CalibratedArm)
     x = -0.002
     while -arm.wrench("wiper")[2] < scenario.wipe.contact_threshold_n:  # the approach, as the trial's
         x += 0.0001
-        arm.servo(_tool_pose(x), 0.01, "wiper")
+        arm.servo(tool_pose(x), 0.01, "wiper")
     cal = arm.calibration
     assert cal is not None and abs(cal.gain - 0.6) < 1e-6 and abs(cal.offset_n + 2.0) < 1e-6
     assert inner.set_point[0, 3] == pytest.approx(x)  # back at the contact set-point
@@ -166,7 +129,7 @@ def test_calibration_recovers_gain_and_offset_from_the_spring():
 
 
 def test_calibration_is_off_for_the_twin_and_inverts_a_deadband_reading_to_zero():
-    assert calibrated_arm(_SpringArm(), load_scenario()).__class__ is _SpringArm
+    assert calibrated_arm(SpringArm(), load_scenario()).__class__ is SpringArm
     cal = EstimateCalibration(gain=0.5, offset_n=-2.0)
     assert cal.normal_force_n(0.0) == 0.0 and cal.normal_force_n(3.0) == pytest.approx(10.0)
 
