@@ -24,10 +24,11 @@ from wiper_sim.hardware.fri_modes import (
     NO_CONTROL,
     POSITION_CONTROL,
     POSITION_STREAMING,
+    cartesian_spring_of,
     serve,
 )
 from wiper_sim.hardware.rosbridge import ControlModeError
-from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode
+from wiper_sim.robot.interfaces import CartesianSpring, CartesianStiffness, ControlMode
 
 PERIOD_S = 0.01
 K500 = CartesianStiffness((500.0, 500.0, 500.0), (50.0, 50.0, 50.0))
@@ -139,6 +140,17 @@ def test_every_request_is_served_on_every_commandable_session(asked, session, ho
     assert served.line().startswith(asked.value)
     if how == ADMITTANCE:
         assert served.stiffness == K500 and "500/500/500 N/m" in served.line()
+
+
+@pytest.mark.parametrize(("session", "spring"), [(POSITION_CONTROL, CartesianSpring.WRENCH_ESTIMATE),
+                                                 (JOINT_IMPEDANCE_CONTROL, CartesianSpring.WRENCH_ESTIMATE),
+                                                 (CARTESIAN_IMPEDANCE_CONTROL, CartesianSpring.CONTROLLER)])
+def test_the_cartesian_spring_is_made_from_the_estimate_where_it_is_emulated(session, spring):
+    """What the force calibration learns (trial/force_calibration.py): the host admittance's spring is the
+    estimate's; it agrees with how `serve` serves Cartesian impedance there."""
+    assert cartesian_spring_of(session) is spring
+    assert serve(ControlMode.CARTESIAN_IMPEDANCE, K500, session, K500, "x").admittance == (
+        spring is CartesianSpring.WRENCH_ESTIMATE)
 
 
 def test_unservable_requests_are_refused():

@@ -26,7 +26,13 @@ from wiper_sim.hardware.lbr_kinematics import (  # noqa: E402
     rotation_error,
 )
 from wiper_sim.hardware.rosbridge import ControlModeError, RosConnectionError  # noqa: E402
-from wiper_sim.robot.interfaces import Arm, CartesianStiffness, ControlMode  # noqa: E402
+from wiper_sim.robot.interfaces import (  # noqa: E402
+    Arm,
+    CartesianSpring,
+    CartesianStiffness,
+    ControlMode,
+    cartesian_spring,
+)
 
 TOOLS = {"wiper": make_pose(rot_y(np.pi / 2), (0.03, 0.0, 0.20)), "camera": make_pose(rot_z(0.3), (0.0, 0.06, 0.09))}
 Q0 = np.array([0.0, 0.5, 0.0, -1.2, 0.0, 1.0, 0.0])
@@ -210,6 +216,13 @@ def test_the_wiping_trials_mode_sequence_runs_whole_on_a_position_session(bridge
     from wiper_sim.hardware.safety import SafeArm, SafetyLimits
 
     safe = SafeArm(arm, SafetyLimits(workspace_min_m=(-1.5, -1.5, -0.5), workspace_max_m=(1.5, 1.5, 1.6)))
+    assert cartesian_spring(safe) is CartesianSpring.WRENCH_ESTIMATE  # through SafeArm: the force calibration's cue
+    from wiper_sim.config import load_scenario
+    from wiper_sim.trial.force_calibration import CalibrationRefused, calibrated_arm
+
+    with pytest.raises(CalibrationRefused, match="set force.estimate_gain and force.estimate_offset_n"):
+        calibrated_arm(safe, load_scenario(None, ["force.profile=lbr_fri_ros2"]))
+    assert bridge.commands == []  # refused before anything moved
     start = safe.tool_pose("wiper")
     assert "host admittance" in safe.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, CartesianStiffness(
         (1500.0,) * 3, (200.0,) * 3, 0.7))
@@ -253,6 +266,7 @@ def test_cartesian_session_with_the_stated_stiffness_leaves_the_spring_to_the_co
         bridge.set_session(control_mode=1)
         time.sleep(0.05)
         assert "the session's own mode" in arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, stiffness)
+        assert cartesian_spring(arm) is CartesianSpring.CONTROLLER
         _push_along_wiper_z(bridge, 5.0)
         world_T_set = arm.tool_pose("wiper")
         world_T_set[:3, 3] += world_T_set[:3, 2] * 0.004
@@ -272,6 +286,7 @@ def test_joint_impedance_on_a_position_session_is_mapped_and_recorded(tmp_path, 
     with caplog.at_level("WARNING", logger="wiper_sim.hardware.lbr_fri_ros2"):
         with RunLog(tmp_path / "run.mcap", WallClock()) as log:
             recording = RecordingArm(arm, log)
+            assert cartesian_spring(recording) is CartesianSpring.WRENCH_ESTIMATE  # forwarded, as SafeArm does
             served = recording.set_control_mode(ControlMode.JOINT_IMPEDANCE)
             recording.set_control_mode(ControlMode.POSITION)
             recording.set_control_mode(ControlMode.JOINT_IMPEDANCE)

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from wiper_sim.robot.interfaces import CartesianSpring
+
 
 def soft_deadband(value: float, threshold: float) -> float:
     return float(np.sign(value) * max(0.0, abs(value) - threshold))
@@ -50,3 +52,26 @@ class SpringArm:
 
     def wrench(self, tcp="wiper"):
         return np.array([0.0, 0.0, -self.estimate_n(), 0.0, 0.0, 0.0])
+
+
+class EmulatedSpringArm(SpringArm):
+    """A stiff position-controlled arm with a host admittance (lbr_fri_ros2 on a POSITION_CONTROL session): it
+    streams x_cmd = x_set − F_est / K, so at rest K (x_set − x) is the estimate itself, whatever the true force."""
+
+    cartesian_spring = CartesianSpring.WRENCH_ESTIMATE
+
+    def _penetration_m(self) -> float:
+        """p = x − plate ≥ 0 solving x = x_set − F_est(k p) / K (closed form for the soft deadband)."""
+        d = self.set_point[0, 3] - self.plate_x
+        if d <= 0.0:
+            return 0.0
+        if self.gain * self.k_pad * d <= self.threshold:  # inside the deadband: the spring does not yield
+            return d
+        return (d + self.threshold / self.k_arm) / (1.0 + self.gain * self.k_pad / self.k_arm)
+
+    def force(self) -> float:
+        return self.k_pad * self._penetration_m()
+
+    def _x(self) -> float:
+        d = self.set_point[0, 3] - self.plate_x
+        return self.plate_x + self._penetration_m() if d > 0 else self.set_point[0, 3]

@@ -17,6 +17,11 @@
 `calibrate_gain` (on for lbr_fri_ros2, whose estimate is biased) makes a regulated wiping phase calibrate the
 estimate against the Cartesian impedance's spring at its first contact (trial/force_calibration.py).
 
+A calibration measured elsewhere (the estimate against a kitchen scale, docs/hardware.md section 1b) is stated in
+`estimate_gain` and `estimate_offset_n` (both or neither; no profile sets them): the wiping phase then uses that map
+and fits nothing. It is the only valid calibration where the Cartesian spring is emulated from the estimate itself
+(lbr_fri_ros2 on a POSITION_CONTROL session), where a fit against the spring cannot see the estimate's bias.
+
 Each of the force section's estimate keys left unset (None) takes the profile's value; a key set explicitly, in any
 file of an `extends` chain or with --set, wins. `load_scenario` writes the resolved values back into the scenario.
 """
@@ -41,6 +46,10 @@ _VALUES = {
                      "pinv_damping": 0.2, "estimate_point": "flange", "calibrate_gain": True},
 }
 PROFILE_KEYS = tuple(_TWIN)
+# F_est = gain · F_n + offset_n: a gain outside ESTIMATE_GAIN_RANGE means a failed fit or a wrong stated value; the
+# offset range spans lbr_fri_ros2's soft 2 N deadband (offset ≈ −2 N) with room, well short of the 3-8 N band.
+ESTIMATE_GAIN_RANGE = (0.2, 2.0)
+ESTIMATE_OFFSET_RANGE_N = (-5.0, 5.0)
 
 
 def force_profile_values(profile: str) -> dict:

@@ -9,7 +9,8 @@ from typing import Any
 
 from wiper_sim.config.fields import param
 from wiper_sim.config.calibration import CalibrationConfig
-from wiper_sim.config.force_profiles import DEADBAND_FORMS, ESTIMATE_POINTS, FORCE_PROFILES
+from wiper_sim.config.force_profiles import (DEADBAND_FORMS, ESTIMATE_GAIN_RANGE, ESTIMATE_OFFSET_RANGE_N,
+                                             ESTIMATE_POINTS, FORCE_PROFILES)
 from wiper_sim.config.reality import RealityConfig, reality_errors
 
 # Photos that ship inside scikit-image's wheel (CC0 / public domain), so nothing downloads at run time.
@@ -103,6 +104,14 @@ class ForceConfig:
     calibrate_gain: bool | None = param(None, doc="regulated wiping calibrates the estimate against the Cartesian "
                                                   "impedance's spring at first contact (trial/force_calibration.py); "
                                                   "unset: the profile's (lbr_fri_ros2 true, else false)")
+    estimate_gain: float | None = param(None, lo=ESTIMATE_GAIN_RANGE[0], hi=ESTIMATE_GAIN_RANGE[1],
+                                        doc="a stated calibration F_est = gain · F_n + offset, measured against a "
+                                            "scale (docs/hardware.md 1b): wiping uses it and fits nothing; set "
+                                            "with force.estimate_offset_n, or neither (unset: no stated map)")
+    estimate_offset_n: float | None = param(None, unit="N", lo=ESTIMATE_OFFSET_RANGE_N[0],
+                                            hi=ESTIMATE_OFFSET_RANGE_N[1],
+                                            doc="the stated calibration's offset (lbr_fri_ros2: about -2 N, its soft "
+                                                "deadband); set with force.estimate_gain, or neither")
 
 
 @dataclass
@@ -333,6 +342,12 @@ def _cross_field_errors(s: Scenario) -> list[tuple[str, Any, str]]:
     if s.wipe.force_limit_n <= s.wipe.band_max_n:
         errors.append(("wipe.force_limit_n", s.wipe.force_limit_n,
                        f"must be above the band's upper threshold wipe.band_max_n = {s.wipe.band_max_n} N"))
+    stated = {"force.estimate_gain": s.force.estimate_gain, "force.estimate_offset_n": s.force.estimate_offset_n}
+    if sum(v is None for v in stated.values()) == 1:
+        key, value = next((k, v) for k, v in stated.items() if v is not None)
+        other = next(k for k, v in stated.items() if v is None)
+        errors.append((key, value, f"a stated force calibration needs both force.estimate_gain and "
+                                   f"force.estimate_offset_n: set {other} too, or neither"))
     half_plate = s.plate.size_mm / 2.0
     for axis, centre, extent in (("x", s.ink.centre_x_mm, s.ink.length_mm), ("y", s.ink.centre_y_mm, s.ink.width_mm)):
         if abs(centre) + extent / 2.0 > half_plate:

@@ -26,7 +26,7 @@ import numpy as np
 
 from wiper_sim.hardware.admittance import stiffness_diagonal
 from wiper_sim.hardware.rosbridge import ControlModeError
-from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode
+from wiper_sim.robot.interfaces import CartesianSpring, CartesianStiffness, ControlMode
 
 POSITION_CONTROL, CARTESIAN_IMPEDANCE_CONTROL, JOINT_IMPEDANCE_CONTROL, NO_CONTROL = 0, 1, 2, 3
 FRI_CONTROL_MODES = {POSITION_CONTROL: "POSITION_CONTROL", CARTESIAN_IMPEDANCE_CONTROL: "CARTESIAN_IMPEDANCE_CONTROL",
@@ -112,6 +112,12 @@ def serve(asked: ControlMode, stiffness: CartesianStiffness | None, session: int
         return ServedMode(asked, session, ADMITTANCE, spring)
     return ServedMode(asked, session, POSITION_STREAMING,
                       session_stiffness if session == CARTESIAN_IMPEDANCE_CONTROL else None)
+
+
+def cartesian_spring_of(session: int) -> CartesianSpring:
+    """Whose spring a Cartesian impedance request gets on a session in FRI control mode `session` (the table's last
+    row): the controller's on CARTESIAN_IMPEDANCE_CONTROL, else the host admittance's, made from the wrench estimate."""
+    return CartesianSpring.CONTROLLER if session == CARTESIAN_IMPEDANCE_CONTROL else CartesianSpring.WRENCH_ESTIMATE
 
 
 def _check_session_stiffness(stiffness: CartesianStiffness | None, session_stiffness: CartesianStiffness | None,

@@ -55,7 +55,8 @@ import numpy as np
 from wiper_sim.geometry import invert
 from wiper_sim.hardware.admittance import Admittance, AdmittanceLimits, offset_pose
 from wiper_sim.hardware.arm_frames import check_target, flange_T, tool_frames, transform_wrench
-from wiper_sim.hardware.fri_modes import FRI_CONTROL_MODE_OF, FRI_CONTROL_MODES, NATIVE, ServedMode, fri_name, serve
+from wiper_sim.hardware.fri_modes import (FRI_CONTROL_MODE_OF, FRI_CONTROL_MODES, NATIVE, ServedMode,
+                                          cartesian_spring_of, fri_name, serve)
 from wiper_sim.hardware.lbr_kinematics import forward_kinematics, inverse_kinematics
 from wiper_sim.hardware.lbr_messages import (
     CLAIMING_CONTROLLERS,
@@ -74,7 +75,7 @@ from wiper_sim.hardware.lbr_messages import (
     wrench_stamped,
 )
 from wiper_sim.hardware.rosbridge import ControlModeError, LinkedArm, RosbridgeLink, RosMessageError
-from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode
+from wiper_sim.robot.interfaces import CartesianSpring, CartesianStiffness, ControlMode
 
 LOGGER = logging.getLogger(__name__)
 __all__ = ["COMMAND_CONTROLLERS", "FriSessionError", "LbrFriRos2Arm"]
@@ -292,6 +293,12 @@ class LbrFriRos2Arm(LinkedArm):
                 state = self._require_commanding("go on moving")
             self._publish(step_toward(self._q_command, goal(state), max_step))
             time.sleep(max(0.0, min(start + (tick + 1) * period, deadline) - time.monotonic()))
+
+    @property
+    def cartesian_spring(self) -> CartesianSpring:
+        """Whose spring Cartesian impedance gets on the cell's session (fri_modes.cartesian_spring_of): on a
+        POSITION_CONTROL or JOINT_IMPEDANCE_CONTROL session the host admittance's, made from the wrench estimate."""
+        return cartesian_spring_of(FRI_CONTROL_MODE_OF[self.session_mode])
 
     def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> str:
         """Serve `mode` on the session's fixed FRI control mode (hardware/fri_modes.py: natively, by position

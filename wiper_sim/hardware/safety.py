@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from wiper_sim.geometry import invert
-from wiper_sim.robot.interfaces import TCP_NAMES, CartesianStiffness, ControlMode
+from wiper_sim.robot.interfaces import TCP_NAMES, CartesianSpring, CartesianStiffness, ControlMode, cartesian_spring
 
 
 class SafetyError(RuntimeError):
@@ -135,6 +135,10 @@ class SafeArm:
 
     def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> str | None:
         return self.arm.set_control_mode(mode, stiffness)
+
+    @property
+    def cartesian_spring(self) -> CartesianSpring:
+        return cartesian_spring(self.arm)
 
     def stop(self) -> None:
         self.arm.stop()

@@ -11,7 +11,7 @@ import numpy as np
 from wiper_sim.geometry import CameraIntrinsics
 from wiper_sim.record.topics import JOINT_NAMES
 from wiper_sim.record.writer import RunLog
-from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
+from wiper_sim.robot.interfaces import CartesianSpring, CartesianStiffness, ControlMode, Frame, cartesian_spring
 
 
 def _error_text(exc: BaseException) -> str:
@@ -110,6 +110,10 @@ class RecordingArm:
         return _logged(self._log, "/arm/control_mode", request,
                        lambda: self._arm.set_control_mode(mode, stiffness),
                        lambda served: {"served_as": served} if isinstance(served, str) else {})
+
+    @property
+    def cartesian_spring(self) -> CartesianSpring:
+        return cartesian_spring(self._arm)
 
     def stop(self) -> None:
         try:

@@ -37,6 +37,24 @@ class ControlMode(str, Enum):
         return {"position": 0, "joint_impedance": 1, "cartesian_impedance": 2}[self.value]
 
 
+class CartesianSpring(str, Enum):
+    """Where an arm's Cartesian impedance spring comes from when a trial asks for CARTESIAN_IMPEDANCE.
+
+    CONTROLLER: the robot controller's own spring (the twin's SimArm; Sunrise's; FRI's CARTESIAN_IMPEDANCE_CONTROL),
+    so K (x_set − x) measures the contact force independently of the wrench estimate. WRENCH_ESTIMATE: emulated on
+    the host from the arm's own wrench estimate (lbr_fri_ros2 on a POSITION_CONTROL or JOINT_IMPEDANCE_CONTROL FRI
+    session: x_cmd = x_set + K⁻¹ F_est), so K (x_set − x) is that estimate again and can calibrate nothing."""
+
+    CONTROLLER = "controller"
+    WRENCH_ESTIMATE = "wrench_estimate"
+
+
+def cartesian_spring(arm) -> CartesianSpring:
+    """How `arm` serves Cartesian impedance: its optional `cartesian_spring` attribute (wrappers forward it); an arm
+    that does not say has the controller's own spring."""
+    return CartesianSpring(getattr(arm, "cartesian_spring", CartesianSpring.CONTROLLER))
+
+
 @dataclass(frozen=True)
 class CartesianStiffness:
     """Cartesian impedance of the tool: translational N/m (iiwa: at most 5000) and rotational N·m/rad (≤ 300)."""
@@ -86,7 +104,9 @@ class Arm(Protocol):
 
     def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> str | None:
         """Switch between position control and impedance; raises on a refused switch. A backend that serves the
-        mode another way than it was asked (lbr_fri_ros2's fixed FRI mode) returns one line saying how; else None."""
+        mode another way than it was asked (lbr_fri_ros2's fixed FRI mode) returns one line saying how; else None.
+        An arm whose Cartesian spring is not the controller's own says so in an optional `cartesian_spring`
+        attribute (`cartesian_spring(arm)`, CartesianSpring)."""
 
     def stop(self) -> None:
         """Hold the current pose; on hardware also cancel any queued motion."""

@@ -28,7 +28,7 @@ import numpy as np
 from wiper_sim.geometry import pose_error
 from wiper_sim.config.force_profiles import resolve_force
 from wiper_sim.robot.force import MomentumObserver, WrenchFilter
-from wiper_sim.robot.interfaces import TCP_NAMES, CartesianStiffness, ControlMode
+from wiper_sim.robot.interfaces import TCP_NAMES, CartesianSpring, CartesianStiffness, ControlMode
 from wiper_sim.sim.force_estimate import StackWrench
 from wiper_sim.sim.ik import DifferentialIK
 from wiper_sim.sim.reality import reality_of
@@ -138,6 +138,8 @@ class PadContacts:
 
 class SimArm:
     """Implements robot.interfaces.Arm on a SimWorld."""
+
+    cartesian_spring = CartesianSpring.CONTROLLER  # the impedance law acts in the physics (force calibration valid)
 
     def __init__(self, world: SimWorld, qpos: np.ndarray | None = None):
         self.world = world

@@ -15,6 +15,14 @@ back; the mean estimate and spring force over the second half of each hold give 
 F_est = gain · F_n + offset_n, and `wrench("wiper")` reports f_z through its inverse from then on (the other
 components as the stack gives them). Only what the robot measures goes in: its reported pose, the set-points it
 was commanded, its wrench estimate.
+
+A stated calibration (`force.estimate_gain`, `force.estimate_offset_n`, measured against a kitchen scale as in
+docs/hardware.md section 1b) is used from the start instead, and nothing is fitted (no calibration press), whether
+or not `force.calibrate_gain` is on. Where the arm's Cartesian spring is emulated from its own wrench estimate
+(`cartesian_spring(arm)` is WRENCH_ESTIMATE: lbr_fri_ros2's host admittance), K (x_set − x) is that estimate again
+and a fit would come out gain 1, offset 0 whatever the bias: with `force.calibrate_gain` on and no stated map the
+wiping phase is refused (`CalibrationRefused`) before it moves. `record()` gives the map and its source ("stated"
+or "fitted") for the result record.
 """
 
 from __future__ import annotations
@@ -25,17 +33,24 @@ import logging
 
 import numpy as np
 
-from wiper_sim.config.force_profiles import resolve_force
+from wiper_sim.config.force_profiles import ESTIMATE_GAIN_RANGE, resolve_force
+from wiper_sim.robot.interfaces import CartesianSpring, cartesian_spring
+from wiper_sim.trial.active_vapor import TrialRefused
 
 LOGGER = logging.getLogger(__name__)
 
 CALIBRATION_HOLD_S = 0.6   # each hold; the mean is over its second half
 MIN_SPRING_SPAN_N = 1.0    # the two holds' spring forces must differ by at least this
-GAIN_RANGE = (0.2, 2.0)    # a fitted gain outside it means the calibration failed
+GAIN_RANGE = ESTIMATE_GAIN_RANGE  # a fitted gain outside it means the calibration failed
+FITTED, STATED = "fitted", "stated"  # EstimateCalibration.source
 
 
 class CalibrationError(RuntimeError):
     pass
+
+
+class CalibrationRefused(CalibrationError, TrialRefused):
+    """force.calibrate_gain on an arm whose Cartesian spring is made from the estimate, with no stated map."""
 
 
 @dataclass(frozen=True)
@@ -46,6 +61,7 @@ class EstimateCalibration:
     offset_n: float = 0.0
     spring_n: tuple[float, float] | None = None    # the holds' spring forces (N)
     estimate_n: tuple[float, float] | None = None  # the holds' mean estimates (N)
+    source: str = FITTED  # FITTED at the first contact, or STATED by force.estimate_gain / force.estimate_offset_n
 
     def normal_force_n(self, estimate_n: float) -> float:
         """The calibrated F_n (N) from the stack's estimate; an estimate of 0 (inside a deadband) stays 0."""
@@ -56,7 +72,17 @@ class EstimateCalibration:
     def record(self) -> dict:
         return {"force_estimate_gain": self.gain, "force_estimate_offset_n": self.offset_n,
                 "force_calibration_spring_n": list(self.spring_n) if self.spring_n else None,
-                "force_calibration_estimate_n": list(self.estimate_n) if self.estimate_n else None}
+                "force_calibration_estimate_n": list(self.estimate_n) if self.estimate_n else None,
+                "force_calibration_source": self.source}
+
+
+def stated_calibration(force) -> EstimateCalibration | None:
+    """The calibration stated by force.estimate_gain and force.estimate_offset_n (the loader checks both or
+    neither), or None where they are unset."""
+    if force.estimate_gain is None or force.estimate_offset_n is None:
+        return None
+    return EstimateCalibration(gain=float(force.estimate_gain), offset_n=float(force.estimate_offset_n),
+                               source=STATED)
 
 
 def spring_force_n(arm, set_point: np.ndarray, stiffness_n_per_m: float) -> float:
@@ -67,9 +93,10 @@ def spring_force_n(arm, set_point: np.ndarray, stiffness_n_per_m: float) -> floa
 
 
 class CalibratedArm:
-    """An Arm whose wiper F_n goes through the calibration fitted at the first contact (see the module's doc)."""
+    """An Arm whose wiper F_n goes through a stated calibration, or the one fitted at the first contact (see the
+    module's doc)."""
 
-    def __init__(self, arm, scenario):
+    def __init__(self, arm, scenario, calibration: EstimateCalibration | None = None):
         self._arm = arm
         w = scenario.wipe
         self.stiffness_n_per_m = float(w.cartesian_stiffness_n_per_m)
@@ -77,7 +104,7 @@ class CalibratedArm:
         self.press_m = w.press_depth_mm / 1000.0
         self.speed_m_s = w.approach_speed_mm_s / 1000.0
         self.dt = 1.0 / scenario.physics.control_rate_hz
-        self.calibration: EstimateCalibration | None = None
+        self.calibration = calibration  # None until fitted; a stated one from the start (nothing is fitted then)
 
     def __getattr__(self, name):
         return getattr(self._arm, name)
@@ -127,6 +154,12 @@ class CalibratedArm:
                     cal.gain, cal.offset_n, s1, s2, e1, e2)
         return cal
 
+    def record(self) -> dict:
+        """The map in use for the result record (its keys, None where no contact came to fit one)."""
+        if self.calibration is not None:
+            return self.calibration.record()
+        return dict.fromkeys(EstimateCalibration().record())
+
     def servo(self, world_T_tcp: np.ndarray, duration_s: float, tcp: str = "flange") -> None:
         self._arm.servo(world_T_tcp, duration_s, tcp)
         if self.calibration is None and tcp == "wiper" and self._raw_fn() >= self.threshold_n:
@@ -140,5 +173,22 @@ class CalibratedArm:
 
 
 def calibrated_arm(arm, scenario):
-    """`arm` wrapped in a CalibratedArm where scenario.force.calibrate_gain is on (resolved), else `arm` itself."""
-    return CalibratedArm(arm, scenario) if resolve_force(scenario.force).calibrate_gain else arm
+    """`arm` wrapped in a CalibratedArm with the stated calibration where force.estimate_gain/offset_n are set, or
+    fitting one where scenario.force.calibrate_gain is on (resolved), else `arm` itself. Raises CalibrationRefused,
+    before anything moves, where a fit would be against a spring emulated from the estimate (see the module's doc)."""
+    force = resolve_force(scenario.force)
+    stated = stated_calibration(force)
+    if stated is not None:
+        return CalibratedArm(arm, scenario, stated)
+    if not force.calibrate_gain:
+        return arm
+    if cartesian_spring(arm) is CartesianSpring.WRENCH_ESTIMATE:
+        raise CalibrationRefused(
+            "force.calibrate_gain is on, but this arm emulates its Cartesian impedance spring from its own wrench "
+            "estimate (lbr_fri_ros2's host admittance on a POSITION_CONTROL or JOINT_IMPEDANCE_CONTROL FRI session): "
+            "a fit against K (x_set - x) would come out gain 1, offset 0 whatever the estimate's bias, and the "
+            "regulator would hold the estimate, not the force, in the band. Measure the estimate against a kitchen "
+            "scale (docs/hardware.md, section 1b) and set force.estimate_gain and force.estimate_offset_n, run the "
+            "session in CARTESIAN_IMPEDANCE_CONTROL, or set force.calibrate_gain=false to regulate on the raw "
+            "estimate; the wiping phase was refused before pressing")
+    return CalibratedArm(arm, scenario)

@@ -48,7 +48,7 @@ from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
 from wiper_sim.robot.motion import Line, trapezoid_duration, trapezoid_progress
 from wiper_sim.robot.devices import Devices
 from wiper_sim.trial.active_vapor import TrialRefused
-from wiper_sim.trial.force_calibration import calibrated_arm
+from wiper_sim.trial.force_calibration import CalibratedArm, calibrated_arm
 from wiper_sim.trial.poses import (EstimatedPlane, plan_lines, plane_normal_through, probe_points_mm,  # noqa: F401
                                   reach_error, scoring_views, stain_corners_mm, stain_line)
 
@@ -166,6 +166,9 @@ class WipingResult:
     scoring_view: dict = field(default_factory=dict)
     normal_reestimates_stage: list = field(default_factory=list)  # closed loop: the plane's normals from contact
     lines_refused: list = field(default_factory=list)  # closed loop: planned lines out of reach, with the reason  # poses.plan_scoring_view: up_deg, side_deg, distance_mm
+    # force.calibrate_gain or a stated map (trial/force_calibration.py): the estimate's map and its source; empty
+    # where the estimate is used as the stack gives it (the twin and iiwa_stack profiles)
+    force_calibration: dict = field(default_factory=dict)
     # Wall seconds: "wipe" from the first look through the strokes and the retract, "score" the final look
     # (from the last `wipe: look` report) and the true α.
     wall_s: dict = field(default_factory=dict)
@@ -221,6 +224,7 @@ class WipingResult:
                "lines_refused": self.lines_refused,
                "camera_alpha_history_pct": [ink_scores(self.initial.n_px, lk.n_px, self.a_initial_mm2).alpha_pct
                                             for lk in self.looks] if self.initial.n_px > 0 else []}
+        out |= self.force_calibration
         out |= self.force_stats()
         return out
 
@@ -233,7 +237,7 @@ class _Wiper:
 
     def __init__(self, devices: Devices, scenario: Scenario, plane: EstimatedPlane, truth):
         self.d = devices
-        self.arm = calibrated_arm(devices.arm, scenario)  # force.calibrate_gain: the estimate fitted at contact
+        self.arm = calibrated_arm(devices.arm, scenario)  # the estimate through a stated or fitted map, or refused
         self.s = scenario
         self.w = scenario.wipe
         self.plane = plane
@@ -493,6 +497,8 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     finally:
         arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
     result.min_blueness, result.scoring_view = wiper.min_blueness, dict(wiper.view)
+    if isinstance(wiper.arm, CalibratedArm):
+        result.force_calibration = wiper.arm.record()
     result.contact_depth_mm = None if wiper.contact_depth_m is None else wiper.contact_depth_m * 1000.0
     devices.report("wipe: look", 1.0)
     w1 = time.perf_counter()
