@@ -132,3 +132,20 @@ def test_the_twin_keeps_its_own_spring_and_behaviour():
     assert calibrated_arm(inner, load_scenario()) is inner  # the twin profile: no wrapper, no record keys
     assert isinstance(calibrated_arm(inner, load_scenario(None, [LBR])), CalibratedArm)  # fitted, as before
     np.testing.assert_array_equal(inner.wrench(), np.zeros(6))
+
+
+def test_a_trial_on_an_emulated_spring_is_refused_before_it_sprays_or_moves():
+    """The refusal comes at the trial's start (trial/run.run_on_devices), not at the wiping phase: on the robot the
+    spray and the scans would otherwise run for nothing."""
+    from types import SimpleNamespace
+
+    from wiper_sim.robot.devices import Devices
+    from wiper_sim.trial.run import run_on_devices
+
+    arm = EmulatedSpringArm()
+    untouchable = SimpleNamespace()  # any use of the humidifier or the camera would raise AttributeError
+    devices = Devices(arm=arm, humidifier=untouchable, camera=untouchable, clock=SimpleNamespace(now=lambda: 0.0))
+    outcome = run_on_devices(devices, load_scenario(None, [LBR]), np.eye(4))
+    status = outcome.record["status"]
+    assert status.startswith("refused: force.calibrate_gain is on") and "refused before the arm moved" in status
+    assert arm.servos == 0 and "traceback" not in outcome.record

@@ -172,16 +172,13 @@ class CalibratedArm:
         return wrench
 
 
-def calibrated_arm(arm, scenario):
-    """`arm` wrapped in a CalibratedArm with the stated calibration where force.estimate_gain/offset_n are set, or
-    fitting one where scenario.force.calibrate_gain is on (resolved), else `arm` itself. Raises CalibrationRefused,
-    before anything moves, where a fit would be against a spring emulated from the estimate (see the module's doc)."""
+def refuse_blind_calibration(arm, scenario) -> None:
+    """Raise CalibrationRefused where the wiping phase would fit its calibration against a spring emulated from the
+    estimate itself (see the module's doc). The trial calls it before anything moves, so a real run is refused
+    before it sprays and scans, not at the wiping phase."""
     force = resolve_force(scenario.force)
-    stated = stated_calibration(force)
-    if stated is not None:
-        return CalibratedArm(arm, scenario, stated)
-    if not force.calibrate_gain:
-        return arm
+    if stated_calibration(force) is not None or not force.calibrate_gain:
+        return
     if cartesian_spring(arm) is CartesianSpring.WRENCH_ESTIMATE:
         raise CalibrationRefused(
             "force.calibrate_gain is on, but this arm emulates its Cartesian impedance spring from its own wrench "
@@ -190,5 +187,18 @@ def calibrated_arm(arm, scenario):
             "regulator would hold the estimate, not the force, in the band. Measure the estimate against a kitchen "
             "scale (docs/hardware.md, section 1b) and set force.estimate_gain and force.estimate_offset_n, run the "
             "session in CARTESIAN_IMPEDANCE_CONTROL, or set force.calibrate_gain=false to regulate on the raw "
-            "estimate; the wiping phase was refused before pressing")
+            "estimate; refused before the arm moved")
+
+
+def calibrated_arm(arm, scenario):
+    """`arm` wrapped in a CalibratedArm with the stated calibration where force.estimate_gain/offset_n are set, or
+    fitting one where scenario.force.calibrate_gain is on (resolved), else `arm` itself. Raises CalibrationRefused,
+    before anything moves, where a fit would be against a spring emulated from the estimate (see the module's doc)."""
+    refuse_blind_calibration(arm, scenario)
+    force = resolve_force(scenario.force)
+    stated = stated_calibration(force)
+    if stated is not None:
+        return CalibratedArm(arm, scenario, stated)
+    if not force.calibrate_gain:
+        return arm
     return CalibratedArm(arm, scenario)

@@ -28,6 +28,7 @@ from wiper_sim.config import Scenario
 from wiper_sim.geometry import angle_between_deg, axis_angle
 from wiper_sim.perception.metrics import mask_scores
 from wiper_sim.trial.active_vapor import ActiveVaporResult, TrialRefused, run_active_vapor
+from wiper_sim.trial.force_calibration import refuse_blind_calibration
 from wiper_sim.robot.devices import Devices, Truth
 
 RESULT_KEYS = ("scenario", "seed", "status", "material", "background", "azimuth_true_deg", "elevation_true_deg",
@@ -183,6 +184,7 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
     outcome = TrialOutcome(record, world_T_stage=world_T_stage)
     phase_wall: dict[str, float] = {}
     try:
+        refuse_blind_calibration(devices.arm, scenario)  # what the wiping phase would refuse, before anything moves
         vapor = run_active_vapor(devices, scenario, world_T_stage)
         outcome.vapor = vapor
         phase_wall.update(vapor.wall_s)
