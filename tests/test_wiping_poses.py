@@ -151,7 +151,14 @@ def _wipe_on_twin(mode, error_deg, overrides):
     return result.record(), true_normal
 
 
-@pytest.mark.parametrize("pose", [("glass", 0, -20), ("mirror", -40, 20)])
+@pytest.mark.parametrize("pose", [
+    ("glass", 0, -20),
+    # Known gap (issue #13): the stroke turns A7 onto its axis limit (-174.5 of ±175 deg at t = 11.1 s, seed 1), where
+    # an iiwa stops; the wiping phase now stops there too (robot/joint_limits.py). Before, the twin wiped on with A7
+    # on its stop, which f_z hardly feels. The stroke's wrist (the pad is symmetric: a half turn about the tool axis
+    # would centre A7) is not planned yet. strict: this fails loudly once the corner wipes again.
+    pytest.param(("mirror", -40, 20), marks=pytest.mark.xfail(strict=True, reason="A7 reaches its axis limit")),
+])
 def test_the_wide_sweeps_corners_wipe(pose):
     """glass at elevation -20 deg failed before the view was planned (the square view is out of the iiwa's reach:
     the camera stopped 120 mm short and saw the stain on the image's bottom edge)."""

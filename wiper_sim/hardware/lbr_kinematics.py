@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from wiper_sim.robot.joint_limits import POSITION_LIMITS_DEG
+
 JOINT_NAMES = ("A1", "A2", "A3", "A4", "A5", "A6", "A7")
 _ORIGINS_M = np.array([
     [0.0, 0.0, 0.1475], [0.0, -0.01, 0.2125], [0.0, 0.01, 0.228], [0.0, 0.0105, 0.192],
@@ -24,7 +26,7 @@ _ORIGINS_M = np.array([
 ])
 _AXES = np.array([[0, 0, 1], [0, 1, 0], [0, 0, 1], [0, -1, 0], [0, 0, 1], [0, 1, 0], [0, 0, 1]], dtype=float)
 LINK7_T_EE_M = np.array([0.0, 0.0, 0.035])
-POSITION_LIMITS_RAD = np.deg2rad([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0])
+POSITION_LIMITS_RAD = np.deg2rad(POSITION_LIMITS_DEG)
 VELOCITY_LIMITS_RAD_PER_S = np.deg2rad([85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0])
 
 

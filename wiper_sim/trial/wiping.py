@@ -45,6 +45,7 @@ from wiper_sim.config import Scenario
 from wiper_sim.perception.ink import MIN_BLUENESS_DN, coverage_blueness, ink_scores, segment_ink
 from wiper_sim.robot.force import BandRegulator
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
+from wiper_sim.robot.joint_limits import joint_at_axis_limit
 from wiper_sim.robot.motion import Line, trapezoid_duration, trapezoid_progress
 from wiper_sim.robot.devices import Devices
 from wiper_sim.trial.active_vapor import TrialRefused
@@ -264,6 +265,10 @@ class _Wiper:
         if est > self.w.force_limit_n:
             raise SafetyStop(f"F_n = {est:.2f} N (joint-torque estimate) exceeded wipe.force_limit_n = "
                              f"{self.w.force_limit_n:g} N during {phase} at t = {self.d.clock.now():.2f} s")
+        if (past := joint_at_axis_limit(self.arm.joint_positions())) is not None:
+            # An iiwa stops at its axis limits; on the stop the estimate would read the stop's torque as force.
+            raise SafetyStop(f"{past} during {phase} at t = {self.d.clock.now():.2f} s: the arm stops, as an iiwa "
+                             f"does there (the force estimate would carry the stop's torque)")
         return est
 
     def tick(self, x_mm: float, y_mm: float, phase: str, steady: int = -1) -> float:
