@@ -141,6 +141,7 @@ def test_record_and_trace_hold_what_plots_need(regulated):
                 "strokes", "safety_reason", "wipe_mode", "wipe_sim_time_s"):
         assert key in rec
     assert rec["strokes"] == 2 and rec["wipe_mode"] == "regulated"
+    assert rec["wiper_roll_deg"] == 0.0 and rec["wiper_roll_0_margin_deg"] > 15.0  # the paper: roll 0
     t, est, true = regulated.trace.arrays("stroke")
     assert len(t) == len(est) == len(true) == rec["stroke_ticks"] and np.all(np.diff(t) > 0)
     assert regulated.initial.frame.image.shape == (360, 640, 3) and regulated.final is not None

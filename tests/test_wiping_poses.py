@@ -153,11 +153,9 @@ def _wipe_on_twin(mode, error_deg, overrides):
 
 @pytest.mark.parametrize("pose", [
     ("glass", 0, -20),
-    # Known gap (issue #13): the stroke turns A7 onto its axis limit (-174.5 of ±175 deg at t = 11.1 s, seed 1), where
-    # an iiwa stops; the wiping phase now stops there too (robot/joint_limits.py). Before, the twin wiped on with A7
-    # on its stop, which f_z hardly feels. The stroke's wrist (the pad is symmetric: a half turn about the tool axis
-    # would centre A7) is not planned yet. strict: this fails loudly once the corner wipes again.
-    pytest.param(("mirror", -40, 20), marks=pytest.mark.xfail(strict=True, reason="A7 reaches its axis limit")),
+    # With the plane frame's roll the stroke turned A7 onto its axis limit (-174.5 of ±175 deg at t = 11.1 s, seed 1),
+    # where an iiwa stops (robot/joint_limits.py); the phase now wipes with the pad half turned (trial/wrist.py).
+    ("mirror", -40, 20),
 ])
 def test_the_wide_sweeps_corners_wipe(pose):
     """glass at elevation -20 deg failed before the view was planned (the square view is out of the iiwa's reach:
@@ -168,6 +166,7 @@ def test_the_wide_sweeps_corners_wipe(pose):
     assert rec["n_initial_px"] > 1000 and rec["alpha_pct"] > 10.0, rec
     assert rec["force_in_band_frac_true"] > 0.85 and not rec["safety_stop"], rec
     assert set(rec["scoring_view"]) == {"up_deg", "side_deg", "distance_mm"}
+    assert rec["wiper_roll_deg"] == (180.0 if (az, el) == (-40, 20) else 0.0), rec  # the half turn only where needed
 
 
 def test_the_closed_loop_measures_the_plane_from_contact_to_a_fraction_of_a_degree():

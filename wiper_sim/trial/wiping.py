@@ -30,6 +30,8 @@ Reach (trial/poses.py): before the phase moves, the paper's line (ends and centr
 plane) and a scoring view are checked with the arm's planner where it has one; the scoring view is aimed at the
 nominal stain on the estimated plane, square where the arm reaches that, else closer or turned off square; a
 phase with no reachable line or view is refused (`WipingRefused`, a TrialRefused: the trial's status says why).
+Wrist (trial/wrist.py): the symmetric pad's roll about its axis (0, or π where roll 0 nears an axis limit over the
+line) is chosen per phase at the scoring view; a half turn is made there in joint mode, before contact.
 Safety: an estimated F_n above `force_limit_n` stops the motion and retracts along the normal.
 Force statistics (WipingResult.force_stats): the estimate per tick, the truth raw at every physics step.
 """
@@ -52,6 +54,7 @@ from wiper_sim.trial.active_vapor import TrialRefused
 from wiper_sim.trial.force_calibration import CalibratedArm, calibrated_arm
 from wiper_sim.trial.poses import (EstimatedPlane, plan_lines, plane_normal_through, probe_points_mm,  # noqa: F401
                                   reach_error, scoring_views, stain_corners_mm, stain_line)
+from wiper_sim.trial.wrist import choose_wiper_roll, line_poses, roll_waypoints, rolled
 
 TRAVEL_SPEED_M_S = 0.10   # free-space moves between views and strokes
 RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
@@ -167,6 +170,8 @@ class WipingResult:
     scoring_view: dict = field(default_factory=dict)
     normal_reestimates_stage: list = field(default_factory=list)  # closed loop: the plane's normals from contact
     lines_refused: list = field(default_factory=list)  # closed loop: planned lines out of reach, with the reason  # poses.plan_scoring_view: up_deg, side_deg, distance_mm
+    # trial/wrist.py: the phase's wiper roll (deg, 0 or 180), each roll's joint margin (deg) where the arm plans
+    wiper_roll: dict = field(default_factory=lambda: {"wiper_roll_deg": 0.0})
     # force.calibrate_gain or a stated map (trial/force_calibration.py): the estimate's map and its source; empty
     # where the estimate is used as the stack gives it (the twin and iiwa_stack profiles)
     force_calibration: dict = field(default_factory=dict)
@@ -225,6 +230,7 @@ class WipingResult:
                "lines_refused": self.lines_refused,
                "camera_alpha_history_pct": [ink_scores(self.initial.n_px, lk.n_px, self.a_initial_mm2).alpha_pct
                                             for lk in self.looks] if self.initial.n_px > 0 else []}
+        out |= self.wiper_roll
         out |= self.force_calibration
         out |= self.force_stats()
         return out
@@ -254,6 +260,7 @@ class _Wiper:
         self.views = None  # poses.scoring_views, started at the first plan
         self.roi: tuple | None = None
         self.contacts_q: list = []  # the arm's joint positions at the last contacts
+        self.roll_rad = 0.0  # the wiper's roll about its own axis for the phase (trial/wrist.py)
         self.view_refused: list[str] = []
         self.regulator = BandRegulator(self.w.band_min_n, self.w.band_max_n, self.w.regulator_gain_mm_s_per_n,
                                        self.w.regulator_max_speed_mm_s, self.w.regulator_hold_fraction)
@@ -271,8 +278,25 @@ class _Wiper:
                              f"does there (the force estimate would carry the stop's torque)")
         return est
 
+    def wiper_pose(self, x_mm: float, y_mm: float, depth_m: float) -> np.ndarray:
+        """world_T_wiper on the estimated plane (EstimatedPlane.wiper_pose) turned by the phase's roll."""
+        return rolled(self.plane.wiper_pose(x_mm, y_mm, depth_m), self.roll_rad)
+
+    def plan_roll(self, line: tuple[float, float, float]) -> dict:
+        """Choose the phase's wiper roll over a line (trial/wrist.py) from the joints now; the record's entries."""
+        joints = getattr(self.arm, "joint_positions", None)
+        poses = line_poses(self.plane, line, self.w.standoff_mm / 1000.0)
+        self.roll_rad, margins = choose_wiper_roll(self.arm, poses, None if joints is None else joints())
+        return {"wiper_roll_deg": round(float(np.degrees(self.roll_rad)), 1)} | margins
+
+    def turn_wrist(self, line: tuple[float, float, float]) -> None:
+        """A half turn: to the standoff above the line's centre via wrist.roll_waypoints (in the mode now)."""
+        goal = line_poses(self.plane, line, self.w.standoff_mm / 1000.0)[0]
+        for pose in roll_waypoints(self.arm, goal, self.roll_rad, self.arm.joint_positions()) if self.roll_rad else []:
+            self.move_to(pose, "wiper")
+
     def tick(self, x_mm: float, y_mm: float, phase: str, steady: int = -1) -> float:
-        self.arm.servo(self.plane.wiper_pose(x_mm, y_mm, self.depth_m), self.dt, "wiper")
+        self.arm.servo(self.wiper_pose(x_mm, y_mm, self.depth_m), self.dt, "wiper")
         return self.normal_force(phase, steady)
 
     # -------------------------------------------------- free-space moves
@@ -340,7 +364,7 @@ class _Wiper:
         ok, refused = [], []
         for xa, xb, y in lines:
             whys = [why for x in (xa, 0.5 * (xa + xb), xb) for depth in (-self.w.standoff_mm / 1000.0, 0.0)
-                    if (why := reach_error(self.arm, self.plane.wiper_pose(x, y, depth), "wiper", self.contacts_q))]
+                    if (why := reach_error(self.arm, self.wiper_pose(x, y, depth), "wiper", self.contacts_q))]
             (refused.append(f"line ({xa:.0f}, {xb:.0f}, {y:.0f}) mm: {whys[0]}") if whys else ok.append((xa, xb, y)))
         return ok, refused
 
@@ -361,8 +385,8 @@ class _Wiper:
     def approach(self, x_mm: float, y_mm: float) -> None:
         """From the standoff, move along the estimated normal until F_n passes the contact threshold."""
         self.depth_m = -self.w.standoff_mm / 1000.0
-        self.move_to(self.plane.wiper_pose(x_mm, y_mm, self.depth_m), "wiper")
-        self.arm.servo(self.plane.wiper_pose(x_mm, y_mm, self.depth_m), SETTLE_S, "wiper")
+        self.move_to(self.wiper_pose(x_mm, y_mm, self.depth_m), "wiper")
+        self.arm.servo(self.wiper_pose(x_mm, y_mm, self.depth_m), SETTLE_S, "wiper")
         step = self.w.approach_speed_mm_s / 1000.0 * self.dt
         limit = self.depth_m + (self.w.standoff_mm + self.w.max_travel_mm) / 1000.0
         while self.tick(x_mm, y_mm, "approach") < self.w.contact_threshold_n:
@@ -439,7 +463,7 @@ class _Wiper:
         step = RETRACT_SPEED_M_S * self.dt
         while self.depth_m > goal:
             self.depth_m = max(goal, self.depth_m - step)
-            self.arm.servo(self.plane.wiper_pose(x_mm, y_mm, self.depth_m), self.dt, "wiper")
+            self.arm.servo(self.wiper_pose(x_mm, y_mm, self.depth_m), self.dt, "wiper")
             self.record_force("retract")
 
     def safety_retract(self) -> None:
@@ -451,7 +475,7 @@ class _Wiper:
         self.move_to(back, "wiper", RETRACT_SPEED_M_S, record_phase="retract")
         local = self.plane.to_plane_mm(back[:3, 3])[0]
         self.depth_m = -self.w.standoff_mm / 1000.0
-        self.arm.servo(self.plane.wiper_pose(local[0], local[1], self.depth_m), SETTLE_S, "wiper")
+        self.arm.servo(self.wiper_pose(local[0], local[1], self.depth_m), SETTLE_S, "wiper")
 
 
 def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, normal_stage,
@@ -484,6 +508,8 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     if initial.n_px == 0:
         raise WipingError(f"the scoring view finds no ink pixels in the stain's ROI {initial.roi} (px) before "
                           "wiping: nothing to score")
+    result.wiper_roll = wiper.plan_roll(line)  # from the scoring view, where the strokes' moves start
+    wiper.turn_wrist(line)  # a half turn happens here, in joint mode, not in contact
     arm = devices.arm
     arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE,
                          CartesianStiffness((w.cartesian_stiffness_n_per_m,) * 3,
