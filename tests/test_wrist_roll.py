@@ -7,7 +7,7 @@ import pytest
 
 from wiper_sim.geometry import make_pose, rot_z
 from wiper_sim.trial.wrist import (ROLL_FLIP_MARGIN_DEG, choose_wiper_roll, half_turn_seed, limit_margin_deg,
-                                   roll_waypoints, rolled)
+                                   WristTurn, quarter_turn_rad, rolled)
 
 BASE = make_pose(rot_z(0.3), (0.8, 0.1, 0.4))  # the line's poses share this orientation (roll 0)
 LINE = [BASE @ make_pose(None, (dx, 0.0, 0.0)) for dx in (0.0, -0.09, 0.09)]
@@ -83,16 +83,20 @@ def test_an_arm_without_a_planner_keeps_roll_0():
 
 
 @pytest.mark.parametrize("a7_goal_deg", [10.0, -165.0])
-def test_the_half_turn_goes_in_two_quarter_turns_the_way_a7_goes(a7_goal_deg):
+def test_the_half_turn_goes_through_a_quarter_turn_the_way_a7_goes_and_back_the_same_way(a7_goal_deg):
     arm = FakePlanner(a7_deg=lambda roll: a7_goal_deg)
-    waypoints = roll_waypoints(arm, BASE, np.pi, Q_NOW)  # A7 now at -170 deg: it must turn positive
-    assert len(waypoints) == 2
-    assert np.degrees(_roll_of(waypoints[0])) == pytest.approx(90.0)
-    assert abs(np.degrees(_roll_of(waypoints[1]))) == pytest.approx(180.0)
-    assert np.allclose(waypoints[1], rolled(BASE, np.pi))
+    arm.joint_positions = lambda: Q_NOW  # A7 now at -170 deg: it must turn positive
+    assert np.degrees(quarter_turn_rad(arm, BASE, np.pi, Q_NOW)) == pytest.approx(90.0)
+    wrist = WristTurn(np.pi)
+    there = wrist.moves(arm, BASE, turned=True)
+    assert len(there) == 2 and wrist.turned
+    assert np.degrees(_roll_of(there[0])) == pytest.approx(90.0) and np.allclose(there[1], rolled(BASE, np.pi))
+    assert wrist.moves(arm, BASE, turned=True) == []  # turned already
+    back = wrist.moves(arm, BASE, turned=False)  # for a look: back through the same quarter turn only
+    assert len(back) == 1 and np.allclose(back[0], there[0]) and not wrist.turned
     down = FakePlanner(a7_deg=lambda roll: -175.0)  # a goal below A7 now: the other way round
-    assert np.degrees(_roll_of(roll_waypoints(down, BASE, np.pi, Q_NOW)[0])) == pytest.approx(-90.0)
-    assert np.allclose(roll_waypoints(arm, BASE, 0.0, Q_NOW), [BASE])  # roll 0: straight to the goal
+    assert np.degrees(quarter_turn_rad(down, BASE, np.pi, Q_NOW)) == pytest.approx(270.0)
+    assert WristTurn(0.0).moves(arm, BASE, turned=True) == []  # roll 0: no extra moves
 
 
 def test_limit_margin_is_the_smallest_distance_to_any_axis_limit():

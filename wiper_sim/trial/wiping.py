@@ -54,7 +54,7 @@ from wiper_sim.trial.active_vapor import TrialRefused
 from wiper_sim.trial.force_calibration import CalibratedArm, calibrated_arm
 from wiper_sim.trial.poses import (EstimatedPlane, plan_lines, plane_normal_through, probe_points_mm,  # noqa: F401
                                   reach_error, scoring_views, stain_corners_mm, stain_line)
-from wiper_sim.trial.wrist import choose_wiper_roll, line_poses, roll_waypoints, rolled
+from wiper_sim.trial.wrist import WristTurn, choose_wiper_roll, line_poses, rolled
 
 TRAVEL_SPEED_M_S = 0.10   # free-space moves between views and strokes
 RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
@@ -170,8 +170,7 @@ class WipingResult:
     scoring_view: dict = field(default_factory=dict)
     normal_reestimates_stage: list = field(default_factory=list)  # closed loop: the plane's normals from contact
     lines_refused: list = field(default_factory=list)  # closed loop: planned lines out of reach, with the reason  # poses.plan_scoring_view: up_deg, side_deg, distance_mm
-    # trial/wrist.py: the phase's wiper roll (deg, 0 or 180), each roll's joint margin (deg) where the arm plans
-    wiper_roll: dict = field(default_factory=lambda: {"wiper_roll_deg": 0.0})
+    wiper_roll: dict = field(default_factory=lambda: {"wiper_roll_deg": 0.0})  # and its margins: trial/wrist.py
     # force.calibrate_gain or a stated map (trial/force_calibration.py): the estimate's map and its source; empty
     # where the estimate is used as the stack gives it (the twin and iiwa_stack profiles)
     force_calibration: dict = field(default_factory=dict)
@@ -260,7 +259,7 @@ class _Wiper:
         self.views = None  # poses.scoring_views, started at the first plan
         self.roi: tuple | None = None
         self.contacts_q: list = []  # the arm's joint positions at the last contacts
-        self.roll_rad = 0.0  # the wiper's roll about its own axis for the phase (trial/wrist.py)
+        self.wrist = WristTurn()  # the phase's wiper roll (trial/wrist.py)
         self.view_refused: list[str] = []
         self.regulator = BandRegulator(self.w.band_min_n, self.w.band_max_n, self.w.regulator_gain_mm_s_per_n,
                                        self.w.regulator_max_speed_mm_s, self.w.regulator_hold_fraction)
@@ -280,19 +279,18 @@ class _Wiper:
 
     def wiper_pose(self, x_mm: float, y_mm: float, depth_m: float) -> np.ndarray:
         """world_T_wiper on the estimated plane (EstimatedPlane.wiper_pose) turned by the phase's roll."""
-        return rolled(self.plane.wiper_pose(x_mm, y_mm, depth_m), self.roll_rad)
+        return rolled(self.plane.wiper_pose(x_mm, y_mm, depth_m), self.wrist.roll_rad)
 
     def plan_roll(self, line: tuple[float, float, float]) -> dict:
         """Choose the phase's wiper roll over a line (trial/wrist.py) from the joints now; the record's entries."""
-        joints = getattr(self.arm, "joint_positions", None)
-        poses = line_poses(self.plane, line, self.w.standoff_mm / 1000.0)
-        self.roll_rad, margins = choose_wiper_roll(self.arm, poses, None if joints is None else joints())
-        return {"wiper_roll_deg": round(float(np.degrees(self.roll_rad)), 1)} | margins
+        roll_rad, margins = choose_wiper_roll(self.arm, line_poses(self.plane, line, self.w.standoff_mm / 1000.0),
+                                              self.arm.joint_positions())
+        self.wrist = WristTurn(roll_rad)
+        return {"wiper_roll_deg": round(float(np.degrees(roll_rad)), 1)} | margins
 
-    def turn_wrist(self, line: tuple[float, float, float]) -> None:
-        """A half turn: to the standoff above the line's centre via wrist.roll_waypoints (in the mode now)."""
-        goal = line_poses(self.plane, line, self.w.standoff_mm / 1000.0)[0]
-        for pose in roll_waypoints(self.arm, goal, self.roll_rad, self.arm.joint_positions()) if self.roll_rad else []:
+    def turn_wrist(self, x_mm: float, y_mm: float, turned: bool) -> None:
+        """To (`turned`: for contact) or from (for a look) the half turn, above a plane point (wrist.WristTurn)."""
+        for pose in self.wrist.moves(self.arm, self.plane.wiper_pose(x_mm, y_mm, -self.w.standoff_mm / 1e3), turned):
             self.move_to(pose, "wiper")
 
     def tick(self, x_mm: float, y_mm: float, phase: str, steady: int = -1) -> float:
@@ -327,6 +325,7 @@ class _Wiper:
         The first look fixes the ink threshold (`coverage_blueness` of the stain as painted); every later
         look counts with the same threshold.
         """
+        self.turn_wrist(*self.plane.to_plane_mm(self.arm.tool_pose("wiper")[:3, 3])[0], turned=False)
         while True:  # the arm's own controller may stop short of a view the planner reaches: the next one
             pose = self.plan_view()
             self.move_to(pose, "camera")
@@ -385,6 +384,7 @@ class _Wiper:
     def approach(self, x_mm: float, y_mm: float) -> None:
         """From the standoff, move along the estimated normal until F_n passes the contact threshold."""
         self.depth_m = -self.w.standoff_mm / 1000.0
+        self.turn_wrist(x_mm, y_mm, turned=True)
         self.move_to(self.wiper_pose(x_mm, y_mm, self.depth_m), "wiper")
         self.arm.servo(self.wiper_pose(x_mm, y_mm, self.depth_m), SETTLE_S, "wiper")
         step = self.w.approach_speed_mm_s / 1000.0 * self.dt
@@ -509,7 +509,7 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
         raise WipingError(f"the scoring view finds no ink pixels in the stain's ROI {initial.roi} (px) before "
                           "wiping: nothing to score")
     result.wiper_roll = wiper.plan_roll(line)  # from the scoring view, where the strokes' moves start
-    wiper.turn_wrist(line)  # a half turn happens here, in joint mode, not in contact
+    wiper.turn_wrist(0.5 * (line[0] + line[1]), line[2], turned=True)  # a half turn here, in joint mode
     arm = devices.arm
     arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE,
                          CartesianStiffness((w.cartesian_stiffness_n_per_m,) * 3,

@@ -6,11 +6,13 @@ gives (`EstimatedPlane.wiper_pose`, roll 0) puts the wrist near a limit (A7 of t
 half turn takes it to the middle of its range. `choose_wiper_roll` asks the arm's planner (`solve_ik`, the twin's;
 the physical arm has none, and keeps roll 0) for the stroke line's ends and centre with each roll and keeps roll 0
 unless it comes within ROLL_FLIP_MARGIN_DEG of a limit and the half turn keeps farther off.
-`roll_waypoints` plans the half turn as two quarter turns, in the direction the planner's A7 goes, so that the
-move (in joint mode, before contact) cannot take the short way round onto the A7 stop.
+`quarter_turn_rad` plans the half turn (and the turn back, for a look) as two quarter turns, in the direction the
+planner's A7 goes, so that the move cannot take the short way round onto the A7 stop.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,8 +68,8 @@ def choose_wiper_roll(arm, line_poses_world_T_wiper, q_now_rad) -> tuple[float, 
     each roll's smallest joint margin (deg, None where the planner has no solution) for the record.
 
     Roll 0 is kept where the arm has no planner, where its margin is at least ROLL_FLIP_MARGIN_DEG, or where
-    the half turn does no better. The half turn is planned from `half_turn_seed` (the arm gets there by
-    `roll_waypoints`)."""
+    the half turn does no better. The half turn is planned from `half_turn_seed` (the arm gets there through
+    `quarter_turn_rad`)."""
     solve = getattr(arm, "solve_ik", None)
     if solve is None or q_now_rad is None:
         return 0.0, {}
@@ -83,23 +85,38 @@ def choose_wiper_roll(arm, line_poses_world_T_wiper, q_now_rad) -> tuple[float, 
     return (np.pi if flip else 0.0), record
 
 
-def roll_waypoints(arm, world_T_wiper_goal: np.ndarray, roll_rad: float, q_now_rad) -> list[np.ndarray]:
-    """The wiper poses to move through to `world_T_wiper_goal` turned by `roll_rad`: the goal alone for roll 0;
-    for the half turn first the goal turned a quarter turn the way the planner's A7 goes (from `q_now_rad` to its
-    solution of the goal), then the goal, so that no leg of the move is a rotation of about π (whose direction a
-    straight line would pick by rounding)."""
-    goal = rolled(world_T_wiper_goal, roll_rad)
-    if roll_rad == 0.0:
-        return [goal]
-    qs = line_solutions(arm.solve_ik, [goal], half_turn_seed(q_now_rad))
+def quarter_turn_rad(arm, world_T_wiper_goal: np.ndarray, roll_rad: float, q_now_rad) -> float:
+    """The roll (rad) of the waypoint a half turn to `world_T_wiper_goal` turned by `roll_rad` goes through (and
+    its way back): the goal turned a quarter turn short, the way the planner's A7 goes (from `q_now_rad` to its
+    solution of the goal), so that no leg of the move is a rotation of about π, whose direction a straight line
+    would pick by rounding (onto the A7 stop, or round the other way)."""
+    qs = line_solutions(arm.solve_ik, [rolled(world_T_wiper_goal, roll_rad)], half_turn_seed(q_now_rad))
     turn = 1.0 if qs is None or qs[0][A7] >= q_now_rad[A7] else -1.0
     # A7's axis is the flange's z, the wiper's z up to the mount: A7 + δ turns the wiper by about +δ about its z
     # where the wiper's z is along the flange's, -δ where it is against it.
-    sign = turn * _axis_sign(arm, q_now_rad)
-    return [rolled(world_T_wiper_goal, roll_rad - sign * np.pi / 2.0), goal]
+    return roll_rad - turn * _axis_sign(arm) * np.pi / 2.0
 
 
-def _axis_sign(arm, q_now_rad) -> float:
+@dataclass
+class WristTurn:
+    """The phase's wiper roll (rad, 0 or π), and whether the wrist is turned to it now."""
+
+    roll_rad: float = 0.0
+    quarter_rad: float | None = None  # the waypoint's roll (quarter_turn_rad), planned at the first turn
+    turned: bool = False
+
+    def moves(self, arm, world_T_wiper: np.ndarray, turned: bool) -> list[np.ndarray]:
+        """The wiper poses (at `world_T_wiper`, roll 0, turned) to move through to be `turned` or not: none where
+        the wrist is so already or the roll is 0; else the quarter turn, then (turning) the rolled pose."""
+        if self.roll_rad == 0.0 or self.turned == turned:
+            return []
+        if self.quarter_rad is None:
+            self.quarter_rad = quarter_turn_rad(arm, world_T_wiper, self.roll_rad, arm.joint_positions())
+        self.turned = turned
+        return [rolled(world_T_wiper, r) for r in (self.quarter_rad, self.roll_rad)[:2 if turned else 1]]
+
+
+def _axis_sign(arm) -> float:
     """+1 where the wiper's z axis points along the flange's, -1 against it (from the arm's tool poses)."""
     try:
         z_wiper, z_flange = arm.tool_pose("wiper")[:3, 2], arm.tool_pose("flange")[:3, 2]
