@@ -176,3 +176,29 @@ def test_the_closed_loop_measures_the_plane_from_contact_to_a_fraction_of_a_degr
     errors = [angle_between_deg(np.asarray(n), true_normal) for n in rec["normal_reestimates_stage"]]
     assert len(errors) == 2 and errors[-1] < 0.5, errors
     assert rec["force_in_band_frac_true"] > 0.95, rec
+
+
+def test_a_normal_far_off_is_felt_for_by_touch_before_the_strokes():
+    """The trial's fallback to the paper's estimate (~15-30 deg off on the twin at wide poses) wipes along the plane
+    through three touches (run_wiping's probe_plane, as the closed loop does). Measured (glass, seed 1, 640x360, one
+    round trip, regulated): normal 22 deg off, the true force in the band 13 % of the time without the touches
+    (max 10.4 N), 100 % with them (max 5.5 N); 30 deg off: 9 % / 100 %."""
+    from wiper_sim.sim.backend import SimBackend
+    from wiper_sim.trial.run import turned_normal
+
+    scenario = load_scenario(None, SMALL + ["seed=1", "plate.material=glass", "wipe.round_trips=1",
+                                            "wipe.normal_error_deg=22"])
+    records = {}
+    for probe in (False, True):
+        backend = SimBackend(scenario)
+        try:
+            devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
+            normal = turned_normal(backend.truth.normal_stage(), 22.0, np.random.default_rng(1 + 7919))
+            records[probe] = run_wiping(devices, scenario, backend.world.cell.world_T_stage, normal, backend.truth,
+                                        probe_plane=probe).record()
+        finally:
+            backend.close()
+    assert records[False]["force_in_band_frac_true"] < 0.5 and not records[False]["normal_reestimates_stage"]
+    touched = records[True]
+    assert touched["force_in_band_frac_true"] > 0.95 and touched["force_max_true_n"] < 8.0, touched
+    assert len(touched["normal_reestimates_stage"]) == 2 and touched["alpha_pct"] > 20.0

@@ -270,6 +270,9 @@ class WipeConfig:
         6.0, unit="deg", lo=0.0, hi=45.0,
         doc="an invalid model estimate whose only fault is its stated 1-sigma (over the estimator's bound) is still "
             "wiped along up to this 1-sigma, before the paper's estimate; 0: only valid estimates")
+    probe_unsure_estimate: bool = param(
+        True, doc="where the trial wipes along the paper's estimate (the model gave no usable fit), touch the plate "
+                  "at three points first and wipe along the plane through them, as closed_loop does")
     round_trips: int = param(3, lo=1, hi=50, doc="round trips along the line (paper: three)")
     speed_mm_s: float = param(50.0, unit="mm/s", lo=1.0, hi=300.0, doc="stroke speed")
     target_alpha_pct: float = param(95.0, unit="%", lo=0.0, hi=100.0, doc="closed loop: stop when α reaches it")

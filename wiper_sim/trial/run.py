@@ -222,7 +222,9 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
             wipe_normal, record["wipe_normal_source"] = _wipe_normal(vapor, scenario.wipe.max_estimate_uncertainty_deg)
         if truth is not None:
             record["wipe_normal_error_deg"] = angle_between_deg(wipe_normal, truth.normal_stage())
-        wiping = run_wiping(devices, scenario, world_T_stage, wipe_normal, truth)
+        # A normal the model did not give (the paper's estimate: ~15 deg off on the twin) is felt for by touch first.
+        probe = scenario.wipe.probe_unsure_estimate and record["wipe_normal_source"].startswith("estimate (paper")
+        wiping = run_wiping(devices, scenario, world_T_stage, wipe_normal, truth, probe_plane=probe)
         outcome.wiping = wiping
         score_w = time.perf_counter()
         record.update(wiping.record())

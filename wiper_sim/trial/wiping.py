@@ -479,8 +479,8 @@ class _Wiper:
 
 
 def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, normal_stage,
-               truth=None) -> WipingResult:
-    """Score the stain, wipe it in `scenario.wipe.mode` along the plane of `normal_stage`, score it again.
+               truth=None, probe_plane: bool = False) -> WipingResult:
+    """Score the stain, wipe it in `wipe.mode` along `normal_stage`'s plane (`probe_plane`: touched first), rescore.
 
     Args:
         devices: the arm, camera and clock (the humidifier is not used).
@@ -517,7 +517,7 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     regulated = w.mode in ("regulated", "closed_loop")
     final = None
     try:
-        if w.mode == "closed_loop":
+        if w.mode == "closed_loop" or probe_plane:
             _measure_plane(wiper, result, scenario, world_T_stage)
         _wipe_lines(wiper, result, [line], w.round_trips, regulated)
         if w.mode == "closed_loop":
