@@ -11,7 +11,7 @@ from wiper_sim.robot.interfaces import CartesianSpring, cartesian_spring
 from wiper_sim.trial.active_vapor import TrialRefused
 from wiper_sim.trial.force_calibration import (CalibratedArm, CalibrationRefused, EstimateCalibration,
                                                calibrated_arm)
-from wiper_sim.trial.wiping import Look, WipingResult
+from wiper_sim.trial.wiping_result import Look, WipingResult
 
 LBR = "force.profile=lbr_fri_ros2"
 STATED = ["force.estimate_gain=0.6", "force.estimate_offset_n=-2"]

@@ -24,27 +24,29 @@ PAPER = _estimate(-5.0, "paper", True, 2.5)
 
 
 def test_a_valid_model_estimate_is_wiped_along():
-    normal, source = _wipe_normal(_vapor(_estimate(-20.0, "model", True, 0.4), PAPER), 6.0)
-    assert np.allclose(normal, normal_from_angles(np.deg2rad(-20.0), 0.0))
-    assert source == "estimate (model)"
+    chosen = _wipe_normal(_vapor(_estimate(-20.0, "model", True, 0.4), PAPER), 6.0)
+    assert np.allclose(chosen.normal_stage, normal_from_angles(np.deg2rad(-20.0), 0.0))
+    assert (chosen.choice, chosen.source) == ("model", "estimate (model)")
+    assert not chosen.felt_for_first
 
 
 def test_a_model_fit_only_too_uncertain_beats_the_paper_within_the_bound():
     model = _estimate(-19.0, "model", False, 2.8, "uncertain")
-    normal, source = _wipe_normal(_vapor(model, PAPER), 6.0)
-    assert np.allclose(normal, model.normal)
-    assert "beyond its claim" in source and "2.8" in source
+    chosen = _wipe_normal(_vapor(model, PAPER), 6.0)
+    assert np.allclose(chosen.normal_stage, model.normal)
+    assert chosen.choice == "model_beyond_claim" and not chosen.felt_for_first
+    assert "beyond its claim" in chosen.source and "2.8" in chosen.source
 
 
 def test_the_paper_takes_over_past_the_bound_or_for_another_fault():
     for model in (_estimate(-19.0, "model", False, 8.7, "uncertain"),
                   _estimate(-43.0, "model", False, 3.5, "out_of_range")):
-        normal, source = _wipe_normal(_vapor(model, PAPER), 6.0)
-        assert np.allclose(normal, PAPER.normal)
-        assert source.startswith("estimate (paper; model: rejected")
+        chosen = _wipe_normal(_vapor(model, PAPER), 6.0)
+        assert np.allclose(chosen.normal_stage, PAPER.normal)
+        assert chosen.choice == "paper" and chosen.felt_for_first  # the paper's answer is touched for first
+        assert chosen.source.startswith("estimate (paper; model: rejected")
     # 0 keeps only valid estimates
-    _, source = _wipe_normal(_vapor(_estimate(-19.0, "model", False, 2.8, "uncertain"), PAPER), 0.0)
-    assert source.startswith("estimate (paper")
+    assert _wipe_normal(_vapor(_estimate(-19.0, "model", False, 2.8, "uncertain"), PAPER), 0.0).choice == "paper"
 
 
 def test_no_usable_estimate_refuses_the_trial():
@@ -58,8 +60,8 @@ def test_the_summary_line_says_when_the_trial_wiped_beyond_the_claim():
     from wiper_sim.cli.common import trial_summary
 
     record = {"status": "ok", "azimuth_est_deg": -6.1, "elevation_est_deg": 0.0, "estimator": "paper",
-              "normal_error_deg": 6.1, "wipe_normal_error_deg": 3.03,
+              "normal_error_deg": 6.1, "wipe_normal_error_deg": 3.03, "wipe_normal_choice": "model_beyond_claim",
               "wipe_normal_source": "estimate (model beyond its claim: 2.2 deg 1-sigma <= ...)"}
     assert "wiped along the model's fit beyond its claim, 3.03° off" in trial_summary(record)
-    record["wipe_normal_source"] = "estimate (model)"
+    record["wipe_normal_choice"], record["wipe_normal_source"] = "model", "estimate (model)"
     assert "beyond its claim" not in trial_summary(record)

@@ -13,7 +13,8 @@ from wiper_sim.config import ScenarioError, load_scenario
 from wiper_sim.sim.backend import SimBackend
 from wiper_sim.robot.devices import Devices
 from wiper_sim.trial.run import turned_normal
-from wiper_sim.trial.wiping import EstimatedPlane, plan_lines, run_wiping, sawtooth_std_n
+from wiper_sim.trial.wiping import EstimatedPlane, plan_lines, run_wiping
+from wiper_sim.trial.wiping_result import sawtooth_std_n
 
 SMALL = ["camera.width=640", "camera.height=360"]
 

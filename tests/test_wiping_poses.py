@@ -14,7 +14,7 @@ from wiper_sim.geometry import CameraIntrinsics, angle_between_deg, make_pose, r
 from wiper_sim.robot.devices import Devices
 from wiper_sim.trial.active_vapor import TrialRefused
 from wiper_sim.trial.poses import (EstimatedPlane, plane_normal_through, probe_points_mm, scoring_views,
-                                   stain_corners_mm)
+                                   stain_corners_mm, stain_line)
 from wiper_sim.trial.wiping import WipingRefused, run_wiping
 
 SMALL = ["camera.width=640", "camera.height=360"]
@@ -37,6 +37,9 @@ class FakeArm:
 
     def tool_pose(self, tcp="flange"):
         return np.eye(4)
+
+    def joint_positions(self):
+        return np.array([0.0, 0.0, 0.0, -1.5, 0.0, 0.5, 0.0])
 
     def set_control_mode(self, *args, **kwargs):
         self.moves.append(("mode", args))
@@ -107,6 +110,25 @@ def test_a_stroke_out_of_reach_is_refused_before_the_arm_moves_with_the_reason()
         run_wiping(_devices(arm), scenario, WORLD_T_STAGE, normal)
     assert isinstance(exc.value, TrialRefused)  # run.py records it as "refused: ..."
     assert arm.moves == []
+
+
+def test_a_stroke_the_arm_reaches_only_with_the_pad_half_turned_is_not_refused():
+    """The symmetric pad wipes alike turned by π about its axis (trial/wrist.py): the reach check before the phase
+    moves accepts a line either roll reaches, and refuses one neither does, with roll 0's reason."""
+    from wiper_sim.trial.wiping import _Wiper
+    from wiper_sim.trial.wrist import WIPER_ROLLS_RAD
+
+    scenario = load_scenario(None, SMALL)
+    plane, normal = _plane(-20, -20)
+    line = stain_line(scenario)
+    x_plane = plane.world_T_plane[:3, 0]
+    roll_0_only_refused = FakeArm(lambda pose, tcp: tcp == "wiper" and float(pose[:3, 0] @ x_plane) > 0)
+    wiper = _Wiper(_devices(roll_0_only_refused), scenario, plane, None)
+    assert wiper.reach_lines([line])[0] == []  # the phase's roll (0) alone misses it
+    assert wiper.reach_lines([line], WIPER_ROLLS_RAD) == ([line], [])
+    nowhere = _Wiper(_devices(FakeArm(lambda pose, tcp: tcp == "wiper")), scenario, plane, None)
+    ok, refused = nowhere.reach_lines([line], WIPER_ROLLS_RAD)
+    assert ok == [] and "no IK solution for tcp 'wiper'" in refused[0]
 
 
 def test_no_reachable_scoring_view_is_refused_before_the_arm_moves():

@@ -67,7 +67,7 @@ def trial_summary(record: dict) -> str:
                  f"{_fmt(record.get('elevation_est_deg'), '°', 2)} ({record.get('estimator') or 'no estimate'})")
     if record.get("normal_error_deg") is not None:
         parts.append(f"normal error {_fmt(record['normal_error_deg'], '°', 2)}")
-    if (record.get("wipe_normal_source") or "").startswith("estimate (model beyond"):
+    if record.get("wipe_normal_choice") == "model_beyond_claim":
         # the trial wiped along a fit the estimator did not vouch for (trial/run._wipe_normal)
         off = record.get("wipe_normal_error_deg")
         parts.append("wiped along the model's fit beyond its claim" + ("" if off is None else f", {off:.2f}° off"))

@@ -273,6 +273,10 @@ class WipeConfig:
     probe_unsure_estimate: bool = param(
         True, doc="where the trial wipes along the paper's estimate (the model gave no usable fit), touch the plate "
                   "at three points first and wipe along the plane through them, as closed_loop does")
+    probe_clearance_tilt_deg: float = param(
+        35.0, unit="deg", lo=0.0, hi=60.0,
+        doc="those touches start far enough out to clear a plate tilted this far from the paper's estimate (on the "
+            "twin it errs up to ~33 deg at the wide poses); a plate tilted farther can trip wipe.force_limit_n")
     round_trips: int = param(3, lo=1, hi=50, doc="round trips along the line (paper: three)")
     speed_mm_s: float = param(50.0, unit="mm/s", lo=1.0, hi=300.0, doc="stroke speed")
     target_alpha_pct: float = param(95.0, unit="%", lo=0.0, hi=100.0, doc="closed loop: stop when α reaches it")

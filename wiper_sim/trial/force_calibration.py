@@ -21,8 +21,8 @@ docs/hardware.md section 1b) is used from the start instead, and nothing is fitt
 or not `force.calibrate_gain` is on. Where the arm's Cartesian spring is emulated from its own wrench estimate
 (`cartesian_spring(arm)` is WRENCH_ESTIMATE: lbr_fri_ros2's host admittance), K (x_set − x) is that estimate again
 and a fit would come out gain 1, offset 0 whatever the bias: with `force.calibrate_gain` on and no stated map the
-trial is refused (`CalibrationRefused`, from `refuse_blind_calibration` at the trial's start) before it moves. `record()` gives the map and its source ("stated"
-or "fitted") for the result record.
+trial is refused (`CalibrationRefused`, from `refuse_blind_calibration` at the trial's start) before it moves.
+`record()` gives the map and its source ("stated" or "fitted") for the result record.
 """
 
 from __future__ import annotations

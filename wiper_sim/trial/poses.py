@@ -219,9 +219,10 @@ def scoring_views(plane: "EstimatedPlane", scenario: Scenario, arm, intrinsics: 
     """The scoring view's candidates, planned on the estimated plane, best first: the camera aimed at the nominal
     stain's centre, square to the plane at the distances of VIEW_DISTANCE_FACTORS in turn (scoring_distance_mm
     first, then closer, where the stain still fits the image), then turned off square (VIEW_TILTS_DEG, the
-    smallest turn first) at each distance. A view near the wrist singularity counts as out of reach. Yields (world_T_camera, {"up_deg", "side_deg", "distance_mm"}) for those
-    where the stain (grown by half the ROI margin) fits the image and `reach_error` finds none; the reasons of the
-    first few the arm cannot reach go into `refused`."""
+    smallest turn first) at each distance. A view near the wrist singularity counts as out of reach. Yields
+    (world_T_camera, {"up_deg", "side_deg", "distance_mm"}) for those where the stain (grown by half the ROI margin)
+    fits the image and `reach_error` finds none; the reasons of the first few the arm cannot reach go into
+    `refused`."""
     ink, w = scenario.ink, scenario.wipe
     corners = stain_corners_mm(scenario, w.roi_margin_mm / 2.0)
     turns = sorted(((u, s) for u in VIEW_TILTS_DEG for s in VIEW_TILTS_DEG), key=lambda t: (np.hypot(*t), abs(t[1])))

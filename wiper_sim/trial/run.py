@@ -88,19 +88,43 @@ def _estimate_record(vapor: ActiveVaporResult) -> dict:
     return out
 
 
-def _wipe_normal(vapor: ActiveVaporResult, max_uncertainty_deg: float) -> tuple[np.ndarray, str]:
+@dataclass(frozen=True)
+class WipeNormal:
+    """The normal a trial wipes along (stage frame, toward the robot) and where it came from.
+
+    `choice` is one of WIPE_NORMAL_CHOICES (the record's `wipe_normal_choice`, what code decides on); `source` is
+    the sentence the record's `wipe_normal_source` carries for people."""
+
+    normal_stage: np.ndarray
+    choice: str
+    source: str
+
+    @property
+    def felt_for_first(self) -> bool:
+        """A normal the model did not give (the paper's estimate: ~15 deg off on the twin) is touched for first
+        where `wipe.probe_unsure_estimate` is on."""
+        return self.choice == "paper"
+
+
+# model: valid; model_beyond_claim: its fit, failing only its stated 1-sigma; paper: the paper's method's;
+# turned_truth: wipe.normal_error_deg's true normal turned by a set angle (the twin's robustness studies)
+WIPE_NORMAL_CHOICES = ("model", "model_beyond_claim", "paper", "turned_truth")
+
+
+def _wipe_normal(vapor: ActiveVaporResult, max_uncertainty_deg: float) -> WipeNormal:
     """The normal to wipe along, and where it came from: the model's estimate when valid; else the model's fit when
     only its stated 1-sigma failed the estimator's bound and stays within `max_uncertainty_deg` (its angle is still
     the best answer the scan gives: on the realistic cell those fits are 1-5 deg off, the paper's method ~15 deg);
     else the paper's estimate when valid; else the trial is refused."""
     model, paper = vapor.estimate_model, vapor.estimate_paper
     if model.valid:
-        return model.normal, "estimate (model)"
+        return WipeNormal(model.normal, "model", "estimate (model)")
     if model.rejection == "uncertain" and model.uncertainty_deg <= max_uncertainty_deg:
-        return model.normal, (f"estimate (model beyond its claim: {model.uncertainty_deg:.1f} deg 1-sigma "
-                              f"<= wipe.max_estimate_uncertainty_deg {max_uncertainty_deg:g})")
+        return WipeNormal(model.normal, "model_beyond_claim",
+                          f"estimate (model beyond its claim: {model.uncertainty_deg:.1f} deg 1-sigma "
+                          f"<= wipe.max_estimate_uncertainty_deg {max_uncertainty_deg:g})")
     if paper.valid:
-        return paper.normal, f"estimate (paper; model: {model.reason})"
+        return WipeNormal(paper.normal, "paper", f"estimate (paper; model: {model.reason})")
     raise TrialRefused(f"no valid normal estimate to wipe along: {model.reason}; {paper.reason}")
 
 
@@ -215,16 +239,16 @@ def run_on_devices(devices: Devices, scenario: Scenario, world_T_stage: np.ndarr
         if scenario.wipe.normal_error_deg is not None:
             if truth is None:
                 raise TrialRefused("wipe.normal_error_deg needs the true normal, which only the twin knows")
-            wipe_normal = turned_normal(truth.normal_stage(), scenario.wipe.normal_error_deg,
-                                        np.random.default_rng(scenario.seed + 7919))
-            record["wipe_normal_source"] = f"true normal turned by {scenario.wipe.normal_error_deg} deg"
+            chosen = WipeNormal(turned_normal(truth.normal_stage(), scenario.wipe.normal_error_deg,
+                                              np.random.default_rng(scenario.seed + 7919)), "turned_truth",
+                                f"true normal turned by {scenario.wipe.normal_error_deg} deg")
         else:
-            wipe_normal, record["wipe_normal_source"] = _wipe_normal(vapor, scenario.wipe.max_estimate_uncertainty_deg)
+            chosen = _wipe_normal(vapor, scenario.wipe.max_estimate_uncertainty_deg)
+        record["wipe_normal_choice"], record["wipe_normal_source"] = chosen.choice, chosen.source
         if truth is not None:
-            record["wipe_normal_error_deg"] = angle_between_deg(wipe_normal, truth.normal_stage())
-        # A normal the model did not give (the paper's estimate: ~15 deg off on the twin) is felt for by touch first.
-        probe = scenario.wipe.probe_unsure_estimate and record["wipe_normal_source"].startswith("estimate (paper")
-        wiping = run_wiping(devices, scenario, world_T_stage, wipe_normal, truth, probe_plane=probe)
+            record["wipe_normal_error_deg"] = angle_between_deg(chosen.normal_stage, truth.normal_stage())
+        probe = scenario.wipe.probe_unsure_estimate and chosen.felt_for_first
+        wiping = run_wiping(devices, scenario, world_T_stage, chosen.normal_stage, truth, probe_plane=probe)
         outcome.wiping = wiping
         score_w = time.perf_counter()
         record.update(wiping.record())

@@ -39,7 +39,6 @@ Force statistics (WipingResult.force_stats): the estimate per tick, the truth ra
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -54,16 +53,18 @@ from wiper_sim.trial.active_vapor import TrialRefused
 from wiper_sim.trial.force_calibration import CalibratedArm, calibrated_arm
 from wiper_sim.trial.poses import (EstimatedPlane, plan_lines, plane_normal_through, probe_points_mm,  # noqa: F401
                                   reach_error, scoring_views, stain_corners_mm, stain_line)
-from wiper_sim.trial.wrist import WristTurn, choose_wiper_roll, line_poses, rolled
+from wiper_sim.trial.wiping_result import ForceTrace, Look, WipingResult
+from wiper_sim.trial.wrist import WIPER_ROLLS_RAD, WristTurn, choose_wiper_roll, half_turn_seed, line_poses, rolled
 
 TRAVEL_SPEED_M_S = 0.10   # free-space moves between views and strokes
 RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
 SETTLE_S = 0.3            # hold before a scoring photo
 STROKE_ACCEL_M_S2 = 0.5   # stroke speed ramps (as motion.DEFAULT_ACCEL_M_S2)
 VIEW_REACHED_MM = 10.0    # the camera settled farther than this from the scoring view did not reach it
-CONTACT_LOST_N = 0.2      # true F_n below this (per physics step, raw) is contact lost
 PROBE_ROUNDS = 2          # closed loop: rounds of three contact probes that re-estimate the plane
-CONTACT_PHASES = ("press", "stroke")  # the press is commanded: a step with no pad contact is a dropout
+# The tilt (deg) a probe's clearance allows for where the estimate is the model's (the closed loop) and after a first
+# round through three contacts (measured: within 0.5 deg, tests/test_wiping_poses.py).
+PROBE_SETTLED_TILT_DEG = 5.0
 
 
 class WipingError(RuntimeError):
@@ -76,163 +77,6 @@ class WipingRefused(WipingError, TrialRefused):
 
 class SafetyStop(RuntimeError):
     """F_n passed the force limit; carries the reason."""
-
-
-# --------------------------------------------------------------------------------------------- results
-
-
-@dataclass
-class ForceTrace:
-    """Per control tick: time (s), phase, estimated F_n = -f_z (N), true F_n from the contacts (N, NaN if no truth),
-    and `steady`: the stroke's index over its constant-speed part, -1 elsewhere.
-
-    Per physics step (where the truth gives them, sim/backend.py `contact_force_steps`): time (s), the phase of the
-    tick the step belongs to, the true pad-plate normal force (N) and `steady` as for the tick."""
-
-    t_s: list = field(default_factory=list)
-    phase: list = field(default_factory=list)
-    fn_est_n: list = field(default_factory=list)
-    fn_true_n: list = field(default_factory=list)
-    steady: list = field(default_factory=list)
-    step_t_s: list = field(default_factory=list)
-    step_phase: list = field(default_factory=list)
-    step_fn_true_n: list = field(default_factory=list)
-    step_steady: list = field(default_factory=list)
-
-    def add(self, t: float, phase: str, est: float, true: float, steady: int = -1) -> None:
-        for column, value in ((self.t_s, t), (self.phase, phase), (self.fn_est_n, est), (self.fn_true_n, true),
-                              (self.steady, steady)):
-            column.append(value)
-
-    def add_steps(self, steps: np.ndarray, phase: str, steady: int = -1) -> None:
-        """Physics steps (N, 2): (time s, true F_n N), all belonging to one tick of `phase`."""
-        steps = np.asarray(steps, dtype=float).reshape(-1, 2)
-        self.step_t_s += steps[:, 0].tolist()
-        self.step_fn_true_n += steps[:, 1].tolist()
-        self.step_phase += [phase] * len(steps)
-        self.step_steady += [steady] * len(steps)
-
-    def arrays(self, phase: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        sel = np.array([phase is None or p == phase for p in self.phase], dtype=bool)
-        return tuple(np.asarray(x, dtype=float)[sel] for x in (self.t_s, self.fn_est_n, self.fn_true_n))
-
-    def true_samples(self, phases=("stroke",)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(time s, true F_n N, steady index) per physics step in `phases`, or per tick where no steps were given."""
-        steps = bool(self.step_t_s)
-        t, f, ph, st = ((self.step_t_s, self.step_fn_true_n, self.step_phase, self.step_steady) if steps else
-                        (self.t_s, self.fn_true_n, self.phase, self.steady))
-        sel = np.isin(np.asarray(ph, dtype=object), list(phases))
-        return np.asarray(t, float)[sel], np.asarray(f, float)[sel], np.asarray(st, int)[sel]
-
-
-def sawtooth_std_n(force_n: np.ndarray, t_s: np.ndarray, steady: np.ndarray) -> float | None:
-    """The largest over the strokes of the force's standard deviation (N) about a line fitted to it in time over the
-    stroke's constant-speed part (`steady`: the stroke's index, -1 elsewhere), i.e. beside the slow drift."""
-    stds = []
-    for sel in (steady == k for k in np.unique(steady[steady >= 0])):
-        t, f = t_s[sel] - t_s[sel].mean(), force_n[sel] - force_n[sel].mean()
-        stds += [float(np.std(f - t * np.dot(t, f) / max(np.dot(t, t), 1e-12)))] if sel.sum() >= 3 else []
-    return max(stds) if stds else None
-
-
-@dataclass
-class Look:
-    """One scoring photo: the frame, the ink mask, the ROI (x0, y0, x1, y1) px and its ink pixel count."""
-
-    frame: Frame
-    mask: np.ndarray
-    roi: tuple[int, int, int, int]
-    n_px: int
-
-
-@dataclass
-class WipingResult:
-    """Everything the wiping phase did and measured; `record()` is the JSON-ready summary."""
-
-    mode: str
-    band_n: tuple[float, float]
-    force_limit_n: float
-    a_initial_mm2: float
-    initial: Look
-    final: Look | None = None
-    looks: list = field(default_factory=list)
-    trace: ForceTrace = field(default_factory=ForceTrace)
-    strokes: int = 0
-    extra_strokes: int = 0
-    safety_stop: bool = False
-    safety_reason: str | None = None
-    sim_time_s: float = 0.0
-    alpha_true_pct: float | None = None
-    stroke_lines_mm: list = field(default_factory=list)
-    contact_depth_mm: float | None = None
-    min_blueness: float | None = None
-    control: str = "cartesian_impedance"
-    scoring_view: dict = field(default_factory=dict)
-    normal_reestimates_stage: list = field(default_factory=list)  # closed loop: the plane's normals from contact
-    lines_refused: list = field(default_factory=list)  # closed loop: planned lines out of reach, with the reason  # poses.plan_scoring_view: up_deg, side_deg, distance_mm
-    wiper_roll: dict = field(default_factory=lambda: {"wiper_roll_deg": 0.0})  # and its margins: trial/wrist.py
-    # force.calibrate_gain or a stated map (trial/force_calibration.py): the estimate's map and its source; empty
-    # where the estimate is used as the stack gives it (the twin and iiwa_stack profiles)
-    force_calibration: dict = field(default_factory=dict)
-    # Wall seconds: "wipe" from the first look through the strokes and the retract, "score" the final look
-    # (from the last `wipe: look` report) and the true α.
-    wall_s: dict = field(default_factory=dict)
-
-    @property
-    def alpha_pct(self) -> float | None:
-        ok = self.final is not None and self.initial.n_px > 0
-        return ink_scores(self.initial.n_px, self.final.n_px, self.a_initial_mm2).alpha_pct if ok else None
-
-    def force_stats(self) -> dict:
-        """Force statistics over the strokes (the tool is meant to be on the plate): the estimate per control tick
-        (what the regulator sees) and the truth raw, per physics step where the truth gives the steps (else per
-        tick), never filtered. `contact_dropout_frac_true`: the share of press and stroke steps with no pad-plate
-        contact force at all; `force_sawtooth_std_n`: see `sawtooth_std_n`."""
-        _, est, true = self.trace.arrays("stroke")
-        lo, hi = self.band_n
-        out = {"stroke_ticks": int(est.size)}
-        none_true = dict.fromkeys(("force_in_band_frac_true", "force_max_true_n", "force_mean_true_n",
-                                   "contact_lost_frac_true", "contact_dropout_frac_true", "force_sawtooth_std_n",
-                                   "true_force_samples"))
-        if est.size == 0:
-            return out | {"force_in_band_frac": None, "force_max_n": None, "force_mean_n": None} | none_true
-        out |= {"force_in_band_frac": float(np.mean((est >= lo) & (est <= hi))),
-                "force_max_n": float(est.max()), "force_mean_n": float(est.mean()),
-                "force_min_n": float(est.min())}
-        t, f, steady = self.trace.true_samples(("stroke",))
-        _, f_contact, _ = self.trace.true_samples(CONTACT_PHASES)
-        if f.size == 0 or not np.isfinite(f).all():
-            return out | none_true
-        out |= {"force_in_band_frac_true": float(np.mean((f >= lo) & (f <= hi))),
-                "force_max_true_n": float(f.max()), "force_mean_true_n": float(f.mean()),
-                "contact_lost_frac_true": float(np.mean(f < CONTACT_LOST_N)),
-                "contact_dropout_frac_true": float(np.mean(f_contact <= 0.0)),
-                "force_sawtooth_std_n": sawtooth_std_n(f, t, steady),
-                "true_force_samples": "physics_step" if self.trace.step_t_s else "control_tick"}
-        return out
-
-    def record(self) -> dict:
-        a_unwiped = (ink_scores(self.initial.n_px, self.final.n_px, self.a_initial_mm2).a_unwiped_mm2
-                     if self.final is not None and self.initial.n_px > 0 else None)
-        alpha = self.alpha_pct
-        diff = None if alpha is None or self.alpha_true_pct is None else abs(alpha - self.alpha_true_pct)
-        dt = np.diff(self.trace.arrays("stroke")[0])
-        out = {"wipe_mode": self.mode, "wipe_control": self.control, "alpha_pct": alpha,
-               "alpha_true_pct": self.alpha_true_pct, "alpha_camera_vs_true_abs_diff_pct": diff,
-               "n_initial_px": int(self.initial.n_px), "n_final_px": None if self.final is None else
-               int(self.final.n_px), "a_unwiped_mm2": a_unwiped, "strokes": int(self.strokes),
-               "extra_strokes": int(self.extra_strokes), "safety_stop": bool(self.safety_stop),
-               "safety_reason": self.safety_reason, "wipe_sim_time_s": float(self.sim_time_s),
-               "contact_time_s": float(np.sum(dt[dt < 0.1])) + (float(np.median(dt)) if dt.size else 0.0),
-               "contact_depth_mm": self.contact_depth_mm, "ink_min_blueness_dn": self.min_blueness,
-               "scoring_view": self.scoring_view, "normal_reestimates_stage": self.normal_reestimates_stage,
-               "lines_refused": self.lines_refused,
-               "camera_alpha_history_pct": [ink_scores(self.initial.n_px, lk.n_px, self.a_initial_mm2).alpha_pct
-                                            for lk in self.looks] if self.initial.n_px > 0 else []}
-        out |= self.wiper_roll
-        out |= self.force_calibration
-        out |= self.force_stats()
-        return out
 
 
 # --------------------------------------------------------------------------------------------- the phase
@@ -357,15 +201,31 @@ class _Wiper:
                                     + "; ".join(self.view_refused or ["the stain fits the image from no candidate"]))
         return self.view_pose
 
-    def reach_lines(self, lines) -> tuple[list, list[str]]:
+    def reach_lines(self, lines, rolls_rad=None) -> tuple[list, list[str]]:
         """The lines whose ends and centre the wiper reaches at the standoff and on the estimated plane (checked
-        before moving, poses.reach_error), and the reasons for the others."""
+        before moving, poses.reach_error) with any of `rolls_rad` (default: the phase's roll), and the reasons for
+        the others (the first roll's)."""
         ok, refused = [], []
-        for xa, xb, y in lines:
-            whys = [why for x in (xa, 0.5 * (xa + xb), xb) for depth in (-self.w.standoff_mm / 1000.0, 0.0)
-                    if (why := reach_error(self.arm, self.wiper_pose(x, y, depth), "wiper", self.contacts_q))]
-            (refused.append(f"line ({xa:.0f}, {xb:.0f}, {y:.0f}) mm: {whys[0]}") if whys else ok.append((xa, xb, y)))
+        for line in lines:
+            whys = [self._line_unreached(line, roll) for roll in
+                    ((self.wrist.roll_rad,) if rolls_rad is None else rolls_rad)]
+            (ok.append(line) if not all(whys) else
+             refused.append(f"line ({line[0]:.0f}, {line[1]:.0f}, {line[2]:.0f}) mm: {whys[0]}"))
         return ok, refused
+
+    def _line_unreached(self, line: tuple[float, float, float], roll_rad: float) -> str | None:
+        """Why the wiper turned by `roll_rad` misses a line's ends or centre (the first reason), or None; the half
+        turn is also sought from the joints now with A7 turned by π (wrist.half_turn_seed)."""
+        xa, xb, y = line
+        seeds = list(self.contacts_q)
+        if roll_rad != 0.0 and (q_now := self.arm.joint_positions()) is not None:
+            seeds.append(half_turn_seed(q_now))
+        for x in (xa, 0.5 * (xa + xb), xb):
+            for depth in (-self.w.standoff_mm / 1000.0, 0.0):
+                pose = rolled(self.plane.wiper_pose(x, y, depth), roll_rad)
+                if (why := reach_error(self.arm, pose, "wiper", seeds)):
+                    return why
+        return None
 
     def stain_roi(self, frame: Frame) -> tuple[int, int, int, int]:
         """Bounding box (x0, y0, x1, y1) px of the nominal stain grown by roi_margin_mm, on the estimated plane."""
@@ -381,20 +241,22 @@ class _Wiper:
         return int(x0), int(y0), int(x1), int(y1)
 
     # -------------------------------------------------- contact
-    def approach(self, x_mm: float, y_mm: float) -> None:
-        """From the standoff, move along the estimated normal until F_n passes the contact threshold."""
-        self.depth_m = -self.w.standoff_mm / 1000.0
+    def approach(self, x_mm: float, y_mm: float, clearance_m: float = 0.0) -> None:
+        """From the standoff (plus `clearance_m`, m), move along the estimated normal until F_n passes the contact
+        threshold; the travel allowed past the estimated plane grows by the same clearance."""
+        self.depth_m = -(self.w.standoff_mm / 1000.0 + clearance_m)
         self.turn_wrist(x_mm, y_mm, turned=True)
         self.move_to(self.wiper_pose(x_mm, y_mm, self.depth_m), "wiper")
         self.arm.servo(self.wiper_pose(x_mm, y_mm, self.depth_m), SETTLE_S, "wiper")
         step = self.w.approach_speed_mm_s / 1000.0 * self.dt
-        limit = self.depth_m + (self.w.standoff_mm + self.w.max_travel_mm) / 1000.0
+        travel_mm = self.w.standoff_mm + self.w.max_travel_mm + 2000.0 * clearance_m
+        limit = self.depth_m + travel_mm / 1000.0
         while self.tick(x_mm, y_mm, "approach") < self.w.contact_threshold_n:
             if self.depth_m >= limit:
-                raise WipingError(f"no contact: the wiper travelled {self.w.standoff_mm + self.w.max_travel_mm:g} mm "
-                                  f"along the estimated normal (wipe.max_travel_mm = {self.w.max_travel_mm:g} mm past "
-                                  f"the estimated plane) without F_n reaching wipe.contact_threshold_n = "
-                                  f"{self.w.contact_threshold_n:g} N")
+                raise WipingError(f"no contact: the wiper travelled {travel_mm:g} mm along the estimated normal "
+                                  f"(wipe.max_travel_mm = {self.w.max_travel_mm:g} mm past the estimated plane, and "
+                                  f"{1000.0 * clearance_m:.0f} mm of probe clearance) without F_n reaching "
+                                  f"wipe.contact_threshold_n = {self.w.contact_threshold_n:g} N")
             self.depth_m += step
         self.contact_depth_m = self.depth_m
         self.contacts_q = [self.arm.joint_positions(), *self.contacts_q[:2]]  # IK seeds for the reach checks
@@ -450,16 +312,18 @@ class _Wiper:
         self.stroke(xb, xc, y, regulated)
         return 2
 
-    def touch(self, x_mm: float, y_mm: float) -> np.ndarray:
-        """Approach a plane point until contact; the arm's measured wiper position there (world, m); retract."""
-        self.approach(x_mm, y_mm)
+    def touch(self, x_mm: float, y_mm: float, clearance_m: float) -> np.ndarray:
+        """Approach a plane point from `clearance_m` (m) beyond the standoff until contact; the arm's measured
+        wiper position there (world, m); retract as far."""
+        self.approach(x_mm, y_mm, clearance_m)
         point = self.arm.tool_pose("wiper")[:3, 3].copy()
-        self.retract(x_mm, y_mm)
+        self.retract(x_mm, y_mm, clearance_m)
         return point
 
-    def retract(self, x_mm: float, y_mm: float) -> None:
-        """Back along the estimated normal to the standoff (no safety check: this is the way out)."""
-        goal = -self.w.standoff_mm / 1000.0
+    def retract(self, x_mm: float, y_mm: float, clearance_m: float = 0.0) -> None:
+        """Back along the estimated normal to the standoff, plus `clearance_m` (m) (no safety check: this is the
+        way out)."""
+        goal = -(self.w.standoff_mm / 1000.0 + clearance_m)
         step = RETRACT_SPEED_M_S * self.dt
         while self.depth_m > goal:
             self.depth_m = max(goal, self.depth_m - step)
@@ -498,7 +362,8 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     t0, w0 = devices.clock.now(), time.perf_counter()
     wiper = _Wiper(devices, scenario, plane, truth)
     line = stain_line(scenario)
-    if (refused := wiper.reach_lines([line])[1]):  # before anything moves: the paper's line, then the view
+    # before anything moves: the paper's line (with either wiper roll: trial/wrist.py), then the view
+    if (refused := wiper.reach_lines([line], WIPER_ROLLS_RAD)[1]):
         raise WipingRefused(f"the stroke along the stain is out of reach on the estimated plane: {refused[0]}")
     wiper.plan_view()
     devices.report("wipe: look", 0.0)
@@ -518,7 +383,8 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     final = None
     try:
         if w.mode == "closed_loop" or probe_plane:
-            _measure_plane(wiper, result, scenario, world_T_stage)
+            first_tilt_deg = w.probe_clearance_tilt_deg if probe_plane else PROBE_SETTLED_TILT_DEG
+            _measure_plane(wiper, result, scenario, world_T_stage, first_tilt_deg)
         _wipe_lines(wiper, result, [line], w.round_trips, regulated)
         if w.mode == "closed_loop":
             final = _closed_loop(wiper, result, scenario)
@@ -560,14 +426,23 @@ def _wipe_lines(wiper: _Wiper, result: WipingResult, lines, round_trips: int, re
     return done
 
 
-def _measure_plane(wiper: _Wiper, result: WipingResult, scenario: Scenario, world_T_stage: np.ndarray) -> None:
+def _measure_plane(wiper: _Wiper, result: WipingResult, scenario: Scenario, world_T_stage: np.ndarray,
+                   first_tilt_deg: float) -> None:
     """The closed loop re-estimates the plane from contact, before its strokes: it touches the plate at the
     three points of poses.probe_points_mm (approach along the current normal to the contact threshold) and takes
     the plane through the arm's measured wiper positions there (poses.plane_normal_through), PROBE_ROUNDS times,
     each on the last one's plane (the pad then lands flat, so the first-touching tuft is the same at all three).
-    Only what the robot measures goes in: its reported tool pose and its joint-torque force estimate."""
-    for _ in range(PROBE_ROUNDS):
-        points = [wiper.touch(x, y) for x, y in probe_points_mm(scenario)]
+    Only what the robot measures goes in: its reported tool pose and its joint-torque force estimate.
+
+    Each approach starts far enough out to clear a plate tilted `first_tilt_deg` from the estimated plane in the
+    first round (probe_clearance_m), PROBE_SETTLED_TILT_DEG in the later ones: a plate 30 deg off lies 60 mm
+    in front of the estimated plane at a probe point 100 mm from the hinges, and the move to a bare standoff would
+    drive the pad into it."""
+    w = scenario.wipe
+    for k in range(PROBE_ROUNDS):
+        tilt_deg = first_tilt_deg if k == 0 else PROBE_SETTLED_TILT_DEG
+        points = [wiper.touch(x, y, probe_clearance_m(x, y, w.pad_length_mm, w.pad_width_mm, tilt_deg))
+                  for x, y in probe_points_mm(scenario)]
         normal_stage = plane_normal_through(np.array(points), world_T_stage)
         wiper.plane = EstimatedPlane.from_normal(world_T_stage, normal_stage)
         result.normal_reestimates_stage.append([round(float(v), 6) for v in normal_stage])
@@ -598,3 +473,12 @@ def _closed_loop(wiper: _Wiper, result: WipingResult, scenario: Scenario) -> Loo
         before = result.strokes
         _wipe_lines(wiper, result, lines[:budget_lines], 1, regulated=True)
         result.extra_strokes += result.strokes - before
+
+
+def probe_clearance_m(x_mm: float, y_mm: float, pad_length_mm: float, pad_width_mm: float, tilt_deg: float) -> float:
+    """How far (m) beyond the standoff a touch probe at plane point (x, y) mm starts so that the pad clears a plate
+    through the same hinge point (the stage origin) tilted up to `tilt_deg` from the estimated plane: a point r from
+    the origin lies at most r·tan(tilt) in front of it along the estimated normal, and the pad's far corner is half
+    its diagonal farther out."""
+    r_mm = float(np.hypot(x_mm, y_mm)) + 0.5 * float(np.hypot(pad_length_mm, pad_width_mm))
+    return r_mm * float(np.tan(np.radians(tilt_deg))) / 1000.0
