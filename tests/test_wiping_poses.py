@@ -224,3 +224,38 @@ def test_a_normal_far_off_is_felt_for_by_touch_before_the_strokes():
     touched = records[True]
     assert touched["force_in_band_frac_true"] > 0.95 and touched["force_max_true_n"] < 8.0, touched
     assert len(touched["normal_reestimates_stage"]) == 2 and touched["alpha_pct"] > 20.0
+
+
+def test_touch_probes_clear_a_plate_far_off_the_estimate_and_iterate_to_it():
+    """33 deg off (the paper's estimate at glass az -40, el +10 on the twin): the probes start far enough out and
+    travel far enough past the estimate (wipe.probe_clearance_tilt_deg) and go on touching until a round turns the
+    plane by at most 1 deg. With no clearance, a probe point where the plate lies in front of the estimated plane
+    drives the pad into it on the way to the bare standoff (force limit), and one where it lies behind is out of
+    the approach's travel (no contact)."""
+    from wiper_sim.sim.backend import SimBackend
+    from wiper_sim.trial.run import turned_normal
+    from wiper_sim.trial.wiping import WipingError
+
+    records, true_normal = {}, None
+    for tilt in (0.0, 35.0):
+        scenario = load_scenario(None, SMALL + ["seed=1", "plate.material=glass", "wipe.round_trips=1",
+                                                f"wipe.probe_clearance_tilt_deg={tilt}"])
+        backend = SimBackend(scenario)
+        try:
+            devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
+            true_normal = backend.truth.normal_stage()
+            normal = turned_normal(true_normal, 33.0, np.random.default_rng(1 + 7919))
+            try:
+                records[tilt] = run_wiping(devices, scenario, backend.world.cell.world_T_stage, normal,
+                                           backend.truth, probe_plane=True).record()
+            except WipingError as exc:
+                records[tilt] = {"error": str(exc)}
+        finally:
+            backend.close()
+    bare = records[0.0]
+    assert ("no contact" in bare.get("error", "") or
+            bare.get("safety_stop") and "during approach" in bare["safety_reason"]), bare
+    cleared = records[35.0]
+    assert not cleared["safety_stop"] and cleared["force_in_band_frac_true"] > 0.95, cleared
+    errors = [angle_between_deg(np.asarray(n), true_normal) for n in cleared["normal_reestimates_stage"]]
+    assert 2 <= len(errors) <= 4 and errors[-1] < 1.0, errors  # from 33 deg off (measured: 0.18 deg)

@@ -43,6 +43,7 @@ import time
 import numpy as np
 
 from wiper_sim.config import Scenario
+from wiper_sim.geometry import angle_between_deg
 from wiper_sim.perception.ink import MIN_BLUENESS_DN, coverage_blueness, ink_scores, segment_ink
 from wiper_sim.robot.force import BandRegulator
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
@@ -61,7 +62,9 @@ RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
 SETTLE_S = 0.3            # hold before a scoring photo
 STROKE_ACCEL_M_S2 = 0.5   # stroke speed ramps (as motion.DEFAULT_ACCEL_M_S2)
 VIEW_REACHED_MM = 10.0    # the camera settled farther than this from the scoring view did not reach it
-PROBE_ROUNDS = 2          # closed loop: rounds of three contact probes that re-estimate the plane
+PROBE_ROUNDS = 2          # touch probes: at least this many rounds of three contacts re-estimate the plane
+PROBE_MAX_ROUNDS = 4      # and at most this many, while a round still turns it
+PROBE_CONVERGED_DEG = 1.0  # a round that turns the plane by no more is the last
 # The tilt (deg) a probe's clearance allows for where the estimate is the model's (the closed loop) and after a first
 # round through three contacts (measured: within 0.5 deg, tests/test_wiping_poses.py).
 PROBE_SETTLED_TILT_DEG = 5.0
@@ -428,24 +431,30 @@ def _wipe_lines(wiper: _Wiper, result: WipingResult, lines, round_trips: int, re
 
 def _measure_plane(wiper: _Wiper, result: WipingResult, scenario: Scenario, world_T_stage: np.ndarray,
                    first_tilt_deg: float) -> None:
-    """The closed loop re-estimates the plane from contact, before its strokes: it touches the plate at the
-    three points of poses.probe_points_mm (approach along the current normal to the contact threshold) and takes
-    the plane through the arm's measured wiper positions there (poses.plane_normal_through), PROBE_ROUNDS times,
-    each on the last one's plane (the pad then lands flat, so the first-touching tuft is the same at all three).
+    """Re-estimate the plane from contact, before the strokes: touch the plate at the three points of
+    poses.probe_points_mm (approach along the current normal to the contact threshold) and take the plane through
+    the arm's measured wiper positions there (poses.plane_normal_through); each round on the last one's plane (the
+    pad then lands flatter, so the first-touching tuft is nearly the same at all three). At least PROBE_ROUNDS
+    rounds, until a round turns the plane by at most PROBE_CONVERGED_DEG, at most PROBE_MAX_ROUNDS.
     Only what the robot measures goes in: its reported tool pose and its joint-torque force estimate.
 
-    Each approach starts far enough out to clear a plate tilted `first_tilt_deg` from the estimated plane in the
-    first round (probe_clearance_m), PROBE_SETTLED_TILT_DEG in the later ones: a plate 30 deg off lies 60 mm
-    in front of the estimated plane at a probe point 100 mm from the hinges, and the move to a bare standoff would
-    drive the pad into it."""
+    Each approach starts far enough out (probe_clearance_m) to clear a plate tilted `first_tilt_deg` from the
+    estimated plane in the first round; in a later one, as far as the last round turned the plane (at least
+    PROBE_SETTLED_TILT_DEG): a plate 30 deg off lies 60 mm in front of the estimated plane at a probe point 100 mm
+    from the hinges, and a move to the bare standoff would drive the pad into it. Measured at 33 deg off (glass,
+    az -40, el +10): the first round came within 16 deg, the second within 0.4 deg."""
     w = scenario.wipe
-    for k in range(PROBE_ROUNDS):
-        tilt_deg = first_tilt_deg if k == 0 else PROBE_SETTLED_TILT_DEG
+    tilt_deg = first_tilt_deg
+    for k in range(PROBE_MAX_ROUNDS):
         points = [wiper.touch(x, y, probe_clearance_m(x, y, w.pad_length_mm, w.pad_width_mm, tilt_deg))
                   for x, y in probe_points_mm(scenario)]
         normal_stage = plane_normal_through(np.array(points), world_T_stage)
+        turned_deg = angle_between_deg(wiper.plane.normal, world_T_stage[:3, :3] @ normal_stage)
         wiper.plane = EstimatedPlane.from_normal(world_T_stage, normal_stage)
         result.normal_reestimates_stage.append([round(float(v), 6) for v in normal_stage])
+        if k + 1 >= PROBE_ROUNDS and turned_deg <= PROBE_CONVERGED_DEG:
+            return
+        tilt_deg = max(PROBE_SETTLED_TILT_DEG, turned_deg)
 
 
 def _closed_loop(wiper: _Wiper, result: WipingResult, scenario: Scenario) -> Look | None:
