@@ -15,13 +15,12 @@ import argparse
 import json
 import logging
 import os
-import subprocess
 import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from wiping import KEYS, _machine, wipe_direct  # noqa: E402  (benchmarks/wiping.py; sets MUJOCO_GL)
+from wiping import KEYS, _commit, _machine, wipe_direct  # noqa: E402  (benchmarks/wiping.py; sets MUJOCO_GL)
 
 from wiper_sim.config import FORCE_PROFILES  # noqa: E402
 
@@ -44,14 +43,6 @@ def wipe_profile(profile: str, seed: int, error_deg: float = 5.8) -> dict:
     keys = [k for k in KEYS if k.startswith(("force", "contact", "safety"))] + list(EXTRA_KEYS)
     return {k: out[k] for k in keys} | {"seed": seed, "wall_time_s": out["wall_time_s"],
                                         "calibration_gain_offset_n": list(fits[0]) if fits else None}
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main() -> None:

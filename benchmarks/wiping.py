@@ -15,8 +15,8 @@ validation: the same protocol on seeds 10-19, which no fit touched (targets 52.2
   above unregulated).
 alpha_vs_error: α (camera) for wiping-normal errors of 0, 2, 4, 6, 8, 10° (seed 0, the same turn axis at every
   error), lists in that order for unregulated, regulated (three round trips each) and closed_loop, which first
-  re-estimates the plane from contact (three touch probes, twice: the plane through the arm's measured wiper
-  positions; trial/wiping.py _measure_plane; no truth) and then wipes until the camera's α reaches
+  re-estimates the plane from contact (rounds of three touch probes, two to four, until a round turns the plane
+  by at most 1°: the plane through the arm's measured wiper positions; trial/wiping.py _measure_plane; no truth) and then wipes until the camera's α reaches
   wipe.target_alpha_pct = 95 % or the stroke budget is spent. closed_loop_reestimate_error_deg: that plane's
   error against the truth (scored here, never seen by the trial).
 closed_loop: wipe.mode = closed_loop (regulated round trips, then look, plan strokes over what the camera still
@@ -32,6 +32,7 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
 import time
 
@@ -50,6 +51,15 @@ KEYS = ("alpha_pct", "alpha_true_pct", "alpha_camera_vs_true_abs_diff_pct", "for
 def _machine() -> dict:
     return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(), "python": sys.version.split()[0]}
+
+
+def _commit() -> str:
+    """The checkout's HEAD commit, "unknown" outside a git checkout."""
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def _scenario_path() -> str:
@@ -184,6 +194,7 @@ def main() -> None:
     w = WipeConfig()
     result = {
         "command": "python benchmarks/wiping.py --json",
+        "commit": _commit(), "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "machine": _machine(),
         "control": f"Cartesian impedance {w.cartesian_stiffness_n_per_m:g} N/m, "
                    f"{w.rotational_stiffness_nm_per_rad:g} N·m/rad (pad 2000 N/m flat in series: 12 sprung tufts)",
