@@ -131,6 +131,28 @@ def test_a_stroke_the_arm_reaches_only_with_the_pad_half_turned_is_not_refused()
     assert ok == [] and "no IK solution for tcp 'wiper'" in refused[0]
 
 
+def test_a_half_turn_in_contact_mode_is_made_in_joint_impedance_and_contact_mode_comes_back():
+    """The closed loop turns the pad back for each look while in Cartesian impedance, where nothing holds the
+    wrist's null space: the turn itself goes in joint impedance."""
+    from wiper_sim.robot.interfaces import ControlMode
+    from wiper_sim.trial.wiping import _Wiper
+    from wiper_sim.trial.wrist import WristTurn
+
+    arm = FakeArm()
+    wiper = _Wiper(_devices(arm), load_scenario(None, SMALL), _plane(-40, 20)[0], None)
+    wiper.wrist = WristTurn(np.pi, quarter_rad=np.pi / 2, turned=True)
+    wiper.contact_mode(True)
+    wiper.turn_wrist(0.0, -60.0, turned=False)
+    modes = [m[1][0] for m in arm.moves if m[0] == "mode"]
+    assert modes == [ControlMode.CARTESIAN_IMPEDANCE, ControlMode.JOINT_IMPEDANCE, ControlMode.CARTESIAN_IMPEDANCE]
+    first_servo = next(i for i, m in enumerate(arm.moves) if m[0] == "wiper")
+    assert arm.moves[first_servo - 1] == ("mode", (ControlMode.JOINT_IMPEDANCE,))  # the turn is in joint mode
+    assert arm.moves[-1][0] == "mode" and not wiper.wrist.turned
+    arm.moves.clear()
+    wiper.turn_wrist(0.0, -60.0, turned=False)  # already unturned: no move, no mode change
+    assert arm.moves == []
+
+
 def test_no_reachable_scoring_view_is_refused_before_the_arm_moves():
     scenario = load_scenario(None, SMALL)
     _, normal = _plane(40, 20)

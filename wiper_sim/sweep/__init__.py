@@ -18,7 +18,8 @@ Files in the output folder (the JSON, CSV and Parquet formats only):
                     rebuilt from results.jsonl on start and whenever a record brings new columns
     results.parquet the flattened table, written at the end
     summary.json    trials counted by status (ok, failed, timeout, crashed); RMSE of azimuth, elevation and normal
-                    angle and mean alpha per material, background and mode
+                    angle, mean and least alpha, safety stops and trials with the true force in band per material,
+                    background, mode and the normal the wipe went along (wipe_normal_choice)
     *.png           plots (see wiper_sim.sweep.plots)
 
 Re-running the same sweep into the same folder resumes: trials whose id is in results.jsonl are not run again.

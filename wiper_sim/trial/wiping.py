@@ -31,7 +31,8 @@ plane) and a scoring view are checked with the arm's planner where it has one; t
 nominal stain on the estimated plane, square where the arm reaches that, else closer or turned off square; a
 phase with no reachable line or view is refused (`WipingRefused`, a TrialRefused: the trial's status says why).
 Wrist (trial/wrist.py): the symmetric pad's roll about its axis (0, or π where roll 0 nears an axis limit over the
-line) is chosen per phase at the scoring view; a half turn is made there in joint mode, before contact.
+line) is chosen per phase at the scoring view; its half turns are made in joint impedance: there, before contact,
+and in the closed loop around each look.
 Safety: an estimated F_n above `force_limit_n` stops the motion and retracts along the normal.
 Force statistics (WipingResult.force_stats): the estimate per tick, the truth raw at every physics step.
 """
@@ -108,6 +109,7 @@ class _Wiper:
         self.contacts_q: list = []  # the arm's joint positions at the last contacts
         self.wrist = WristTurn()  # the phase's wiper roll (trial/wrist.py)
         self.view_refused: list[str] = []
+        self.contact_stiffness: CartesianStiffness | None = None  # set while in Cartesian impedance (contact_mode)
         self.regulator = BandRegulator(self.w.band_min_n, self.w.band_max_n, self.w.regulator_gain_mm_s_per_n,
                                        self.w.regulator_max_speed_mm_s, self.w.regulator_hold_fraction)
 
@@ -136,9 +138,25 @@ class _Wiper:
         return {"wiper_roll_deg": round(float(np.degrees(roll_rad)), 1)} | margins
 
     def turn_wrist(self, x_mm: float, y_mm: float, turned: bool) -> None:
-        """To (`turned`: for contact) or from (for a look) the half turn, above a plane point (wrist.WristTurn)."""
-        for pose in self.wrist.moves(self.arm, self.plane.wiper_pose(x_mm, y_mm, -self.w.standoff_mm / 1e3), turned):
+        """To (`turned`: for contact) or from (for a look) the half turn, above a plane point (wrist.WristTurn),
+        always in joint impedance: in Cartesian impedance nothing holds the wrist's null space, and a half turn
+        could carry A5 or A7 onto its stop (the closed loop turns back for each look while in contact mode)."""
+        moves = self.wrist.moves(self.arm, self.plane.wiper_pose(x_mm, y_mm, -self.w.standoff_mm / 1e3), turned)
+        in_contact_mode = bool(moves) and self.contact_stiffness is not None
+        if in_contact_mode:
+            self.d.arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
+        for pose in moves:
             self.move_to(pose, "wiper")
+        if in_contact_mode:
+            self.d.arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, self.contact_stiffness)
+
+    def contact_mode(self, on: bool) -> None:
+        """Cartesian impedance at WipeConfig's stiffness for contact (`on`), else joint impedance."""
+        self.contact_stiffness = (CartesianStiffness((self.w.cartesian_stiffness_n_per_m,) * 3,
+                                                     (self.w.rotational_stiffness_nm_per_rad,) * 3, 0.7)
+                                  if on else None)
+        self.d.arm.set_control_mode(*((ControlMode.CARTESIAN_IMPEDANCE, self.contact_stiffness) if on else
+                                      (ControlMode.JOINT_IMPEDANCE,)))
 
     def tick(self, x_mm: float, y_mm: float, phase: str, steady: int = -1) -> float:
         self.arm.servo(self.wiper_pose(x_mm, y_mm, self.depth_m), self.dt, "wiper")
@@ -378,10 +396,7 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
                           "wiping: nothing to score")
     result.wiper_roll = wiper.plan_roll(line)  # from the scoring view, where the strokes' moves start
     wiper.turn_wrist(0.5 * (line[0] + line[1]), line[2], turned=True)  # a half turn here, in joint mode
-    arm = devices.arm
-    arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE,
-                         CartesianStiffness((w.cartesian_stiffness_n_per_m,) * 3,
-                                            (w.rotational_stiffness_nm_per_rad,) * 3, 0.7))
+    wiper.contact_mode(True)
     regulated = w.mode in ("regulated", "closed_loop")
     final = None
     try:
@@ -395,7 +410,7 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
         result.safety_stop, result.safety_reason = True, str(stop)
         wiper.safety_retract()
     finally:
-        arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
+        wiper.contact_mode(False)
     result.min_blueness, result.scoring_view = wiper.min_blueness, dict(wiper.view)
     if isinstance(wiper.arm, CalibratedArm):
         result.force_calibration = wiper.arm.record()
