@@ -13,10 +13,13 @@ paper: 3 mm glass, the wiping normal = the true normal turned by 5.8° (run.py's
   45.2 % (config/schema.py WipeConfig); "paper" reports those seeds as before.
 validation: the same protocol on seeds 10-19, which no fit touched (targets 52.2 +- 5 and 45.2 +- 5 %, regulated
   above unregulated).
-alpha_vs_error: α (camera) for wiping-normal errors of 0, 2, 4, 6, 8, 10° (seed 0, the same turn axis at every
-  error), lists in that order for unregulated, regulated (three round trips each) and closed_loop, which first
-  re-estimates the plane from contact (rounds of three touch probes, two to four, until a round turns the plane
-  by at most 1°: the plane through the arm's measured wiper positions; trial/wiping.py _measure_plane; no truth) and then wipes until the camera's α reaches
+alpha_vs_error: α (camera) for wiping-normal errors of 0, 2, 4, 6, 8, 10° (seed 0), lists in that order for
+  unregulated, regulated (three round trips each) and closed_loop, with the pad tilted against the plate across
+  its stroke (the top-level lists) and along it (`by_tilt`, each with the true force's share in the band; a random
+  turn axis hides the difference: tilted along the stroke, regulated α holds but the force leaves the band,
+  tilted across, α falls); closed_loop first re-estimates the plane from contact (rounds of three touch probes,
+  two to four, until a round turns the plane by at most 1°: the plane through the arm's measured wiper
+  positions; trial/wiping.py _measure_plane; no truth) and then wipes until the camera's α reaches
   wipe.target_alpha_pct = 95 % or the stroke budget is spent. closed_loop_reestimate_error_deg: that plane's
   error against the truth (scored here, never seen by the trial).
 closed_loop: wipe.mode = closed_loop (regulated round trips, then look, plan strokes over what the camera still
@@ -66,9 +69,24 @@ def _scenario_path() -> str:
     return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), SCENARIO)
 
 
-def wipe_direct(mode: str, seed: int, error_deg: float, overrides=(), extra_keys=()) -> dict:
-    """run_wiping on a fresh backend with the true normal turned by error_deg; the record's main keys (KEYS, then
-    `extra_keys`)."""
+TILTS = ("across_stroke", "along_stroke")  # alpha_vs_error's turn axes: how the pad is tilted against the plate
+
+
+def turned_about_stroke(normal_stage: np.ndarray, error_deg: float, tilt: str) -> np.ndarray:
+    """The true normal turned by `error_deg` so that a pad laid on the turned plane is tilted against the plate
+    across its stroke (`tilt` = "across_stroke": turned about the stroke's direction, the plate's horizontal) or
+    along it ("along_stroke": about the in-plane axis across the stroke)."""
+    from wiper_sim.geometry import axis_angle
+
+    stroke = np.cross([0.0, 0.0, 1.0], normal_stage)
+    stroke /= np.linalg.norm(stroke)
+    axis = stroke if tilt == "across_stroke" else np.cross(normal_stage, stroke)
+    return axis_angle(axis, np.deg2rad(error_deg)) @ normal_stage
+
+
+def wipe_direct(mode: str, seed: int, error_deg: float, overrides=(), extra_keys=(), tilt: str | None = None) -> dict:
+    """run_wiping on a fresh backend with the true normal turned by error_deg (about a random axis from the seed,
+    or as `tilt` says: turned_about_stroke); the record's main keys (KEYS, then `extra_keys`)."""
     from wiper_sim.config import load_scenario
     from wiper_sim.geometry import angle_between_deg
     from wiper_sim.sim.backend import SimBackend
@@ -82,7 +100,8 @@ def wipe_direct(mode: str, seed: int, error_deg: float, overrides=(), extra_keys
     t0 = time.perf_counter()
     try:
         devices = Devices(backend.arm, backend.humidifier, backend.camera, backend.clock)
-        normal = turned_normal(backend.truth.normal_stage(), error_deg, np.random.default_rng(seed + 7919))
+        normal = (turned_normal(backend.truth.normal_stage(), error_deg, np.random.default_rng(seed + 7919))
+                  if tilt is None else turned_about_stroke(backend.truth.normal_stage(), error_deg, tilt))
         record = run_wiping(devices, scenario, backend.world.cell.world_T_stage, normal, backend.truth).record()
         true_normal = backend.truth.normal_stage()
     finally:
@@ -120,18 +139,27 @@ def validation(seeds=VALIDATION_SEEDS) -> dict:
 
 
 def alpha_vs_error(seed: int = 0, errors=ERRORS_DEG) -> dict:
-    """α (camera, %) against the wiping normal's error for each mode, one seed (the same turn axis at every error):
-    unregulated and regulated three round trips along the turned plane; closed_loop re-estimates the plane from
-    contact first (trial/wiping.py _measure_plane), then wipes to wipe.target_alpha_pct within the stroke budget."""
-    runs = {m: [wipe_direct(m, seed, e) for e in errors] for m in CURVE_MODES}
-    out = {"errors_deg": list(errors), "seed": seed}
-    out |= {m: [r["alpha_pct"] for r in runs[m]] for m in CURVE_MODES}
-    out |= {f"{m}_true": [r["alpha_true_pct"] for r in runs[m]] for m in CURVE_MODES}
-    out["closed_loop_strokes"] = [r["strokes"] for r in runs["closed_loop"]]
-    out["closed_loop_reestimate_error_deg"] = [r["reestimate_error_deg"][-1] if r["reestimate_error_deg"] else None
-                                               for r in runs["closed_loop"]]
-    out["unregulated_safety_stop"] = [r["safety_stop"] for r in runs["unregulated"]]
-    out["runs"] = runs
+    """α (camera, %) against the wiping normal's error for each mode, one seed, for both ways the pad can be tilted
+    against the plate (TILTS): unregulated and regulated three round trips along the turned plane; closed_loop
+    re-estimates the plane from contact first (trial/wiping.py _measure_plane), then wipes to
+    wipe.target_alpha_pct within the stroke budget. The top-level lists are the pad tilted across its stroke (part
+    of the pad lifts off the stain's width: the α the error costs); `by_tilt` has both, with the true force's
+    share in the band (tilted along the stroke, the plate runs away from the estimated line over a stroke, and the
+    regulator has to follow a depth ramp)."""
+    out = {"errors_deg": list(errors), "seed": seed, "top_level_tilt": TILTS[0], "by_tilt": {}}
+    for tilt in TILTS:
+        runs = {m: [wipe_direct(m, seed, e, tilt=tilt) for e in errors] for m in CURVE_MODES}
+        part = {m: [r["alpha_pct"] for r in runs[m]] for m in CURVE_MODES}
+        part |= {f"{m}_true": [r["alpha_true_pct"] for r in runs[m]] for m in CURVE_MODES}
+        part |= {f"{m}_force_in_band_frac_true": [r["force_in_band_frac_true"] for r in runs[m]] for m in CURVE_MODES}
+        part["closed_loop_strokes"] = [r["strokes"] for r in runs["closed_loop"]]
+        part["closed_loop_reestimate_error_deg"] = [r["reestimate_error_deg"][-1] if r["reestimate_error_deg"]
+                                                    else None for r in runs["closed_loop"]]
+        part["safety_stops"] = {m: [r["safety_stop"] for r in runs[m]] for m in CURVE_MODES}
+        part["runs"] = runs
+        out["by_tilt"][tilt] = part
+    top = out["by_tilt"][TILTS[0]]
+    out |= {k: top[k] for k in top if k not in ("runs", "safety_stops")}
     return out
 
 
