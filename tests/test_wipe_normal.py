@@ -49,6 +49,13 @@ def test_the_paper_takes_over_past_the_bound_or_for_another_fault():
     assert _wipe_normal(_vapor(_estimate(-19.0, "model", False, 2.8, "uncertain"), PAPER), 0.0).choice == "paper"
 
 
+def test_a_wipe_normal_with_an_unknown_choice_is_refused():
+    from wiper_sim.trial.run import WipeNormal
+
+    with pytest.raises(ValueError, match="WipeNormal.choice = 'guess': one of model, model_beyond_claim"):
+        WipeNormal(PAPER.normal, "guess", "a guess")
+
+
 def test_no_usable_estimate_refuses_the_trial():
     model = _estimate(-19.0, "model", False, 9.0, "uncertain")
     paper = _estimate(float("nan"), "paper", False, float("nan"), "no_fit")

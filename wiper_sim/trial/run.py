@@ -99,6 +99,10 @@ class WipeNormal:
     choice: str
     source: str
 
+    def __post_init__(self) -> None:
+        if self.choice not in WIPE_NORMAL_CHOICES:
+            raise ValueError(f"WipeNormal.choice = {self.choice!r}: one of {', '.join(WIPE_NORMAL_CHOICES)}")
+
     @property
     def felt_for_first(self) -> bool:
         """A normal the model did not give (the paper's estimate: ~15 deg off on the twin) is touched for first

@@ -456,8 +456,8 @@ def _measure_plane(wiper: _Wiper, result: WipingResult, scenario: Scenario, worl
     Each approach starts far enough out (probe_clearance_m) to clear a plate tilted `first_tilt_deg` from the
     estimated plane in the first round; in a later one, as far as the last round turned the plane (at least
     PROBE_SETTLED_TILT_DEG): a plate 30 deg off lies 60 mm in front of the estimated plane at a probe point 100 mm
-    from the hinges, and a move to the bare standoff would drive the pad into it. Measured at 33 deg off (glass,
-    az -40, el +10): the first round came within 16 deg, the second within 0.4 deg."""
+    from the hinges, and a move to the bare standoff would drive the pad into it. Measured at 33 deg off (glass
+    over coffee, az -40, el +10, the wide sweep): the rounds came within 15.7, 0.18 and 0.23 deg of the plate."""
     w = scenario.wipe
     tilt_deg = first_tilt_deg
     for k in range(PROBE_MAX_ROUNDS):
