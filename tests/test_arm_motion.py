@@ -5,8 +5,9 @@ import pytest
 
 from wiper_sim.config import load_scenario
 from wiper_sim.geometry import invert
-from wiper_sim.robot.motion import Arc, Line, follow
-from wiper_sim.sim.arm import SimArm
+from wiper_sim.robot.motion import Arc, JointLine, Line, follow, follow_joints
+from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode
+from wiper_sim.sim.arm import SimArm, SimArmError
 from wiper_sim.sim.world import SimWorld
 from wiper_sim.trial.poses import look_pose, spray_start_pose
 
@@ -70,3 +71,28 @@ def test_arc_about_a_point_keeps_it_at_the_image_centre(world_and_arm):
     assert max(offsets) < 20.0, f"the point strays {max(offsets):.1f} px from the image centre"
     distance = np.linalg.norm(arm.tool_pose("camera")[:3, 3] - point)
     assert distance == pytest.approx(0.1, abs=2e-3)
+
+
+def test_a_view_across_the_wrist_singularity_stalls_a_straight_line_and_a_joint_line_reaches_it():
+    """The wide sweep's refusal (glass over a photo at az -40, issue #13): from the scan's end (A6 -42 deg) the
+    scoring view's joints have A6 +63 deg. The Cartesian servo cannot take the wrist through A6 = 0 on a line
+    and runs A5 and A7 toward their stops; the point-to-point move to the planner's joints gets there."""
+    world = SimWorld(load_scenario(None, ["reality.profile=ideal", "plate.azimuth_deg=-40"]))
+    arm = SimArm(world)
+    q_scan_end = np.deg2rad([-14.0, 29.0, 0.0, -68.0, -120.0, -42.0, 19.0])
+    arm.reset_to(np.deg2rad([51.0, 35.0, -26.0, -75.0, -62.0, 63.0, 9.0]))
+    world_T_view = arm.tool_pose("camera")
+    arm.reset_to(q_scan_end)
+    follow(arm, Line(arm.tool_pose("camera"), world_T_view, 0.1, "camera"), 1.0 / world.control_dt)
+    arm.servo(world_T_view, 0.3, "camera")
+    assert np.linalg.norm(arm.tool_pose("camera")[:3, 3] - world_T_view[:3, 3]) > 0.1  # stalled, far off
+
+    arm.reset_to(q_scan_end)
+    q_goal = arm.solve_ik(world_T_view, "camera", q_scan_end)
+    assert np.sign(q_goal[5]) != np.sign(q_scan_end[5])  # the wrist flips
+    follow_joints(arm, JointLine(q_scan_end, q_goal), 1.0 / world.control_dt)
+    arm.servo(world_T_view, 0.3, "camera")
+    assert np.linalg.norm(arm.tool_pose("camera")[:3, 3] - world_T_view[:3, 3]) < 3e-3
+    arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, CartesianStiffness())
+    with pytest.raises(SimArmError, match="servo_joints needs joint impedance"):
+        arm.servo_joints(q_goal, 0.1)

@@ -135,6 +135,19 @@ def test_servo_streams_joint_position_commands_and_switches_the_controller(bridg
     assert bridge.controllers["lbr_joint_position_command_controller"] == "active"
 
 
+def test_servo_joints_streams_bounded_steps_to_a_joint_goal_and_refuses_a_bad_one(bridge, arm):
+    goal = Q0 + np.array([0.1, -0.05, 0.0, 0.08, 0.0, -0.1, 0.2])
+    arm.servo_joints(goal, 1.0)
+    _wait_for(lambda: np.allclose(bridge.joints(), goal, atol=1e-6), "the arm never reached the joint goal")
+    assert bridge.errors == []
+    steps = np.diff([np.array(q) for _, q in [(None, Q0)] + bridge.commands], axis=0)
+    assert np.max(np.abs(steps)) <= 0.5 / 100.0 + 1e-9  # max_joint_speed_rad_per_s / publish_rate_hz
+    n_published = len(_published(bridge))
+    with pytest.raises(ValueError, match="not 7 finite joint angles"):
+        arm.servo_joints(np.zeros(6), 0.1)
+    assert len(_published(bridge)) == n_published  # refused before anything is sent
+
+
 def test_forward_position_controller_variant(bridge):
     arm = LbrFriRos2Arm("127.0.0.1", bridge.port, command_controller="forward_position_controller")
     try:

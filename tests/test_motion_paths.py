@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from wiper_sim.geometry import look_at_rotation, make_pose
-from wiper_sim.robot.motion import Arc, Chain, Line, MotionError, cross_spray_path, trapezoid_duration
+from wiper_sim.robot.motion import (Arc, Chain, JointLine, Line, MotionError, cross_spray_path, follow_joints,
+                                   trapezoid_duration)
 
 
 def tool_pose(x=0.5, y=0.0, z=0.5):
@@ -51,7 +52,37 @@ def test_cross_spray_is_three_and_three_reciprocations_of_length_2l():
     assert np.all(np.abs(last[:, 2]) < 1e-12)
 
 
+def test_a_joint_line_is_timed_by_the_joint_that_travels_farthest_and_ends_on_its_goal():
+    start, goal = np.zeros(7), np.array([0.2, -1.2, 0.0, 0.4, 0.0, 1.0, -0.1])
+    path = JointLine(start, goal, speed_rad_s=0.3, accel_rad_s2=0.6)
+    assert path.duration_s == pytest.approx(trapezoid_duration(1.2, 0.3, 0.6))  # A2's 1.2 rad sets the time
+    np.testing.assert_allclose(path.q_at(0.0), start)
+    np.testing.assert_allclose(path.q_at(path.duration_s), goal, atol=1e-12)
+    half = path.q_at(path.duration_s / 2)
+    np.testing.assert_allclose(half, goal / 2, atol=1e-9)  # every joint on the same line: half way at half time
+
+    class JointArm:
+        def __init__(self):
+            self.set_points = []
+
+        def servo_joints(self, q_rad, duration_s):
+            self.set_points.append((q_rad, duration_s))
+
+    arm = JointArm()
+    follow_joints(arm, path, 100.0)
+    speeds = np.abs(np.diff([q for q, _ in arm.set_points], axis=0)).max(axis=1) * 100.0
+    assert len(arm.set_points) == int(np.ceil(path.duration_s * 100.0 - 1e-9))
+    np.testing.assert_allclose(arm.set_points[-1][0], goal, atol=1e-12)
+    assert speeds.max() <= 0.3 + 1e-6
+
+
 def test_bad_paths_are_refused():
+    with pytest.raises(MotionError, match="start has 7 joints and goal 6"):
+        JointLine(np.zeros(7), np.zeros(6))
+    with pytest.raises(MotionError, match="not finite"):
+        JointLine(np.zeros(7), np.full(7, np.nan))
+    with pytest.raises(MotionError, match="speed_rad_s"):
+        JointLine(np.zeros(7), np.ones(7), speed_rad_s=0.0)
     with pytest.raises(MotionError, match="speed"):
         Line(tool_pose(), tool_pose(y=0.1), speed_m_s=0.0)
     with pytest.raises(MotionError, match="rotation axis"):

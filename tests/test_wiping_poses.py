@@ -153,6 +153,34 @@ def test_a_half_turn_in_contact_mode_is_made_in_joint_impedance_and_contact_mode
     assert arm.moves == []
 
 
+def test_a_joint_move_needs_a_planner_and_joint_set_points_and_leaves_contact_mode_for_its_time():
+    from wiper_sim.robot.interfaces import ControlMode
+    from wiper_sim.trial.wiping import _Wiper
+
+    scenario = load_scenario(None, SMALL)
+    plane = _plane(-40, 0)[0]
+    view = plane.facing_pose(0.0, -60.0, 0.27)
+    lines_only = _Wiper(_devices(FakeArm()), scenario, plane, None)
+    assert not lines_only.travel_joints(view, "camera", None)  # FakeArm takes no joint set-points
+
+    class JointFakeArm(FakeArm):
+        def servo_joints(self, q_rad, duration_s):
+            self.moves.append(("joints", np.array(q_rad)))
+
+    arm = JointFakeArm()
+    wiper = _Wiper(_devices(arm), scenario, plane, None)
+    wiper.contact_mode(True)
+    arm.moves.clear()
+    assert wiper.travel_joints(view, "camera", None)
+    kinds = [m[0] for m in arm.moves]
+    assert kinds[0] == "mode" and arm.moves[0][1][0] == ControlMode.JOINT_IMPEDANCE
+    assert kinds[-1] == "mode" and arm.moves[-1][1][0] == ControlMode.CARTESIAN_IMPEDANCE
+    joint_moves = [m[1] for m in arm.moves if m[0] == "joints"]
+    np.testing.assert_allclose(joint_moves[-1], arm.solve_ik(view, "camera"))  # ends on the planner's joints
+    nowhere = _Wiper(_devices(JointFakeArm(lambda pose, tcp: True)), scenario, plane, None)
+    assert not nowhere.travel_joints(view, "camera", np.zeros(7))  # no IK solution: no move
+
+
 def test_no_reachable_scoring_view_is_refused_before_the_arm_moves():
     scenario = load_scenario(None, SMALL)
     _, normal = _plane(40, 20)
@@ -209,7 +237,8 @@ def test_the_wide_sweeps_corners_wipe(pose):
                                               f"plate.elevation_deg={el}"])
     assert rec["n_initial_px"] > 1000 and rec["alpha_pct"] > 10.0, rec
     assert rec["force_in_band_frac_true"] > 0.85 and not rec["safety_stop"], rec
-    assert set(rec["scoring_view"]) == {"up_deg", "side_deg", "distance_mm"}
+    assert set(rec["scoring_view"]) == {"up_deg", "side_deg", "distance_mm", "travel"}
+    assert rec["scoring_view"]["travel"] == "straight line"
     assert rec["wiper_roll_deg"] == (180.0 if (az, el) == (-40, 20) else 0.0), rec  # the half turn only where needed
 
 

@@ -267,6 +267,21 @@ class LbrFriRos2Arm(LinkedArm):
             period_s = 1.0 / self.publish_rate_hz
             self._stream(lambda now: self._compliant_goal(now, world_T_tcp, tcp, period_s), float(duration_s), state)
 
+    def servo_joints(self, q_rad: np.ndarray, duration_s: float) -> None:
+        """Stream joint positions toward the joint set-point `q_rad` (A1..A7, rad) for duration_s, at most
+        max_joint_speed_rad_per_s, checking the session before every one (a point-to-point move's building block)."""
+        q_goal = np.array(q_rad, dtype=float)
+        if q_goal.shape != (7,) or not np.all(np.isfinite(q_goal)):
+            raise ValueError(f"servo_joints: {q_goal.tolist()} is not 7 finite joint angles (rad)")
+        if duration_s < 0:
+            raise ValueError(f"duration_s {duration_s} must be >= 0")
+        state = self._require_commanding("move")
+        if not self._controller_active:
+            self.activate_command_controller()
+        if self._q_command is None:
+            self._q_command = seven(state, "measured_joint_position", self.topic("state"))
+        self._stream(lambda _state: q_goal, float(duration_s), state)
+
     def _base_T_flange(self, world_T_tcp: np.ndarray, tcp: str) -> np.ndarray:
         return invert(self._world_T_base) @ world_T_tcp @ invert(self._reported_T_tcp(tcp))
 

@@ -111,6 +111,10 @@ class Arm(Protocol):
     def stop(self) -> None:
         """Hold the current pose; on hardware also cancel any queued motion."""
 
+    # Optional, looked up with getattr: `solve_ik(world_T_tcp, tcp, q_init)` (a planner: joints that reach a pose,
+    # raising where none do; the twin's) and `servo_joints(q_rad, duration_s)` (one joint set-point, held for
+    # duration_s, in joint impedance or position control: a point-to-point move's building block).
+
 
 @runtime_checkable
 class Humidifier(Protocol):

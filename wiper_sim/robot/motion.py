@@ -3,7 +3,9 @@
 A path is a function of time: `pose_at(t)` gives the `world_T_tcp` set-point at t seconds after its start, for
 t in [0, duration_s]. Paths are pure geometry and timing; any Arm follows one through `follow()`, which streams
 the set-points with `Arm.servo` at a control rate. Speeds are in m/s inside (mm/s only at the edges), and every
-moving path uses a trapezoidal speed profile so that the commanded acceleration stays bounded.
+moving path uses a trapezoidal speed profile so that the commanded acceleration stays bounded. One path is in
+joint space: `JointLine` (a point-to-point move, `q_at(t)`), which `follow_joints()` streams to an arm that takes
+joint set-points (`servo_joints`, an optional capability of an Arm).
 """
 
 from __future__ import annotations
@@ -16,6 +18,10 @@ import numpy as np
 from wiper_sim.geometry import axis_angle, make_pose, rotation_log, slerp_rotation
 
 DEFAULT_ACCEL_M_S2 = 0.5  # tool acceleration limit for path timing; the iiwa does far more, the mist prefers less
+# A free joint-space move's speed and acceleration (rad/s, rad/s²): about a fifth of the iiwa 14's slowest axis
+# (A1/A2 at 85 deg/s), the override a cell runs PTP moves at near a fixture.
+DEFAULT_JOINT_SPEED_RAD_S = 0.3
+DEFAULT_JOINT_ACCEL_RAD_S2 = 0.6
 
 
 class MotionError(ValueError):
@@ -187,6 +193,37 @@ class Chain:
         return self.segments[i].pose_at(local)
 
 
+@dataclass
+class JointLine:
+    """A point-to-point move: the joints (rad) on a straight line in joint space from `start_rad` to `goal_rad`,
+    timed by the joint that travels farthest, on a trapezoid of `speed_rad_s` and `accel_rad_s2`. The tool's path
+    is not a line; what it buys is a move that no Cartesian singularity or straight-line reach stops."""
+
+    start_rad: np.ndarray
+    goal_rad: np.ndarray
+    speed_rad_s: float = DEFAULT_JOINT_SPEED_RAD_S
+    accel_rad_s2: float = DEFAULT_JOINT_ACCEL_RAD_S2
+    duration_s: float = field(init=False)
+
+    def __post_init__(self):
+        self.start_rad = np.asarray(self.start_rad, dtype=float).copy()
+        self.goal_rad = np.asarray(self.goal_rad, dtype=float).copy()
+        if self.start_rad.shape != self.goal_rad.shape:
+            raise MotionError(f"JointLine: start has {self.start_rad.size} joints and goal {self.goal_rad.size}")
+        if not np.all(np.isfinite(self.goal_rad)):
+            raise MotionError(f"JointLine: goal {self.goal_rad.tolist()} rad is not finite")
+        _check_speed(self.speed_rad_s, "speed_rad_s")
+        _check_speed(self.accel_rad_s2, "accel_rad_s2")
+        self._span = float(np.max(np.abs(self.goal_rad - self.start_rad), initial=0.0))
+        self.duration_s = trapezoid_duration(self._span, self.speed_rad_s, self.accel_rad_s2)
+
+    def q_at(self, t: float) -> np.ndarray:
+        if self._span <= 0.0:
+            return self.goal_rad.copy()
+        s = trapezoid_progress(t, self._span, self.speed_rad_s, self.accel_rad_s2) / self._span
+        return self.start_rad + s * (self.goal_rad - self.start_rad)
+
+
 def translated(pose: np.ndarray, offset_m) -> np.ndarray:
     """The same orientation, moved by a world-frame offset (metres)."""
     out = pose.copy()
@@ -235,6 +272,16 @@ def cross_spray_path(world_T_nozzle: np.ndarray, arm_length_m: float, one_way_ti
         for direction in order:
             segments.extend(reciprocation(world_T_nozzle, direction, arm_length_m, one_way_time_s).segments)
     return Chain(segments)
+
+
+def follow_joints(arm, path: JointLine, rate_hz: float) -> None:
+    """Stream a JointLine's set-points to `arm.servo_joints` at `rate_hz` (the arm in joint impedance)."""
+    if rate_hz <= 0:
+        raise MotionError(f"rate_hz = {rate_hz!r}: must be positive")
+    dt = 1.0 / rate_hz
+    n = max(1, int(np.ceil(path.duration_s / dt - 1e-9)))
+    for k in range(1, n + 1):
+        arm.servo_joints(path.q_at(min(k * dt, path.duration_s)), dt)
 
 
 def follow(arm, path: CartesianPath, rate_hz: float = 100.0,

@@ -251,15 +251,31 @@ class SimArm:
             return
         dt = self.world.control_dt
         for _ in range(ticks):
-            q_prev = self.q_set
-            self.q_set = self.ik.step(self.q_set, world_T_tcp, site, dt)
-            qd_set = (self.q_set - q_prev) / dt
-            qdd_set = (qd_set - self._qd_set) / dt
-            self._qd_set = qd_set
-            # Feed-forward through the position input, so that τ = kp(q_d - q) + kv(q̇_d - q̇) + M q̈_d.
-            feed_forward = self.joint_kv * qd_set + self._arm_mass @ qdd_set
-            self.world.data.ctrl[self.act_ids] = self.q_set + feed_forward / self.joint_kp
-            self.world.tick()
+            self._command_joints(self.ik.step(self.q_set, world_T_tcp, site, dt), dt)
+
+    def servo_joints(self, q_rad: np.ndarray, duration_s: float) -> None:
+        """Command one joint set-point (rad, A1..A7) in joint impedance and hold it for `duration_s` (at least one
+        control tick): the building block of a point-to-point move (robot.motion.JointLine)."""
+        if self.mode == ControlMode.CARTESIAN_IMPEDANCE:
+            raise SimArmError("servo_joints needs joint impedance: the arm is in Cartesian impedance")
+        q_rad = np.array(q_rad, dtype=float)
+        if q_rad.shape != (7,) or not np.all(np.isfinite(q_rad)):
+            raise SimArmError(f"servo_joints: {q_rad.tolist()} is not 7 finite joint angles (rad)")
+        dt = self.world.control_dt
+        for _ in range(max(1, int(round(duration_s / dt)))):
+            self._command_joints(q_rad, dt)
+
+    def _command_joints(self, q_set: np.ndarray, dt: float) -> None:
+        """One control tick toward the joint set-point `q_set` (rad)."""
+        q_prev = self.q_set
+        self.q_set = q_set
+        qd_set = (self.q_set - q_prev) / dt
+        qdd_set = (qd_set - self._qd_set) / dt
+        self._qd_set = qd_set
+        # Feed-forward through the position input, so that τ = kp(q_d - q) + kv(q̇_d - q̇) + M q̈_d.
+        feed_forward = self.joint_kv * qd_set + self._arm_mass @ qdd_set
+        self.world.data.ctrl[self.act_ids] = self.q_set + feed_forward / self.joint_kp
+        self.world.tick()
 
     def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> None:
         mode = ControlMode(mode)

@@ -30,6 +30,9 @@ Reach (trial/poses.py): before the phase moves, the paper's line (ends and centr
 plane) and a scoring view are checked with the arm's planner where it has one; the scoring view is aimed at the
 nominal stain on the estimated plane, square where the arm reaches that, else closer or turned off square; a
 phase with no reachable line or view is refused (`WipingRefused`, a TrialRefused: the trial's status says why).
+The arm travels to a view on a straight line; where that stops short (the wrist singularity, A6 through 0, on the
+way from the scan's end at az -40), it makes a point-to-point move to the planner's joints instead, on an arm that
+plans and takes joint set-points (the twin's; `_Wiper.travel_joints`). The record's `scoring_view.travel` says which.
 Wrist (trial/wrist.py): the symmetric pad's roll about its axis (0, or π where roll 0 nears an axis limit over the
 line) is chosen per phase at the scoring view; its half turns are made in joint impedance: there, before contact,
 and in the closed loop around each look.
@@ -49,20 +52,22 @@ from wiper_sim.perception.ink import MIN_BLUENESS_DN, coverage_blueness, ink_sco
 from wiper_sim.robot.force import BandRegulator
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode, Frame
 from wiper_sim.robot.joint_limits import joint_at_axis_limit
-from wiper_sim.robot.motion import Line, trapezoid_duration, trapezoid_progress
+from wiper_sim.robot.motion import JointLine, Line, follow_joints, trapezoid_duration, trapezoid_progress
 from wiper_sim.robot.devices import Devices
 from wiper_sim.trial.active_vapor import TrialRefused
 from wiper_sim.trial.force_calibration import CalibratedArm, calibrated_arm
 from wiper_sim.trial.poses import (EstimatedPlane, plan_lines, plane_normal_through, probe_points_mm,  # noqa: F401
                                   reach_error, scoring_views, stain_corners_mm, stain_line)
 from wiper_sim.trial.wiping_result import ForceTrace, Look, WipingResult
-from wiper_sim.trial.wrist import WIPER_ROLLS_RAD, WristTurn, choose_wiper_roll, half_turn_seed, line_poses, rolled
+from wiper_sim.trial.wrist import (WIPER_ROLLS_RAD, WristTurn, choose_wiper_roll, half_turn_seed, line_poses, rolled,
+                                  wrist_flip_seed)
 
 TRAVEL_SPEED_M_S = 0.10   # free-space moves between views and strokes
 RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
 SETTLE_S = 0.3            # hold before a scoring photo
 STROKE_ACCEL_M_S2 = 0.5   # stroke speed ramps (as motion.DEFAULT_ACCEL_M_S2)
 VIEW_REACHED_MM = 10.0    # the camera settled farther than this from the scoring view did not reach it
+TRAVEL_ELBOW_MAX_DEG = 20.0  # a point-to-point move's goal keeps the elbow A3 this near 0 (the servo's E1)
 PROBE_ROUNDS = 2          # touch probes: at least this many rounds of three contacts re-estimate the plane
 PROBE_MAX_ROUNDS = 4      # and at most this many, while a round still turns it
 PROBE_CONVERGED_DEG = 1.0  # a round that turns the plane by no more is the last
@@ -173,6 +178,38 @@ class _Wiper:
             if record_phase is not None:
                 self.record_force(record_phase)
 
+    def off_mm(self, world_T_tcp: np.ndarray, tcp: str) -> float:
+        """How far (mm) the arm's measured `tcp` is from `world_T_tcp`."""
+        return float(np.linalg.norm(self.arm.tool_pose(tcp)[:3, 3] - world_T_tcp[:3, 3])) * 1000.0
+
+    def travel_joints(self, world_T_tcp: np.ndarray, tcp: str, q_seed: np.ndarray | None) -> bool:
+        """A point-to-point move (robot.motion.JointLine, in joint impedance) to the planner's joints for `tcp` at
+        a pose, sought from `q_seed` (where the failed move began), from it with the wrist in the other branch
+        (wrist.wrist_flip_seed) and from the joints now; of the solutions with the elbow A3 within
+        TRAVEL_ELBOW_MAX_DEG of 0, the nearest 0. False where the arm has no planner (`solve_ik`) or takes no joint
+        set-points (`servo_joints`), or no such solution is found."""
+        solve = getattr(self.arm, "solve_ik", None)
+        if solve is None or getattr(self.arm, "servo_joints", None) is None:
+            return False
+        solutions = []
+        for seed in (q_seed, None if q_seed is None else wrist_flip_seed(q_seed), self.arm.joint_positions()):
+            try:
+                solutions.append(np.asarray(solve(world_T_tcp, tcp) if seed is None else solve(world_T_tcp, tcp, seed)))
+            except (RuntimeError, ValueError):
+                continue
+        # The Cartesian moves after it hold the elbow (A3, KUKA's E1) at 0: a solution with the elbow swung far
+        # out would have them swivel it back, and the tool would leave the view (309 mm at az -40, el +10).
+        solutions = [q for q in solutions if q.size == 7 and abs(np.degrees(q[2])) <= TRAVEL_ELBOW_MAX_DEG]
+        if not solutions:
+            return False
+        q_goal = min(solutions, key=lambda q: abs(q[2]))
+        if self.contact_stiffness is not None:
+            self.d.arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
+        follow_joints(self.arm, JointLine(self.arm.joint_positions(), q_goal), 1.0 / self.dt)
+        if self.contact_stiffness is not None:
+            self.d.arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, self.contact_stiffness)
+        return True
+
     def record_force(self, phase: str, steady: int = -1) -> float:
         """Record the estimated and true F_n (N) without the safety check; returns the estimate. Where the truth
         gives the physics steps' true pad force, the steps since the last record go into the trace with `phase`."""
@@ -193,10 +230,18 @@ class _Wiper:
         self.turn_wrist(*self.plane.to_plane_mm(self.arm.tool_pose("wiper")[:3, 3])[0], turned=False)
         while True:  # the arm's own controller may stop short of a view the planner reaches: the next one
             pose = self.plan_view()
+            q_start = self.arm.joint_positions()
             self.move_to(pose, "camera")
             self.arm.servo(pose, SETTLE_S, "camera")
-            off_mm = float(np.linalg.norm(self.arm.tool_pose("camera")[:3, 3] - pose[:3, 3])) * 1000.0
+            off_mm = self.off_mm(pose, "camera")
+            if off_mm > VIEW_REACHED_MM and self.travel_joints(pose, "camera", q_start):
+                # A straight line can stall at the wrist singularity (A6 through 0) or a joint limit on the way; a
+                # point-to-point move to the planner's joints does not.
+                self.arm.servo(pose, SETTLE_S, "camera")
+                self.view["travel"] = f"joint space (the straight line stopped {off_mm:.0f} mm short)"
+                off_mm = self.off_mm(pose, "camera")
             if off_mm <= VIEW_REACHED_MM:
+                self.view.setdefault("travel", "straight line")
                 break
             self.view_refused.append(f"{self.view}: the arm stopped {off_mm:.1f} mm short")
             self.view_pose = None
@@ -412,6 +457,7 @@ def run_wiping(devices: Devices, scenario: Scenario, world_T_stage: np.ndarray, 
     finally:
         wiper.contact_mode(False)
     result.min_blueness, result.scoring_view = wiper.min_blueness, dict(wiper.view)
+    result.scoring_views_refused = wiper.view_refused  # the same list: a refusal at the final look shows too
     if isinstance(wiper.arm, CalibratedArm):
         result.force_calibration = wiper.arm.record()
     result.contact_depth_mm = None if wiper.contact_depth_m is None else wiper.contact_depth_m * 1000.0

@@ -104,7 +104,8 @@ class WipingResult:
     contact_depth_mm: float | None = None
     min_blueness: float | None = None
     control: str = "cartesian_impedance"
-    scoring_view: dict = field(default_factory=dict)  # poses.scoring_views: up_deg, side_deg, distance_mm
+    scoring_view: dict = field(default_factory=dict)  # poses.scoring_views: up_deg, side_deg, distance_mm, travel
+    scoring_views_refused: list = field(default_factory=list)  # the candidates before it, each with its reason
     normal_reestimates_stage: list = field(default_factory=list)  # the touch probes: the plane's normals from contact
     lines_refused: list = field(default_factory=list)  # closed loop: planned lines out of reach, with the reason
     wiper_roll: dict = field(default_factory=lambda: {"wiper_roll_deg": 0.0})  # and its margins: trial/wrist.py
@@ -163,7 +164,7 @@ class WipingResult:
                "contact_time_s": float(np.sum(dt[dt < 0.1])) + (float(np.median(dt)) if dt.size else 0.0),
                "contact_depth_mm": self.contact_depth_mm, "ink_min_blueness_dn": self.min_blueness,
                "scoring_view": self.scoring_view, "normal_reestimates_stage": self.normal_reestimates_stage,
-               "lines_refused": self.lines_refused,
+               "lines_refused": self.lines_refused, "scoring_views_refused": self.scoring_views_refused,
                "camera_alpha_history_pct": [ink_scores(self.initial.n_px, lk.n_px, self.a_initial_mm2).alpha_pct
                                             for lk in self.looks] if self.initial.n_px > 0 else []}
         out |= self.wiper_roll

@@ -41,6 +41,14 @@ def half_turn_seed(q_rad: np.ndarray) -> np.ndarray:
     return q
 
 
+def wrist_flip_seed(q_rad: np.ndarray) -> np.ndarray:
+    """Joints with A6 mirrored through 0: the IK seed for the other wrist branch (a view whose joints flip A6,
+    which a Cartesian line cannot reach through the wrist singularity)."""
+    q = np.array(q_rad, dtype=float)
+    q[5] = -q[5]
+    return q
+
+
 def line_poses(plane, line: tuple[float, float, float], standoff_m: float) -> list[np.ndarray]:
     """world_T_wiper (roll 0) of a stroke line (x_a, x_b, y) mm on an EstimatedPlane: the standoff (m) above its
     centre, then its centre and its two ends on the plane."""
