@@ -153,15 +153,17 @@ def test_a_half_turn_in_contact_mode_is_made_in_joint_impedance_and_contact_mode
     assert arm.moves == []
 
 
-def test_a_joint_move_needs_a_planner_and_joint_set_points_and_leaves_contact_mode_for_its_time():
+def test_a_joint_move_needs_a_planner_and_joint_set_points_keeps_off_the_wrist_singularity_and_contact_mode():
     from wiper_sim.robot.interfaces import ControlMode
     from wiper_sim.trial.wiping import _Wiper
 
     scenario = load_scenario(None, SMALL)
     plane = _plane(-40, 0)[0]
     view = plane.facing_pose(0.0, -60.0, 0.27)
+    q_start = np.array([0.0, 0.3, 0.0, -1.5, 0.0, -0.5, 0.0])
     lines_only = _Wiper(_devices(FakeArm()), scenario, plane, None)
-    assert not lines_only.travel_joints(view, "camera", None)  # FakeArm takes no joint set-points
+    assert not lines_only.can_travel() and lines_only.travel_goal(view, "camera", q_start) is None
+    assert not lines_only.reach_by_joints(view, {}, q_start)  # FakeArm takes no joint set-points
 
     class JointFakeArm(FakeArm):
         def servo_joints(self, q_rad, duration_s):
@@ -169,16 +171,19 @@ def test_a_joint_move_needs_a_planner_and_joint_set_points_and_leaves_contact_mo
 
     arm = JointFakeArm()
     wiper = _Wiper(_devices(arm), scenario, plane, None)
+    q_goal = wiper.travel_goal(view, "camera", q_start)
+    np.testing.assert_allclose(q_goal, arm.solve_ik(view, "camera"))  # the wrist may flip (A6 -0.5 to +0.5)
+    at_singularity = _Wiper(_devices(JointFakeArm(wrist=lambda pose: 0.05)), scenario, plane, None)
+    assert at_singularity.travel_goal(view, "camera", q_start) is None  # |A6| under the view's wrist margin
     wiper.contact_mode(True)
     arm.moves.clear()
-    assert wiper.travel_joints(view, "camera", None)
+    wiper.travel_to_joints(q_goal)
     kinds = [m[0] for m in arm.moves]
     assert kinds[0] == "mode" and arm.moves[0][1][0] == ControlMode.JOINT_IMPEDANCE
     assert kinds[-1] == "mode" and arm.moves[-1][1][0] == ControlMode.CARTESIAN_IMPEDANCE
-    joint_moves = [m[1] for m in arm.moves if m[0] == "joints"]
-    np.testing.assert_allclose(joint_moves[-1], arm.solve_ik(view, "camera"))  # ends on the planner's joints
+    np.testing.assert_allclose([m[1] for m in arm.moves if m[0] == "joints"][-1], q_goal)  # ends on the goal
     nowhere = _Wiper(_devices(JointFakeArm(lambda pose, tcp: True)), scenario, plane, None)
-    assert not nowhere.travel_joints(view, "camera", np.zeros(7))  # no IK solution: no move
+    assert nowhere.travel_goal(view, "camera", q_start) is None  # no IK solution
 
 
 def test_no_reachable_scoring_view_is_refused_before_the_arm_moves():

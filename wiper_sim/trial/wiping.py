@@ -30,9 +30,10 @@ Reach (trial/poses.py): before the phase moves, the paper's line (ends and centr
 plane) and a scoring view are checked with the arm's planner where it has one; the scoring view is aimed at the
 nominal stain on the estimated plane, square where the arm reaches that, else closer or turned off square; a
 phase with no reachable line or view is refused (`WipingRefused`, a TrialRefused: the trial's status says why).
-The arm travels to a view on a straight line; where that stops short (the wrist singularity, A6 through 0, on the
-way from the scan's end at az -40), it makes a point-to-point move to the planner's joints instead, on an arm that
-plans and takes joint set-points (the twin's; `_Wiper.travel_joints`). The record's `scoring_view.travel` says which.
+The arm travels to a view on a straight line; where that stops short of every candidate (the wrist singularity, A6
+through 0, on the way from the scan's end at az -40), it makes a point-to-point move to the first one's joints, on
+an arm that plans and takes joint set-points (the twin's; `_Wiper.reach_by_joints`). The record's
+`scoring_view.travel` says which, and `scoring_views_refused` why the candidates before it were passed over.
 Wrist (trial/wrist.py): the symmetric pad's roll about its axis (0, or π where roll 0 nears an axis limit over the
 line) is chosen per phase at the scoring view; its half turns are made in joint impedance: there, before contact,
 and in the closed loop around each look.
@@ -56,8 +57,8 @@ from wiper_sim.robot.motion import JointLine, Line, follow_joints, trapezoid_dur
 from wiper_sim.robot.devices import Devices
 from wiper_sim.trial.active_vapor import TrialRefused
 from wiper_sim.trial.force_calibration import CalibratedArm, calibrated_arm
-from wiper_sim.trial.poses import (EstimatedPlane, plan_lines, plane_normal_through, probe_points_mm,  # noqa: F401
-                                  reach_error, scoring_views, stain_corners_mm, stain_line)
+from wiper_sim.trial.poses import (VIEW_WRIST_MARGIN_RAD, EstimatedPlane, plan_lines, plane_normal_through,  # noqa: F401
+                                  probe_points_mm, reach_error, scoring_views, stain_corners_mm, stain_line)
 from wiper_sim.trial.wiping_result import ForceTrace, Look, WipingResult
 from wiper_sim.trial.wrist import (WIPER_ROLLS_RAD, WristTurn, choose_wiper_roll, half_turn_seed, line_poses, rolled,
                                   wrist_flip_seed)
@@ -182,33 +183,54 @@ class _Wiper:
         """How far (mm) the arm's measured `tcp` is from `world_T_tcp`."""
         return float(np.linalg.norm(self.arm.tool_pose(tcp)[:3, 3] - world_T_tcp[:3, 3])) * 1000.0
 
-    def travel_joints(self, world_T_tcp: np.ndarray, tcp: str, q_seed: np.ndarray | None) -> bool:
-        """A point-to-point move (robot.motion.JointLine, in joint impedance) to the planner's joints for `tcp` at
-        a pose, sought from `q_seed` (where the failed move began), from it with the wrist in the other branch
-        (wrist.wrist_flip_seed) and from the joints now; of the solutions with the elbow A3 within
-        TRAVEL_ELBOW_MAX_DEG of 0, the nearest 0. False where the arm has no planner (`solve_ik`) or takes no joint
-        set-points (`servo_joints`), or no such solution is found."""
-        solve = getattr(self.arm, "solve_ik", None)
-        if solve is None or getattr(self.arm, "servo_joints", None) is None:
+    def reach_by_joints(self, world_T_camera: np.ndarray, view: dict, q_start: np.ndarray) -> bool:
+        """The last resort where no straight line reached a view: a point-to-point move to the first candidate's
+        joints (travel_goal, sought from where its line began); whether the camera got there. A straight line
+        stalls at the wrist singularity: at az -40 from the scan's end the square view's joints flip A6 from -42
+        to +63 deg. Only the last resort: wiping from a view reached this way when a later candidate's line
+        would have reached it crossed the singularity mid-stroke at az -20, el +10 (true force up to 15 N)."""
+        if (q_goal := self.travel_goal(world_T_camera, "camera", q_start)) is None:
             return False
+        self.view_pose, self.view = world_T_camera, dict(view, travel="joint space (no straight line reached a view)")
+        self.travel_to_joints(q_goal)
+        self.arm.servo(world_T_camera, SETTLE_S, "camera")
+        if (off_mm := self.off_mm(world_T_camera, "camera")) <= VIEW_REACHED_MM:
+            return True
+        self.view_refused.append(f"{self.view}: the arm stopped {off_mm:.1f} mm short")
+        self.view_pose = None
+        return False
+
+    def can_travel(self) -> bool:
+        """Whether the arm plans (`solve_ik`) and takes joint set-points (`servo_joints`): the twin's does."""
+        return getattr(self.arm, "solve_ik", None) is not None and getattr(self.arm, "servo_joints", None) is not None
+
+    def travel_goal(self, world_T_tcp: np.ndarray, tcp: str, q_start: np.ndarray) -> np.ndarray | None:
+        """The joints of a point-to-point move to `tcp` at a pose, or None: the planner's solutions sought from
+        `q_start`, from it with the wrist in its other branch (wrist.wrist_flip_seed) and from the joints now, kept
+        where the elbow A3 is within TRAVEL_ELBOW_MAX_DEG of 0 and A6 is off the wrist singularity
+        (poses.VIEW_WRIST_MARGIN_RAD); the one with the elbow nearest 0. None where the arm cannot travel."""
+        if not self.can_travel():
+            return None
         solutions = []
-        for seed in (q_seed, None if q_seed is None else wrist_flip_seed(q_seed), self.arm.joint_positions()):
+        for seed in (q_start, wrist_flip_seed(q_start), self.arm.joint_positions()):
             try:
-                solutions.append(np.asarray(solve(world_T_tcp, tcp) if seed is None else solve(world_T_tcp, tcp, seed)))
+                solutions.append(np.asarray(self.arm.solve_ik(world_T_tcp, tcp, seed)))
             except (RuntimeError, ValueError):
                 continue
         # The Cartesian moves after it hold the elbow (A3, KUKA's E1) at 0: a solution with the elbow swung far
         # out would have them swivel it back, and the tool would leave the view (309 mm at az -40, el +10).
-        solutions = [q for q in solutions if q.size == 7 and abs(np.degrees(q[2])) <= TRAVEL_ELBOW_MAX_DEG]
-        if not solutions:
-            return False
-        q_goal = min(solutions, key=lambda q: abs(q[2]))
+        solutions = [q for q in solutions if q.size == 7 and abs(np.degrees(q[2])) <= TRAVEL_ELBOW_MAX_DEG
+                     and abs(q[5]) >= VIEW_WRIST_MARGIN_RAD]
+        return min(solutions, key=lambda q: abs(q[2])) if solutions else None
+
+    def travel_to_joints(self, q_goal: np.ndarray) -> None:
+        """A point-to-point move (robot.motion.JointLine) to `q_goal` (rad), in joint impedance (contact mode, if
+        on, comes back after it)."""
         if self.contact_stiffness is not None:
             self.d.arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
         follow_joints(self.arm, JointLine(self.arm.joint_positions(), q_goal), 1.0 / self.dt)
         if self.contact_stiffness is not None:
             self.d.arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, self.contact_stiffness)
-        return True
 
     def record_force(self, phase: str, steady: int = -1) -> float:
         """Record the estimated and true F_n (N) without the safety check; returns the estimate. Where the truth
@@ -228,21 +250,22 @@ class _Wiper:
         look counts with the same threshold.
         """
         self.turn_wrist(*self.plane.to_plane_mm(self.arm.tool_pose("wiper")[:3, 3])[0], turned=False)
+        first = None  # the first candidate the straight line stopped short of: (pose, view, joints it began at)
         while True:  # the arm's own controller may stop short of a view the planner reaches: the next one
-            pose = self.plan_view()
+            try:
+                pose = self.plan_view()
+            except WipingRefused:
+                if first is None or not self.reach_by_joints(*first):
+                    raise
+                break
             q_start = self.arm.joint_positions()
             self.move_to(pose, "camera")
             self.arm.servo(pose, SETTLE_S, "camera")
             off_mm = self.off_mm(pose, "camera")
-            if off_mm > VIEW_REACHED_MM and self.travel_joints(pose, "camera", q_start):
-                # A straight line can stall at the wrist singularity (A6 through 0) or a joint limit on the way; a
-                # point-to-point move to the planner's joints does not.
-                self.arm.servo(pose, SETTLE_S, "camera")
-                self.view["travel"] = f"joint space (the straight line stopped {off_mm:.0f} mm short)"
-                off_mm = self.off_mm(pose, "camera")
             if off_mm <= VIEW_REACHED_MM:
                 self.view.setdefault("travel", "straight line")
                 break
+            first = first or (pose, dict(self.view), q_start)
             self.view_refused.append(f"{self.view}: the arm stopped {off_mm:.1f} mm short")
             self.view_pose = None
         frame = self.d.camera.frame()
