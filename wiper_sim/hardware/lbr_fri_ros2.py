@@ -253,13 +253,7 @@ class LbrFriRos2Arm(LinkedArm):
         the session before every one: the set-point's IK solution, or, where a Cartesian spring is emulated, the IK
         solution of the set-point moved by the admittance's offset, recomputed every period."""
         world_T_tcp = check_target(world_T_tcp, duration_s)
-        state = self._require_commanding("move")
-        if not self._controller_active:
-            self.activate_command_controller()
-        if self._q_command is None:
-            self._q_command = seven(state, "measured_joint_position", self.topic("state"))
-            if self._admittance is not None:
-                self._admittance.reset()  # a new session: the spring starts from the set-point again
+        state = self._start_moving()
         if self._admittance is None:
             q_goal = inverse_kinematics(self._base_T_flange(world_T_tcp, tcp), self._q_command)
             self._stream(lambda _state: q_goal, float(duration_s), state)
@@ -275,12 +269,19 @@ class LbrFriRos2Arm(LinkedArm):
             raise ValueError(f"servo_joints: {q_goal.tolist()} is not 7 finite joint angles (rad)")
         if duration_s < 0:
             raise ValueError(f"duration_s {duration_s} must be >= 0")
+        self._stream(lambda _state: q_goal, float(duration_s), self._start_moving())
+
+    def _start_moving(self) -> dict:
+        """The state before a motion's first set-point: the session checked, the command controller active, and,
+        in a new session, the command started from the measured joints (and the spring from the set-point)."""
         state = self._require_commanding("move")
         if not self._controller_active:
             self.activate_command_controller()
         if self._q_command is None:
             self._q_command = seven(state, "measured_joint_position", self.topic("state"))
-        self._stream(lambda _state: q_goal, float(duration_s), state)
+            if self._admittance is not None:
+                self._admittance.reset()  # a new session: the spring starts from the set-point again
+        return state
 
     def _base_T_flange(self, world_T_tcp: np.ndarray, tcp: str) -> np.ndarray:
         return invert(self._world_T_base) @ world_T_tcp @ invert(self._reported_T_tcp(tcp))

@@ -44,6 +44,7 @@ Force statistics (WipingResult.force_stats): the estimate per tick, the truth ra
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -57,11 +58,12 @@ from wiper_sim.robot.motion import JointLine, Line, follow_joints, trapezoid_dur
 from wiper_sim.robot.devices import Devices
 from wiper_sim.trial.active_vapor import TrialRefused
 from wiper_sim.trial.force_calibration import CalibratedArm, calibrated_arm
-from wiper_sim.trial.poses import (VIEW_WRIST_MARGIN_RAD, EstimatedPlane, plan_lines, plane_normal_through,  # noqa: F401
-                                  probe_points_mm, reach_error, scoring_views, stain_corners_mm, stain_line)
+from wiper_sim.trial.poses import (EstimatedPlane, plan_lines, plane_normal_through, probe_points_mm,  # noqa: F401
+                                  reach_error, scoring_views, stain_corners_mm, stain_line)
+from wiper_sim.trial.poses import VIEW_WRIST_MARGIN_RAD
 from wiper_sim.trial.wiping_result import ForceTrace, Look, WipingResult
-from wiper_sim.trial.wrist import (WIPER_ROLLS_RAD, WristTurn, choose_wiper_roll, half_turn_seed, line_poses, rolled,
-                                  wrist_flip_seed)
+from wiper_sim.trial.wrist import (A3, A6, WIPER_ROLLS_RAD, WristTurn, choose_wiper_roll, half_turn_seed, line_poses,
+                                  rolled, wrist_flip_seed)
 
 TRAVEL_SPEED_M_S = 0.10   # free-space moves between views and strokes
 RETRACT_SPEED_M_S = 0.05  # leaving the plate along the normal
@@ -148,11 +150,18 @@ class _Wiper:
         always in joint impedance: in Cartesian impedance nothing holds the wrist's null space, and a half turn
         could carry A5 or A7 onto its stop (the closed loop turns back for each look while in contact mode)."""
         moves = self.wrist.moves(self.arm, self.plane.wiper_pose(x_mm, y_mm, -self.w.standoff_mm / 1e3), turned)
-        in_contact_mode = bool(moves) and self.contact_stiffness is not None
+        if moves:
+            with self.joint_impedance():
+                for pose in moves:
+                    self.move_to(pose, "wiper")
+
+    @contextmanager
+    def joint_impedance(self):
+        """Joint impedance for a free move inside the block; contact mode, if on, comes back after it."""
+        in_contact_mode = self.contact_stiffness is not None
         if in_contact_mode:
             self.d.arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
-        for pose in moves:
-            self.move_to(pose, "wiper")
+        yield
         if in_contact_mode:
             self.d.arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, self.contact_stiffness)
 
@@ -219,18 +228,15 @@ class _Wiper:
                 continue
         # The Cartesian moves after it hold the elbow (A3, KUKA's E1) at 0: a solution with the elbow swung far
         # out would have them swivel it back, and the tool would leave the view (309 mm at az -40, el +10).
-        solutions = [q for q in solutions if q.size == 7 and abs(np.degrees(q[2])) <= TRAVEL_ELBOW_MAX_DEG
-                     and abs(q[5]) >= VIEW_WRIST_MARGIN_RAD]
-        return min(solutions, key=lambda q: abs(q[2])) if solutions else None
+        solutions = [q for q in solutions if q.size == 7 and abs(np.degrees(q[A3])) <= TRAVEL_ELBOW_MAX_DEG
+                     and abs(q[A6]) >= VIEW_WRIST_MARGIN_RAD]
+        return min(solutions, key=lambda q: abs(q[A3])) if solutions else None
 
     def travel_to_joints(self, q_goal: np.ndarray) -> None:
         """A point-to-point move (robot.motion.JointLine) to `q_goal` (rad), in joint impedance (contact mode, if
         on, comes back after it)."""
-        if self.contact_stiffness is not None:
-            self.d.arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
-        follow_joints(self.arm, JointLine(self.arm.joint_positions(), q_goal), 1.0 / self.dt)
-        if self.contact_stiffness is not None:
-            self.d.arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, self.contact_stiffness)
+        with self.joint_impedance():
+            follow_joints(self.arm, JointLine(self.arm.joint_positions(), q_goal), 1.0 / self.dt)
 
     def record_force(self, phase: str, steady: int = -1) -> float:
         """Record the estimated and true F_n (N) without the safety check; returns the estimate. Where the truth

@@ -21,6 +21,8 @@ from wiper_sim.robot.joint_limits import POSITION_LIMITS_DEG
 
 WIPER_ROLLS_RAD = (0.0, np.pi)  # the rolls the symmetric pad allows
 ROLL_FLIP_MARGIN_DEG = 15.0  # roll 0 is kept while every joint stays this far inside its limit over the line
+A3 = 2  # the elbow joint (KUKA's E1: the redundancy the Cartesian servo holds at 0)
+A6 = 5  # the wrist pitch: at 0, A5 and A7 align (the wrist singularity)
 A7 = 6  # the flange joint: it turns the tool about (nearly) its own axis
 
 
@@ -45,7 +47,7 @@ def wrist_flip_seed(q_rad: np.ndarray) -> np.ndarray:
     """Joints with A6 mirrored through 0: the IK seed for the other wrist branch (a view whose joints flip A6,
     which a Cartesian line cannot reach through the wrist singularity)."""
     q = np.array(q_rad, dtype=float)
-    q[5] = -q[5]
+    q[A6] = -q[A6]
     return q
 
 
