@@ -73,3 +73,54 @@ def test_a_pinned_process_gets_one_render_thread_per_core():
     env["LP_NUM_THREADS"] = "3"  # the user's choice stands
     assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                           check=True).stdout.strip() == "3"
+
+
+def test_one_frame_context_shares_the_registration_and_the_diff_mask_and_gives_what_fresh_contexts_give(monkeypatch):
+    """The model's "diff", the paper's "diff_grabcut" and the grain in one SegmentContext: the feature homography
+    is matched once (not once a step), and every output equals that of a fresh context per step."""
+    import dataclasses
+    import importlib
+
+    from skimage import data as skdata
+    from wiper_sim.perception.segment import SegmentContext, expected_cross_rect, mist_texture, segment
+    from wiper_sim.perception.synthetic import INTRINSICS, SyntheticScene, camera_pose
+    from wiper_sim.perception.synthetic import WORLD_T_STAGE as STAGE
+
+    scene = SyntheticScene(azimuth_deg=10.0, photo=skdata.astronaut(), material="glass", seed=3)
+    t_ref, t_cam = camera_pose(0.0), camera_pose(np.deg2rad(8.0))
+    reference, _ = scene.render(t_ref, mist=False)
+    image, _ = scene.render(t_cam)
+    shared = SegmentContext(reference=reference, rect=expected_cross_rect(INTRINSICS, t_cam, STAGE, 50.0),
+                            intrinsics=INTRINSICS, world_T_cam=t_cam, world_T_ref=t_ref)
+    segment_module = importlib.import_module("wiper_sim.perception.segment")  # the package names a function so
+    matched = []
+    plain_feature_homography = segment_module._feature_homography
+    monkeypatch.setattr(segment_module, "_feature_homography",
+                        lambda *a: matched.append(1) or plain_feature_homography(*a))
+
+    def fresh():
+        return dataclasses.replace(shared, memo={})
+
+    diff, paper = segment("diff", image, shared), segment("diff_grabcut", image, shared)
+    grain = mist_texture(image, reference, diff, shared)
+    assert len(matched) == 1  # the views differ by 8 deg: registered by features, once for the three steps
+    assert np.array_equal(diff, segment("diff", image, fresh()))
+    assert np.array_equal(paper, segment("diff_grabcut", image, fresh()))
+    assert np.array_equal(grain.values, mist_texture(image, reference, diff, fresh()).values)
+    # Another image in the same context is not given the first one's results.
+    other, _ = scene.render(camera_pose(np.deg2rad(-8.0)))
+    assert np.array_equal(segment("diff", other, shared), segment("diff", other, fresh()))
+
+
+def test_a_pose_track_gives_the_same_pose_for_the_same_time_and_a_fresh_array_each_call():
+    from wiper_sim.perception.pose_track import PoseTrack
+
+    poses = [np.eye(4), np.eye(4)]
+    poses[1][:3, 3] = [0.1, 0.0, 0.0]
+    c, s = np.cos(0.3), np.sin(0.3)
+    poses[1][:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    track, plain = PoseTrack([0.0, 1.0], poses), PoseTrack([0.0, 1.0], poses)
+    first = track.at(0.37)
+    first[:] = 0.0  # a caller's change does not reach the remembered pose
+    for t in (0.37, 0.37, -0.2, 1.4):
+        assert np.array_equal(track.at(t), plain._interpolate(t))

@@ -4,12 +4,20 @@ An unsynchronised webcam stamps each image with an arm pose sampled some millise
 fast scan that offset moves the viewpoint by a degree or more. `PoseTrack(times_s, world_T_cams).at(t)` gives the
 pose at any time from the recorded ones: linear in position, spherical-linear in rotation between the two
 neighbouring samples, continued at the end segments' rates beyond the first and last sample.
+
+A fit asks for the same few times over and over (each frame's time, and a few ms either side for the rolling
+shutter's image velocity, at every evaluation of its residuals), so `at` keeps what it computed: the same time
+gives the same pose, bit for bit, without scipy's interpolation again.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
+
+
+# Times whose poses `at` keeps (a scan fit asks for a few hundred; an error budget's perturbed reads add more).
+MAX_REMEMBERED_TIMES = 100_000
 
 
 class PoseTrack:
@@ -28,9 +36,20 @@ class PoseTrack:
             raise ValueError("PoseTrack: needs poses at two or more distinct times")
         self._rotations = Rotation.from_matrix(self._poses[:, :3, :3])
         self._slerp = Slerp(self.times_s, self._rotations)
+        self._computed: dict[float, np.ndarray] = {}
 
     def at(self, t_s: float) -> np.ndarray:
-        """world_T_cam at `t_s` (s): interpolated inside the samples, extrapolated at the end rates outside."""
+        """world_T_cam at `t_s` (s): interpolated inside the samples, extrapolated at the end rates outside (a new
+        array each call: callers may change it)."""
+        t_s = float(t_s)
+        pose = self._computed.get(t_s)
+        if pose is None:
+            if len(self._computed) >= MAX_REMEMBERED_TIMES:
+                self._computed.clear()
+            pose = self._computed[t_s] = self._interpolate(t_s)
+        return pose.copy()
+
+    def _interpolate(self, t_s: float) -> np.ndarray:
         t0, t1 = self.times_s[0], self.times_s[-1]
         if t0 <= t_s <= t1:
             rotation = self._slerp([t_s])[0]

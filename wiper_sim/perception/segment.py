@@ -14,7 +14,7 @@ Methods (the names are fixed by the scenario schema, `scan.segmentation`):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -37,6 +37,10 @@ class SegmentContext:
     register: "auto" (features, else pose, else none), "features", "pose" or "none".
     work_scale: the scale at which "diff" works (0.25: 320x180 for a 1280x720 frame).
     grabcut_scale, grabcut_iterations: GrabCut at this scale (1.0 = the paper; ~8 s per 1280x720 frame on one core).
+
+    A context is one frame's: the steps that two methods share on the same image and reference (the feature
+    homography, the "diff" mask that also seeds "diff_grabcut") are computed once and remembered in it
+    (`remember`), so the model's and the paper's segmentations and the grain cost no more than their own parts.
     """
 
     reference: np.ndarray | None = None
@@ -51,6 +55,17 @@ class SegmentContext:
     work_scale: float = 0.25
     grabcut_scale: float = 0.25
     grabcut_iterations: int = 3
+    memo: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def remember(self, key: tuple, image: np.ndarray, reference: np.ndarray, compute):
+        """`compute()` for this image and reference, once: a later call with the same key and the same two arrays
+        (the same objects) gets the first call's value."""
+        hit = self.memo.get(key)
+        if hit is not None and hit[0] is image and hit[1] is reference:
+            return hit[2]
+        value = compute()
+        self.memo[key] = (image, reference, value)
+        return value
 
 
 # ------------------------------------------------------------------------------------------------ geometry helpers
@@ -162,6 +177,11 @@ def _resize(image: np.ndarray, scale: float) -> tuple[np.ndarray, float]:
     return cv2.resize(image, size, interpolation=cv2.INTER_AREA), size[0] / w
 
 
+def _resized(context: "SegmentContext", image: np.ndarray, scale: float) -> tuple[np.ndarray, float]:
+    """`_resize`, remembered in the frame's context (read-only: several steps share it)."""
+    return context.remember(("resized", scale, id(image)), image, None, lambda: _resize(image, scale))
+
+
 def _upsample_mask(mask_small: np.ndarray, shape) -> np.ndarray:
     """A small 0/1 mask to a full-resolution bool mask with a smooth (sub-pixel interpolated) boundary."""
     if mask_small.shape == tuple(shape):
@@ -221,8 +241,8 @@ def register_reference(image: np.ndarray, reference: np.ndarray, context: Segmen
     `how` says which registration was used: "features", "pose" or "none".
     """
     context = context or SegmentContext()
-    cur, s = _resize(image, scale)
-    ref, _ = _resize(reference, scale)
+    cur, s = _resized(context, image, scale)
+    ref, _ = _resized(context, reference, scale)
     mode = context.register
     if mode not in ("auto", "features", "pose", "none"):
         raise ValueError(f"unknown registration {mode!r}: use auto, features, pose or none")
@@ -233,9 +253,13 @@ def register_reference(image: np.ndarray, reference: np.ndarray, context: Segmen
         mode = "pose"
     if mode in ("auto", "features"):
         f = max(s, 0.5)  # features on a grey image at half resolution (or the work scale, if larger)
-        rg, f = _resize(cv2.cvtColor(reference, cv2.COLOR_RGB2GRAY), f)
-        cg, _ = _resize(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), f)
-        hg = _feature_homography(rg, cg, None)  # RANSAC rejects the (unmatched) mist features
+
+        def features():
+            rg, f_used = _resize(cv2.cvtColor(reference, cv2.COLOR_RGB2GRAY), f)
+            cg, _ = _resize(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), f)
+            return _feature_homography(rg, cg, None), f_used  # RANSAC rejects the (unmatched) mist features
+
+        hg, f = context.remember(("feature_homography", f), image, reference, features)
         if hg is not None:
             sg = np.diag([s / f, s / f, 1.0])
             h, how = sg @ hg @ np.linalg.inv(sg), "features"
@@ -296,7 +320,7 @@ def difference_alpha(image: np.ndarray, reference: np.ndarray, context: SegmentC
     """
     context = context or SegmentContext()
     s = context.work_scale
-    cur, s = _resize(image, s)
+    cur, s = _resized(context, image, s)
     ref_w, valid, how = register_reference(image, reference, context, s)
     cur = cv2.GaussianBlur(cur.astype(np.float32), (0, 0), 1.0)
     ref_w = cv2.GaussianBlur(ref_w, (0, 0), 1.0)
@@ -338,6 +362,15 @@ def segment_difference(image: np.ndarray, reference: np.ndarray, context: Segmen
     if reference.shape != image.shape:
         raise ValueError(f"reference shape {reference.shape} differs from image shape {image.shape}")
     context = context or SegmentContext()
+    key = ("diff_mask_small", context.work_scale, context.rect, context.register)
+    out = context.remember(key, image, reference, lambda: _difference_mask_small(image, reference, context))
+    if return_small:
+        return out.copy()
+    return _upsample_mask(out.astype(np.float32), image.shape[:2])
+
+
+def _difference_mask_small(image: np.ndarray, reference: np.ndarray, context: SegmentContext) -> np.ndarray:
+    """`segment_difference`'s mask at the work scale."""
     alpha, mask0, valid, _ = difference_alpha(image, reference, context)
     s = alpha.shape[1] / image.shape[1]
     if np.count_nonzero(mask0) < 20:
@@ -357,9 +390,7 @@ def segment_difference(image: np.ndarray, reference: np.ndarray, context: Segmen
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
         rect_s = None if context.rect is None else tuple(int(round(v * s)) for v in context.rect)
         out = _fill_holes(_keep_cross_components(m, rect_s))
-    if return_small:
-        return out
-    return _upsample_mask(out.astype(np.float32), image.shape[:2])
+    return out
 
 
 @dataclass
@@ -428,7 +459,7 @@ def mist_texture(image: np.ndarray, reference: np.ndarray, mask: np.ndarray, con
     y0 = max(int(ys.min() * step * s) - pad, 0)
     x1 = min(int((xs.max() + 1) * step * s) + pad + 1, ws)
     y1 = min(int((ys.max() + 1) * step * s) + pad + 1, hs)
-    cur, _ = _resize(image, scale)
+    cur, _ = _resized(context, image, scale)
     ref_crop = ref_w[y0:y1, x0:x1]
     d = (cur[y0:y1, x0:x1].astype(np.float32) - ref_crop).mean(axis=2)
     band = band_pass(d, sigma_px)
@@ -449,7 +480,7 @@ def segment_diff_grabcut(image: np.ndarray, reference: np.ndarray, context: Segm
     image = _check_image(image)
     context = context or SegmentContext()
     seed_small = segment_difference(image, reference, context, return_small=True)
-    small, s = _resize(image, context.grabcut_scale)
+    small, s = _resized(context, image, context.grabcut_scale)
     seed = cv2.resize(seed_small.astype(np.uint8), (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
     if np.count_nonzero(seed) < 20:
         return np.zeros(image.shape[:2], bool)
