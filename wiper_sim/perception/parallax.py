@@ -122,6 +122,7 @@ class _FrameData:
     to_image: np.ndarray
     from_image: np.ndarray
     pixels: np.ndarray  # (3, n) homogeneous crop coordinates of the textured pixels, in `values_masked`'s order
+    image_pixels: np.ndarray  # (3, n) the same in the scaled image: to_image @ pixels (every evaluation needs it)
 
 
 class PairResiduals:
@@ -179,9 +180,10 @@ class PairResiduals:
             mask = t.values != 0.0
             ys, xs = np.nonzero(mask)
             pixels = np.stack([xs, ys, np.ones_like(xs)]).astype(float)
+            to_image = _shift(*t.origin_px)
             self.frames[k] = _FrameData(observations[k].world_T_cam, observations[k].t_s, t.values, mask,
-                                        t.values[mask], _shift(*t.origin_px), _shift(-t.origin_px[0], -t.origin_px[1]),
-                                        pixels)
+                                        t.values[mask], to_image, _shift(-t.origin_px[0], -t.origin_px[1]),
+                                        pixels, to_image @ pixels)
         times = [f.t_s for f in self.frames.values()]
         if (fit_drying or any(fixed_drying)) and not np.all(np.isfinite(times)):
             raise ValueError("the drying fit needs the frames' times (t_s): some frames carry none")
@@ -304,7 +306,7 @@ class PairResiduals:
         for p in index:
             i, j = self.pairs[p]
             fi, fj = self.frames[i], self.frames[j]
-            q = shears[j] @ (fj.to_image @ fj.pixels)  # frame j's pixels as a global shutter shows them
+            q = shears[j] @ fj.image_pixels  # frame j's pixels as a global shutter shows them
             if not any(rate_terms):
                 src = plane_homography(self.k, poses[j], poses[i], point_w, n_w) @ q
             else:
