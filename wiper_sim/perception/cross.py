@@ -153,9 +153,12 @@ def _march(mask: np.ndarray, start, direction, gap_px: int = 6) -> np.ndarray:
     vf = np.clip(start[1] + s_fine * direction[1], 0, h - 1)
     u0, v0 = np.minimum(np.floor(uf).astype(int), w - 2), np.minimum(np.floor(vf).astype(int), h - 2)
     fu, fv = uf - u0, vf - v0
-    mf = mask.astype(np.float32)
-    val = ((1 - fu) * (1 - fv) * mf[v0, u0] + fu * (1 - fv) * mf[v0, u0 + 1] + (1 - fu) * fv * mf[v0 + 1, u0]
-           + fu * fv * mf[v0 + 1, u0 + 1])
+
+    def mf(v, u):  # the mask as 0/1 float32 at the samples only (a whole-frame conversion costs more than the march)
+        return mask[v, u].astype(np.float32)
+
+    val = ((1 - fu) * (1 - fv) * mf(v0, u0) + fu * (1 - fv) * mf(v0, u0 + 1) + (1 - fu) * fv * mf(v0 + 1, u0)
+           + fu * fv * mf(v0 + 1, u0 + 1))
     below = np.flatnonzero((val < 0.5) & (s_fine > last - 0.5))
     s_end = s_fine[below[0]] - 0.05 if len(below) else float(last)
     return np.array([start[0] + s_end * direction[0], start[1] + s_end * direction[1]])
@@ -195,12 +198,17 @@ def measure_cross(mask: np.ndarray, intrinsics: CameraIntrinsics | None = None, 
     m8 = mask.astype(np.uint8)
     if int(np.count_nonzero(m8)) < min_area_px:
         return _invalid(f"{NO_MIST} (mask area {int(np.count_nonzero(m8))} px < {min_area_px})")
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(m8, connectivity=8)
+    # The components inside the mask's bounding box only (the same components, numbered in the same raster order).
+    x0, y0, box_w, box_h = cv2.boundingRect(m8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m8[y0:y0 + box_h, x0:x0 + box_w], connectivity=8)
     k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     if stats[k, cv2.CC_STAT_AREA] < min_area_px:
         return _invalid(f"{NO_MIST} (largest blob {stats[k, cv2.CC_STAT_AREA]} px < {min_area_px})")
-    blob = labels == k
-    vs, us = np.nonzero(blob)
+    blob_in_box = labels == k
+    blob = np.zeros(m8.shape, bool)
+    blob[y0:y0 + box_h, x0:x0 + box_w] = blob_in_box
+    vs, us = np.nonzero(blob_in_box)
+    vs, us = vs + y0, us + x0
     pts = np.column_stack([us, vs]).astype(np.float64)
     if len(pts) > 12000:  # a random (seeded) subset: a strided one aliases with the pixel grid
         pts = pts[np.random.default_rng(0).choice(len(pts), 12000, replace=False)]
