@@ -37,12 +37,36 @@ def test_threaded_perception_gives_the_serial_result(monkeypatch):
             (threaded[k].valid, threaded[k].azimuth_rad, threaded[k].elevation_rad)
 
 
-def _stream(develop_in_thread: bool, overrides=()):
+def test_a_scan_analysed_while_it_streams_gives_the_analyses_and_estimates_of_the_scan_analysed_after_it():
+    intr = CameraIntrinsics.from_fovy(640, 360, 43.3)
+    frames, reference = _frames(10.0, np.arange(-20.0, 20.0 + 1e-9, 5.0), 2, intr)
+    scenario = load_scenario(None, [])
+    # 9 frames along the arc, then 2 held at its end (30 fps): the hold starts 0.3 s after the first frame.
+    after = active_vapor.estimate_scan(frames, [], reference, scenario, WORLD_T_STAGE, hold_after_s=0.29)
+    with active_vapor.StreamedScanPerception([], reference, scenario, WORLD_T_STAGE, 0.29, workers=2) as streamed:
+        for frame in frames[:-1]:  # the camera hands all but the last over; that one is analysed when asked for
+            streamed.take(frame)
+        analyses = streamed.analyses(frames)
+    paper, model = active_vapor.estimate_from_analyses(analyses, reference, scenario, WORLD_T_STAGE)
+    for a, b in zip(after[0], analyses, strict=True):
+        assert a.frame is b.frame and a.hold == b.hold and np.array_equal(a.mask, b.mask)
+        assert pickle.dumps(a.measurement) == pickle.dumps(b.measurement)
+        assert pickle.dumps(a.paper_measurement) == pickle.dumps(b.paper_measurement)
+    assert any(a.hold for a in analyses) and not all(a.hold for a in analyses)
+    for k, est in ((1, paper), (2, model)):
+        assert (after[k].valid, after[k].azimuth_rad, after[k].elevation_rad) == \
+            (est.valid, est.azimuth_rad, est.elevation_rad)
+
+
+def _stream(develop_in_thread: bool, overrides=(), listened: list | None = None):
     backend = SimBackend(load_scenario(None, ["camera.width=160", "camera.height=90", *overrides]), with_ink=False)
     try:
         arm = backend.arm
         arm.reset_to(arm.solve_ik(spray_start_pose(backend.world.cell.world_T_stage, 0.1), "nozzle"))
         backend.camera.develop_in_thread = develop_in_thread
+        if listened is not None:
+            # What the listener sees: the frame, and whether its image was in when it was handed over.
+            backend.camera.stream_frames_to(lambda f: listened.append((f, f.image is not None)))
         backend.camera.start_stream()
         backend.world.run_for(0.2)
         frames = backend.camera.stop_stream()
@@ -60,6 +84,16 @@ def test_a_stream_developed_on_the_camera_thread_is_the_stream_developed_in_turn
             assert b.image is not None and np.array_equal(a.image, b.image)
             assert a.stamp_s == b.stamp_s and np.array_equal(a.world_T_cam, b.world_T_cam)
             assert a.meta["index"] == b.meta["index"] and b.meta["capture_ms"] >= b.meta["render_ms"]
+
+
+def test_a_stream_hands_each_frame_to_its_listener_once_its_image_is_in_in_time_order():
+    for develop_in_thread in (True, False):
+        listened = []
+        frames = _stream(develop_in_thread, listened=listened)[:-1]  # the last is a single frame(), not streamed
+        assert [f for f, _ in listened] == frames and all(ready for _, ready in listened)
+        assert [id(f) for f, _ in listened] == [id(f) for f in frames]
+        plain = _stream(develop_in_thread)[:-1]
+        assert all(np.array_equal(a.image, b.image) for a, b in zip(plain, frames, strict=True))
 
 
 def test_a_pinned_process_gets_one_render_thread_per_core():

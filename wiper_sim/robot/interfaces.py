@@ -144,3 +144,8 @@ class Camera(Protocol):
 
     def stop_stream(self) -> list[Frame]:
         """Stop the stream and return its frames in time order."""
+
+    # Optional: `stream_frames_to(listener)` before `start_stream` hands each frame of that stream to
+    # `listener(frame)` as soon as its image is ready, in time order, from the camera's own thread; the trial then
+    # analyses a scan while the arm still moves (trial.active_vapor.StreamedScanPerception). The twin's camera has
+    # it; a camera without it gives the same trial, its scan analysed after `stop_stream`.

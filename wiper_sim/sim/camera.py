@@ -166,6 +166,7 @@ class SimCamera:
         self.develop_in_thread = True
         self._develop_pool: ThreadPoolExecutor | None = None
         self._pending: list = []
+        self._on_stream_frame: Callable[[Frame], None] | None = None  # stream_frames_to's listener
         self.rng = np.random.default_rng(world.rng.integers(2**63))
         self.reality: TrialReality = reality_of(world)
         self._configure_true_camera()
@@ -315,9 +316,10 @@ class SimCamera:
             image = motion_blur(image, motion_px)
         return self._sensor(image, velocity_px_s, stamp_s), (time.perf_counter() - t0) * 1000.0
 
-    def _capture(self, defer: bool = False) -> Frame:
-        """One frame. The world is read now (render, motion, stamps, the true mask); with `defer` the image is
-        developed on the camera's thread and `frame.image` is set by `stop_stream`."""
+    def _capture(self, defer: bool = False, streamed: bool = False) -> Frame:
+        """One frame. The world is read now (render, motion, stamps, the true mask); with `defer` (a stream's frame)
+        the image is developed on the camera's thread, which puts it in and hands the frame to the stream's
+        listener; a `streamed` frame developed here is handed to the listener here."""
         t0 = time.perf_counter()
         site_pose = self._site_pose()  # the nominal camera, where the arm truly has it
         errors = self.reality.camera
@@ -327,15 +329,18 @@ class SimCamera:
         render_ms = (time.perf_counter() - t_render) * 1000.0
         motion, velocity = self._image_motion(world_T_cam, errors.intrinsics)
         exposure_stamp = self.world.time
-        pending = None
-        if defer:
-            pending = self._developer().submit(self._develop, image, motion, velocity, exposure_stamp)
-            image, develop_ms = None, 0.0
-        else:
+        rendered, develop_ms = image, 0.0
+        if not defer:
             image, develop_ms = self._develop(image, motion, velocity, exposure_stamp)
         stamp, paired = self._stamp_and_pose(site_pose)
-        frame = Frame(image=image, stamp_s=stamp, world_T_cam=paired, intrinsics=self._intrinsics,
+        frame = Frame(image=None if defer else image, stamp_s=stamp, world_T_cam=paired, intrinsics=self._intrinsics,
                       exposure_s=self.config.exposure_ms / 1000.0, meta={"index": self._index})
+        pending = None
+        if defer:
+            pending = self._developer().submit(self._develop_and_deliver, frame, rendered, motion, velocity,
+                                               exposure_stamp)
+        elif streamed and self._on_stream_frame is not None:
+            self._on_stream_frame(frame)
         if self.truth_mask_fn is not None:
             if self.truth_needed():
                 plate_T_cam = self.world.plate_T(world_T_cam)
@@ -349,6 +354,15 @@ class SimCamera:
             self._pending.append((frame, pending))
         self._index += 1
         return frame
+
+    def _develop_and_deliver(self, frame: Frame, image: np.ndarray, motion_px, velocity_px_s,
+                             stamp_s: float) -> tuple[np.ndarray, float]:
+        """A stream frame developed on the camera's thread, its image put in, and handed to the stream's listener
+        (`stream_frames_to`) before the stream can stop."""
+        frame.image, develop_ms = self._develop(image, motion_px, velocity_px_s, stamp_s)
+        if self._on_stream_frame is not None:
+            self._on_stream_frame(frame)
+        return frame.image, develop_ms
 
     def _developer(self) -> ThreadPoolExecutor:
         """The camera's one developing thread (one, so that the webcam's state and generators go in frame order)."""
@@ -367,6 +381,12 @@ class SimCamera:
     def frame(self) -> Frame:
         return self._capture()
 
+    def stream_frames_to(self, listener: Callable[[Frame], None] | None) -> None:
+        """For the next stream (until it stops): call `listener(frame)` with each frame as soon as its image is
+        ready, in time order, from the camera's thread (the trial analyses a scan while the arm still moves). An
+        optional capability of a Camera: a trial works without it, with the frames `stop_stream` returns."""
+        self._on_stream_frame = listener
+
     def start_stream(self) -> None:
         if self.reality.arm.repeatability_mm > 0.0:
             self.reality.arm.next_pass()  # each scan is a new pass of the arm along its path
@@ -377,7 +397,7 @@ class SimCamera:
     def _stream_tick(self, world: SimWorld, dt: float) -> None:
         # Frames fall on the camera's own clock; a control tick may hold zero or one frame at 30 fps.
         while world.time + 1e-9 >= self._next_stream_t:
-            self._stream.append(self._capture(defer=self.develop_in_thread))
+            self._stream.append(self._capture(defer=self.develop_in_thread, streamed=True))
             self._next_stream_t += 1.0 / self.config.fps
 
     def stop_stream(self) -> list[Frame]:
@@ -385,7 +405,7 @@ class SimCamera:
         try:
             self._collect()
         finally:
-            frames, self._stream = self._stream or [], None
+            frames, self._stream, self._on_stream_frame = self._stream or [], None, None
         return frames
 
     def close(self) -> None:

@@ -7,10 +7,11 @@ own commanded geometry (r, 2l); it never learns the plate's true pose here.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -208,23 +209,29 @@ def run_active_vapor(devices: Devices, scenario: Scenario, world_T_stage: np.nda
 
     devices.report("scan", 0.0)
     t, w = clock.now(), time.perf_counter()
-    camera.start_stream()
-    try:
-        follow(arm, scan.path, rate, on_tick=lambda tt, sp: devices.report("scan", tt / scan.path.duration_s))
-        _hold_end(arm, scan, scenario)
-    finally:
-        frames = camera.stop_stream()
-    timings["scan"] = clock.now() - t
-    wall["scan"] = time.perf_counter() - w
-
-    # Perception of the scan's frames (segmentation, cross measurement, grain) and both estimators: no motion,
-    # so no simulated time; the frames were rendered (and their true masks cast) during "scan".
-    devices.report("estimate", 0.0)
-    w = time.perf_counter()
     # The frames after the commanded arcs' duration (from the stream's first frame) were taken during the end hold.
     hold_after = scan.path.duration_s if scenario.scan.hold_s > 0.0 else None
-    analyses, paper, model = estimate_scan(frames, references, reference, scenario, world_T_stage,
-                                           progress=lambda f: devices.report("estimate", f), hold_after_s=hold_after)
+    with _streamed_perception(camera, references, reference, scenario, world_T_stage, hold_after) as streamed:
+        camera.start_stream()
+        try:
+            follow(arm, scan.path, rate, on_tick=lambda tt, sp: devices.report("scan", tt / scan.path.duration_s))
+            _hold_end(arm, scan, scenario)
+        finally:
+            frames = camera.stop_stream()
+        timings["scan"] = clock.now() - t
+        wall["scan"] = time.perf_counter() - w
+
+        # Perception of the scan's frames (segmentation, cross measurement, grain; begun during the scan where the
+        # camera hands its frames over as they come) and both estimators: no motion, so no simulated time.
+        devices.report("estimate", 0.0)
+        w = time.perf_counter()
+        report = lambda f: devices.report("estimate", f)  # noqa: E731
+        if streamed is not None:
+            analyses = streamed.analyses(frames, progress=report)
+            paper, model = estimate_from_analyses(analyses, reference, scenario, world_T_stage)
+        else:
+            analyses, paper, model = estimate_scan(frames, references, reference, scenario, world_T_stage,
+                                                   progress=report, hold_after_s=hold_after)
     wall["estimate"] = time.perf_counter() - w
     return ActiveVaporResult(reference, analyses, paper, model, scan, timings, references, wall)
 
@@ -236,6 +243,16 @@ def matching_reference(frame: Frame, frames_start_s: float, references: list[Fra
     ref_start = references[0].stamp_s
     k = int(np.argmin([abs((r.stamp_s - ref_start) - (frame.stamp_s - frames_start_s)) for r in references]))
     return references[k]
+
+
+def analyse_scan_frame(frame: Frame, scan_start_s: float, references: list[Frame], reference: Frame,
+                       scenario: Scenario, world_T_stage: np.ndarray, hold_after_s: float | None) -> FrameAnalysis:
+    """One scan frame's perception against its background (`matching_reference`; the scan's first frame was taken at
+    `scan_start_s`), flagged `hold` when taken `hold_after_s` or more after that first frame."""
+    background = matching_reference(frame, scan_start_s, references, reference)
+    analysis = analyse_frame(frame, background, scenario, world_T_stage)
+    analysis.hold = hold_after_s is not None and frame.stamp_s - scan_start_s >= hold_after_s - 1e-9
+    return analysis
 
 
 def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame, scenario: Scenario,
@@ -254,10 +271,7 @@ def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame
     scan_start = frames[0].stamp_s if frames else 0.0
 
     def analyse(frame: Frame) -> FrameAnalysis:
-        background = matching_reference(frame, scan_start, references, reference)
-        analysis = analyse_frame(frame, background, scenario, world_T_stage)
-        analysis.hold = hold_after_s is not None and frame.stamp_s - scan_start >= hold_after_s - 1e-9
-        return analysis
+        return analyse_scan_frame(frame, scan_start, references, reference, scenario, world_T_stage, hold_after_s)
 
     analyses = []
     workers = perception_workers() if len(frames) > 1 else 1
@@ -275,6 +289,14 @@ def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame
                 analyses.append(analysis)
                 if progress is not None:
                     progress((i + 1) / len(frames))
+    paper, model = estimate_from_analyses(analyses, reference, scenario, world_T_stage)
+    return analyses, paper, model
+
+
+def estimate_from_analyses(analyses: list[FrameAnalysis], reference: Frame, scenario: Scenario,
+                           world_T_stage: np.ndarray) -> tuple[Estimate, Estimate]:
+    """Both estimators (the paper's and the grain-parallax model) over a scan's frame analyses, in time order."""
+    scan_start = analyses[0].frame.stamp_s if analyses else 0.0
     observations = [ViewObservation(a.measurement, a.frame.world_T_cam, a.frame.stamp_s - scan_start, a.texture,
                                     a.hold) for a in analyses]
     paper_observations = [ViewObservation(a.paper_measurement, a.frame.world_T_cam, a.frame.stamp_s - scan_start,
@@ -287,4 +309,64 @@ def estimate_scan(frames: list[Frame], references: list[Frame], reference: Frame
     calibration = CalibrationReport(**dataclasses.asdict(scenario.calibration))
     model = estimate_model(observations, world_T_stage, reference.intrinsics, fit, arm_length_mm=two_l, r_mm=r,
                            calibration=calibration)
-    return analyses, paper, model
+    return paper, model
+
+
+class StreamedScanPerception:
+    """A scan's frames analysed while the arm still moves: the camera hands each frame over as its image is ready
+    (`stream_frames_to`, an optional Camera capability: the twin's camera has it), and `workers` threads analyse it
+    beside the scan's physics and rendering instead of after them (two cores or more). Each frame goes through
+    `analyse_scan_frame` as `estimate_scan` would take it, so the analyses are the same; a frame that was not handed
+    over is analysed when `analyses` is asked for."""
+
+    def __init__(self, references: list[Frame], reference: Frame, scenario: Scenario, world_T_stage: np.ndarray,
+                 hold_after_s: float | None, workers: int):
+        self._args = (references, reference, scenario, world_T_stage, hold_after_s)
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="perception")
+        self._scan_start_s: float | None = None
+        self._pending: dict[int, tuple[Frame, Future]] = {}  # id(frame) -> the frame and its analysis
+
+    def take(self, frame: Frame) -> None:
+        """The camera's listener: the first frame handed over fixes the scan's start."""
+        if self._scan_start_s is None:
+            self._scan_start_s = frame.stamp_s
+        self._pending[id(frame)] = (frame, self._pool.submit(analyse_scan_frame, frame, self._scan_start_s,
+                                                            *self._args))
+
+    def analyses(self, frames: list[Frame], progress=None) -> list[FrameAnalysis]:
+        """The analyses of the stream's `frames`, in their order."""
+        try:
+            start = frames[0].stamp_s if frames else 0.0
+            out = []
+            for i, frame in enumerate(frames):
+                taken = self._pending.get(id(frame))
+                if taken is not None and taken[0] is frame and self._scan_start_s == start:
+                    out.append(taken[1].result())
+                else:
+                    out.append(analyse_scan_frame(frame, start, *self._args))
+                if progress is not None:
+                    progress((i + 1) / len(frames))
+            return out
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pending.clear()
+
+    def __enter__(self) -> "StreamedScanPerception":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _streamed_perception(camera, references, reference, scenario, world_T_stage, hold_after_s):
+    """The scan's perception during the scan, where it can gain (two cores or more) and the camera hands frames
+    over (`stream_frames_to`); else a context of None: the frames are analysed after the scan."""
+    workers = perception_workers()
+    if workers <= 1 or not hasattr(camera, "stream_frames_to"):
+        return contextlib.nullcontext(None)
+    streamed = StreamedScanPerception(references, reference, scenario, world_T_stage, hold_after_s, workers)
+    camera.stream_frames_to(streamed.take)
+    return streamed
