@@ -10,6 +10,7 @@ Conventions used throughout the project:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,8 +59,9 @@ def axis_angle(axis, angle: float) -> np.ndarray:
 
 def rotation_log(rotation: np.ndarray) -> np.ndarray:
     """The rotation vector (axis * angle, rad) of a rotation matrix; robust near 0 and pi."""
-    cos_angle = np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)
-    angle = np.arccos(cos_angle)
+    # Scalar arithmetic (np.clip and np.trace cost microseconds each; this runs every physics step).
+    cos_angle = min(max((rotation[0, 0] + rotation[1, 1] + rotation[2, 2] - 1.0) / 2.0, -1.0), 1.0)
+    angle = math.acos(cos_angle)
     if angle < 1e-9:
         return np.zeros(3)
     if np.pi - angle < 1e-6:
@@ -71,6 +73,11 @@ def rotation_log(rotation: np.ndarray) -> np.ndarray:
         return axis / np.linalg.norm(axis) * angle
     vee = np.array([rotation[2, 1] - rotation[1, 2], rotation[0, 2] - rotation[2, 0], rotation[1, 0] - rotation[0, 1]])
     return vee / (2.0 * np.sin(angle)) * angle
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for two 3-vectors, as np.cross computes it (np.cross costs ~30 µs a call, this ~2 µs)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def pose_error(current_T: np.ndarray, target_T: np.ndarray) -> np.ndarray:

@@ -25,7 +25,7 @@ from collections import deque
 import mujoco
 import numpy as np
 
-from wiper_sim.geometry import pose_error
+from wiper_sim.geometry import cross3, pose_error
 from wiper_sim.config.force_profiles import resolve_force
 from wiper_sim.robot.force import MomentumObserver, WrenchFilter
 from wiper_sim.robot.interfaces import TCP_NAMES, CartesianSpring, CartesianStiffness, ControlMode
@@ -402,7 +402,7 @@ class SimArm:
                 force_world = -force_world
             arm = contacts.pos[i] - origin
             total[:3] += force_world
-            total[3:] += np.cross(arm, force_world)
+            total[3:] += cross3(arm, force_world)
         return np.concatenate([rotation.T @ total[:3], rotation.T @ total[3:]])
 
     def _tool_geoms(self) -> np.ndarray:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from wiper_sim.geometry import cross3
 from wiper_sim.robot.force import wrench_from_joint_torques
 
 BASE_BODY = "iiwa_link_0"
@@ -38,7 +39,7 @@ def move_wrench(wrench_a: np.ndarray, a_T_b: np.ndarray) -> np.ndarray:
     """A wrench at frame a's origin in a's axes, expressed at frame b's origin in b's axes (rigid body)."""
     r, p = a_T_b[:3, :3], a_T_b[:3, 3]
     force_a, torque_a = wrench_a[:3], wrench_a[3:]
-    return np.concatenate([r.T @ force_a, r.T @ (torque_a - np.cross(p, force_a))])
+    return np.concatenate([r.T @ force_a, r.T @ (torque_a - cross3(p, force_a))])
 
 
 class StackWrench:

@@ -44,7 +44,7 @@ import math
 import numpy as np
 
 from wiper_sim.config import HumidifierConfig, MistConfig, RoomConfig
-from wiper_sim.geometry import CameraIntrinsics
+from wiper_sim.geometry import CameraIntrinsics, cross3
 from wiper_sim.sim import psychrometrics
 from wiper_sim.sim.mist_checks import MistError, check_grid, check_pose, check_section
 from wiper_sim.sim.mist_decal import MistDecal
@@ -93,11 +93,6 @@ _PROFILE_FLOOR = np.float32(math.exp(-0.5 * PLUME_CUTOFF_SIGMAS**2))
 _RAY_COS = np.cos(np.linspace(0.0, 2 * math.pi, ENVELOPE_RAYS, endpoint=False))
 _RAY_SIN = np.sin(np.linspace(0.0, 2 * math.pi, ENVELOPE_RAYS, endpoint=False))
 _UP, _EAST = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for 3-vectors (np.cross costs tens of µs a call)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 # --------------------------------------------------------------------------------------------- the field
@@ -292,9 +287,9 @@ class MistField:
         if reach <= 0.0:
             return None
         reach = math.sqrt(reach)
-        e1 = _cross(axis, _UP if abs(axis[2]) < 0.9 else _EAST)
+        e1 = cross3(axis, _UP if abs(axis[2]) < 0.9 else _EAST)
         e1 /= math.sqrt(e1 @ e1)
-        e2 = _cross(axis, e1)
+        e2 = cross3(axis, e1)
         c = _RAY_COS[:, None] * e1 + _RAY_SIN[:, None] * e2  # (rays, 3) unit radial directions
         grow = PLUME_CUTOFF_SIGMAS * 0.5 * math.tan(math.radians(h.spread_half_angle_deg))
         base = 0.5 * h.ring_diameter_mm + PLUME_CUTOFF_SIGMAS * h.ring_blur_mm
