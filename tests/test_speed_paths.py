@@ -158,3 +158,32 @@ def test_a_pose_track_gives_the_same_pose_for_the_same_time_and_a_fresh_array_ea
     first[:] = 0.0  # a caller's change does not reach the remembered pose
     for t in (0.37, 0.37, -0.2, 1.4):
         assert np.array_equal(track.at(t), plain._interpolate(t))
+
+
+def _plain_rotation_log(rotation):
+    """rotation_log as written with numpy's calls (np.clip, np.trace, np.arccos) before its scalar form."""
+    angle = np.arccos(np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0))
+    if angle < 1e-9:
+        return np.zeros(3)
+    if np.pi - angle < 1e-6:
+        sym = (rotation + np.eye(3)) / 2.0
+        axis = np.sqrt(np.clip(np.diag(sym), 0.0, None))
+        k = int(np.argmax(axis))
+        axis = sym[k] / np.sqrt(sym[k, k])
+        return axis / np.linalg.norm(axis) * angle
+    vee = np.array([rotation[2, 1] - rotation[1, 2], rotation[0, 2] - rotation[2, 0], rotation[1, 0] - rotation[0, 1]])
+    return vee / (2.0 * np.sin(angle)) * angle
+
+
+def test_cross3_and_the_scalar_rotation_log_give_numpys_bits():
+    """The physics step's cheap forms give what the numpy calls they replace give, bit for bit."""
+    from wiper_sim.geometry import axis_angle, cross3, rotation_log
+
+    rng = np.random.default_rng(7)
+    for _ in range(2000):
+        a, b = rng.normal(size=3), rng.normal(size=3)
+        assert np.array_equal(cross3(a, b), np.cross(a, b))
+    for angle in (0.0, 1e-10, 1e-4, 0.3, 2.0, np.pi - 1e-3, np.pi - 1e-8, np.pi, *rng.uniform(0.0, np.pi, 500)):
+        axis = rng.normal(size=3)
+        rotation = axis_angle(axis / np.linalg.norm(axis), angle)
+        assert np.array_equal(rotation_log(rotation), _plain_rotation_log(rotation)), angle
