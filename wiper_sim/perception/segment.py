@@ -178,8 +178,14 @@ def _resize(image: np.ndarray, scale: float) -> tuple[np.ndarray, float]:
 
 
 def _resized(context: "SegmentContext", image: np.ndarray, scale: float) -> tuple[np.ndarray, float]:
-    """`_resize`, remembered in the frame's context (read-only: several steps share it)."""
-    return context.remember(("resized", scale, id(image)), image, None, lambda: _resize(image, scale))
+    """`_resize`, remembered in the frame's context; read-only, since several steps share it."""
+    def resize_read_only():
+        small, s = _resize(image, scale)
+        if small is not image:  # a scale of 1 gives the caller's own array back: leave its flags alone
+            small.flags.writeable = False
+        return small, s
+
+    return context.remember(("resized", scale, id(image)), image, None, resize_read_only)
 
 
 def _upsample_mask(mask_small: np.ndarray, shape) -> np.ndarray:
