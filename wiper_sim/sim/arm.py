@@ -31,6 +31,7 @@ from wiper_sim.robot.force import MomentumObserver, WrenchFilter
 from wiper_sim.robot.interfaces import TCP_NAMES, CartesianSpring, CartesianStiffness, ControlMode
 from wiper_sim.sim.force_estimate import StackWrench
 from wiper_sim.sim.ik import DifferentialIK
+from wiper_sim.sim.indexing import as_slice
 from wiper_sim.sim.reality import reality_of
 from wiper_sim.sim.world import SimWorld
 
@@ -169,7 +170,13 @@ class SimArm:
         self.estimate = StackWrench(self, force)  # the profile's damping, deadband and point
         self.tau_ext = np.zeros(7)
         self._mass = np.zeros((model.nv, model.nv))
-        self._arm_ix = np.ix_(self.dof_adr, self.dof_adr)  # the arm's block of the mass matrix
+        # The arm's rows of qpos, qvel, the actuators and the torque sensors: slices where they are contiguous
+        # (the cell's arm comes first, so they are), which index without the fancy-index copy every step asks.
+        self._dofs = as_slice(self.dof_adr)
+        self._qpos_rows = as_slice(self.qpos_adr)
+        self._act_rows = as_slice(self.act_ids)
+        self._torque_rows = as_slice(self.torque_adr)
+        self._arm_ix = (self._dofs, self._dofs) if isinstance(self._dofs, slice) else np.ix_(self.dof_adr, self.dof_adr)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         self._set_joint_impedance_gains()
@@ -195,16 +202,19 @@ class SimArm:
             model.actuator_gainprm[act, 0] = self.joint_kp[i]
             model.actuator_biasprm[act, :3] = [0.0, -self.joint_kp[i], -kv[i]]
             model.actuator_ctrllimited[act] = 0
+        self._kv_now = -model.actuator_biasprm[self.act_ids, 2]
 
     def _joint_kv_now(self) -> np.ndarray:
-        """The actuators' velocity gains as they are set now (0 in torque mode)."""
-        return -self.world.model.actuator_biasprm[self.act_ids, 2]
+        """The actuators' velocity gains as they are set now (0 in torque mode): kept when this arm sets them,
+        as only it does (the sensing asks every physics step)."""
+        return self._kv_now
 
     def _set_torque_mode(self) -> None:
         model = self.world.model
         for act in self.act_ids:
             model.actuator_gainprm[act, 0] = 1.0
             model.actuator_biasprm[act, :3] = 0.0
+        self._kv_now = -model.actuator_biasprm[self.act_ids, 2]
 
     def reset_to(self, qpos: np.ndarray) -> None:
         data = self.world.data
@@ -215,7 +225,7 @@ class SimArm:
         self._qd_set = np.zeros(7)
         mujoco.mj_forward(self.world.model, data)
         mujoco.mj_fullM(self.world.model, data, self._mass)
-        self._arm_mass = self._mass[self._arm_ix]
+        self._arm_mass = self._arm_block(self._mass)
         self.observer.reset()
         self.filter.reset()
 
@@ -274,7 +284,7 @@ class SimArm:
         self._qd_set = qd_set
         # Feed-forward through the position input, so that τ = kp(q_d - q) + kv(q̇_d - q̇) + M q̈_d.
         feed_forward = self.joint_kv * qd_set + self._arm_mass @ qdd_set
-        self.world.data.ctrl[self.act_ids] = self.q_set + feed_forward / self.joint_kp
+        self.world.data.ctrl[self._act_rows] = self.q_set + feed_forward / self.joint_kp
         self.world.tick()
 
     def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> None:
@@ -311,6 +321,8 @@ class SimArm:
     # ------------------------------------------------------------------ internals
     def _site_jacobian(self, site: int) -> np.ndarray:
         mujoco.mj_jacSite(self.world.model, self.world.data, self._jacp, self._jacr, site)
+        # The index array, not the slice, on purpose: it lays the Jacobian out column-major, and BLAS sums the
+        # products of a column-major and a row-major Jacobian in different orders (the last bits of a trial).
         return np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
 
     def measured_torques(self) -> np.ndarray:
@@ -320,9 +332,9 @@ class SimArm:
         velocity, while the sensor is evaluated at the old one; the torque a joint really transmitted over the
         step is the sensor's value less kv·dt·q̈. Without this, fast motions read tens of N of phantom force."""
         data = self.world.data
-        tau = data.sensordata[self.torque_adr].copy()
+        tau = data.sensordata[self._torque_rows].copy()
         if self.world.step_torque_law is None and self._implicit:
-            tau -= self._joint_kv_now() * self.world.model.opt.timestep * data.qacc[self.dof_adr]
+            tau -= self._joint_kv_now() * self.world.model.opt.timestep * data.qacc[self._dofs]
         if self.torque_noise > 0.0:
             tau += self.world.rng.normal(0.0, self.torque_noise, 7)
         return tau
@@ -330,13 +342,17 @@ class SimArm:
     def _sense(self, world: SimWorld, dt: float) -> None:
         model, data = world.model, world.data
         mujoco.mj_fullM(model, data, self._mass)
-        mass = self._mass[self._arm_ix]  # a fresh array (fancy indexing copies)
+        mass = self._arm_block(self._mass)
         self._arm_mass = mass
-        qvel = data.qvel[self.dof_adr]
+        qvel = data.qvel[self._dofs].copy()
         # qvel is the step's new velocity: the joint damping acted at it under the implicit integrator.
-        residual = self.observer.update(mass, qvel, self.measured_torques(), data.qfrc_bias[self.dof_adr],
+        residual = self.observer.update(mass, qvel, self.measured_torques(), data.qfrc_bias[self._dofs].copy(),
                                         -self.joint_damping * qvel, dt)
         self.tau_ext = self.filter.update(residual, dt)
+
+    def _arm_block(self, mass: np.ndarray) -> np.ndarray:
+        """The arm's block of an nv x nv mass matrix, as a fresh C-ordered array."""
+        return np.ascontiguousarray(mass[self._arm_ix]) if isinstance(self._dofs, slice) else mass[self._arm_ix]
 
     def _cartesian_impedance_torque(self) -> None:
         """τ = Jᵀ (K e − D ẋ) + null-space posture; gravity compensation comes through the actuators."""
@@ -345,16 +361,16 @@ class SimArm:
         current = self.tool_pose_site(site)
         error = pose_error(current, target)
         jac = self._site_jacobian(site)
-        qvel = data.qvel[self.dof_adr]
+        qvel = data.qvel[self._dofs]
         twist = jac @ qvel
         k, d, limits = self._impedance_gains()
         force = k * error - d * twist
         tau = jac.T @ force
-        q = data.qpos[self.qpos_adr]
+        q = data.qpos[self._qpos_rows]
         # J⁺J through a 6x6 solve (an SVD-based pinv every physics step costs more than the rest of the law).
         null = _EYE7 - jac.T @ np.linalg.solve(jac @ jac.T + _SOLVE_DAMPING6, jac)
         tau += null @ (20.0 * (READY_QPOS - q) - 2.0 * qvel)
-        data.ctrl[self.act_ids] = np.clip(tau, -limits, limits)
+        data.ctrl[self._act_rows] = np.clip(tau, -limits, limits)
 
     def _impedance_gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The law's stiffness k, damping d (6,) and the actuators' torque limits (7,), kept while the stiffness and

@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 
 from wiper_sim.geometry import pose_error
+from wiper_sim.sim.indexing import as_slice
 
 
 class DifferentialIK:
@@ -26,6 +27,8 @@ class DifferentialIK:
         self.damping = damping
         self.posture_gain = posture_gain
         self.rest = np.zeros(len(joint_ids)) if rest_qpos is None else np.asarray(rest_qpos, dtype=float)
+        # Slices where the arm's rows are contiguous (they are in the cell): no fancy-index copy per call.
+        self._qpos_rows = as_slice(self.qpos_adr)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         # Keep a safety margin from the hard limits, as the iiwa's software limits do.
@@ -34,9 +37,10 @@ class DifferentialIK:
         self.e1_weight = 0.3
         self._e1_row = np.zeros((1, len(joint_ids)))
         self._e1_row[0, 2] = self.e1_weight
+        self._damping7 = self.damping**2 * np.eye(7)  # the augmented solve's damping, made once
 
     def site_pose(self, qpos_arm: np.ndarray, site_id: int) -> np.ndarray:
-        self.data.qpos[self.qpos_adr] = qpos_arm
+        self.data.qpos[self._qpos_rows] = qpos_arm
         mujoco.mj_kinematics(self.model, self.data)
         pose = np.eye(4)
         pose[:3, :3] = self.data.site_xmat[site_id].reshape(3, 3)
@@ -47,6 +51,8 @@ class DifferentialIK:
         """6×7 world-frame Jacobian of the site at the configuration of the last `site_pose` call."""
         mujoco.mj_comPos(self.model, self.data)
         mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, site_id)
+        # The index array, not the slice, on purpose: it lays the Jacobian out column-major, and BLAS sums the
+        # products of a column-major and a row-major Jacobian in different orders (the last bits of a trial).
         return np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
 
     def step(self, qpos_arm: np.ndarray, world_T_target: np.ndarray, site_id: int, dt: float,
@@ -62,7 +68,7 @@ class DifferentialIK:
             jac = self.site_jacobian(site_id)
             jac_aug = np.vstack([jac, self._e1_row])
             err_aug = np.append(error, self.e1_weight * (self.rest[2] - q[2]))
-            dq = jac_aug.T @ np.linalg.solve(jac_aug @ jac_aug.T + self.damping**2 * np.eye(7), err_aug)
+            dq = jac_aug.T @ np.linalg.solve(jac_aug @ jac_aug.T + self._damping7, err_aug)
             q = q + dq
         # Scale the whole step (keeping its direction) so that no joint exceeds its speed limit.
         step = q - start
