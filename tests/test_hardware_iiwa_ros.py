@@ -30,6 +30,9 @@ TOOLS = {
     "camera": make_pose(rot_z(np.pi / 2), (0.0, 0.06, 0.09)),
     "wiper": make_pose(rot_y(np.pi / 2), (0.03, 0.0, 0.20)),
 }
+# How long to wait for what the fake bridge does asynchronously. It ends as soon as the condition holds; the default
+# test run keeps both cores busy (two workers), which can hold the bridge's thread off for seconds.
+EVENTUALLY_S = 10.0
 
 
 @pytest.fixture
@@ -111,7 +114,7 @@ def test_straight_line_uses_the_lin_topic(bridge, arm):
 
 def test_wrench_in_the_requested_tcp_frame(bridge, arm):
     bridge.set_wrench(force_flange_n=(0.0, 0.0, -6.0), torque_flange_nm=(0.1, 0.0, 0.0))
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + EVENTUALLY_S
     while abs(arm.wrench("flange")[2] + 6.0) > 1e-9:
         assert time.monotonic() < deadline, "wrench never arrived"
         time.sleep(0.01)
@@ -255,14 +258,14 @@ def test_stop_recommands_the_measured_pose_and_close_unsubscribes(bridge):
     time.sleep(0.1)
     sent = len(bridge.commands)
     arm.stop()
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + EVENTUALLY_S
     while len(bridge.commands) == sent:  # publishing is asynchronous
         assert time.monotonic() < deadline, "stop() published nothing"
         time.sleep(0.01)
     held = bridge.commands[-1][1]
     assert held[0, 3] < far[0, 3] - 0.05  # the hold is where the robot was, not the old target
     arm.close()
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + EVENTUALLY_S
     while True:  # the last messages travel asynchronously
         ops = [m["op"] for m in bridge.received]
         if (ops.count("unsubscribe"), ops.count("unadvertise")) == (5, 2) or time.monotonic() > deadline:

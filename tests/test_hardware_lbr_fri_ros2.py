@@ -51,7 +51,12 @@ def arm(bridge):
     arm.close()
 
 
-def _wait_for(condition, what: str, timeout_s: float = 2.0):
+# How long to wait for what the fake bridge does asynchronously. It ends as soon as the condition holds; the default
+# test run keeps both cores busy (two workers), which can hold the bridge's thread off for seconds.
+EVENTUALLY_S = 10.0
+
+
+def _wait_for(condition, what: str, timeout_s: float = EVENTUALLY_S):
     deadline = time.monotonic() + timeout_s
     while not condition():
         assert time.monotonic() < deadline, what
