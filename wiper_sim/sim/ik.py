@@ -27,7 +27,7 @@ class DifferentialIK:
         self.damping = damping
         self.posture_gain = posture_gain
         self.rest = np.zeros(len(joint_ids)) if rest_qpos is None else np.asarray(rest_qpos, dtype=float)
-        # Slices where the arm's rows are contiguous (they are in the cell): no fancy-index copy per call.
+        # The arm's qpos rows as a slice where they are contiguous (they are in the cell): no fancy-index copy.
         self._qpos_rows = as_slice(self.qpos_adr)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
