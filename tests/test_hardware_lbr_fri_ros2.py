@@ -153,6 +153,28 @@ def test_servo_joints_streams_bounded_steps_to_a_joint_goal_and_refuses_a_bad_on
     assert len(_published(bridge)) == n_published  # refused before anything is sent
 
 
+def test_a_stalled_host_skips_periods_instead_of_bursting(bridge, arm, monkeypatch):
+    """A host that stalls for 15 periods mid-motion must not catch up with 15 set-points at once: that is a jump
+    of 0.075 rad, which the stack's command guard (0.05 rad here) ends the session on."""
+    publish, times = arm._publish, []
+
+    def stalling_publish(q_rad):
+        publish(q_rad)
+        times.append(time.monotonic())
+        if len(times) == 5:
+            time.sleep(0.15)
+
+    monkeypatch.setattr(arm, "_publish", stalling_publish)
+    goal = Q0 + np.array([0.0, 0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
+    arm.servo_joints(goal, 1.0)
+    assert times[5] - times[4] >= 0.15  # the stall
+    after = np.array(times[5:]) - times[5]
+    assert np.count_nonzero(after < 0.03) <= 4  # then a set-point per period begun, not a burst of the missed ones
+    assert len(times) < 100 - 10  # the stalled periods were skipped
+    _wait_for(lambda: np.allclose(bridge.joints(), goal, atol=1e-6), "the arm never reached the joint goal")
+    assert bridge.errors == []
+
+
 def test_forward_position_controller_variant(bridge):
     arm = LbrFriRos2Arm("127.0.0.1", bridge.port, command_controller="forward_position_controller")
     try:

@@ -193,10 +193,14 @@ class RosbridgeServer:
 
     # -- the robot ---------------------------------------------------------------------------------------------
     async def _tick(self) -> None:
-        dt = 1.0 / self.rate_hz
+        # The robot moves by the time that really passed, as a real controller does whatever the host's load: on a
+        # busy machine the loop's sleeps run long, and a fixed step would slow the robot behind its commands.
+        last = time.monotonic()
         while True:
-            await asyncio.sleep(dt)
-            extra = self._integrate(dt)
+            await asyncio.sleep(1.0 / self.rate_hz)
+            now = time.monotonic()
+            extra = self._integrate(max(now - last, 1e-6))
+            last = now
             if not self.publishing:
                 continue
             messages = self._state_messages(extra)

@@ -299,16 +299,24 @@ class LbrFriRos2Arm(LinkedArm):
         return inverse_kinematics(self._base_T_flange(world_T_cmd, tcp), self._q_command)
 
     def _stream(self, goal, duration_s: float, state: dict) -> None:
-        """One set-point per period for duration_s (at least one), each a bounded step toward goal(state)."""
+        """One set-point per period for duration_s (at least one), each a bounded step toward goal(state).
+
+        A period the host missed (a stall, a loaded machine) is skipped, not made up: set-points caught up in a burst
+        would be one jump of several steps, faster than max_joint_speed_rad_per_s, and the stack's command guard
+        ends the FRI session on a jump."""
         period = 1.0 / self.publish_rate_hz
         max_step = self.max_joint_speed_rad_per_s * period
         start = time.monotonic()
         deadline = start + duration_s
-        for tick in range(max(1, int(np.ceil(duration_s / period - 1e-9)))):
+        ticks = max(1, int(np.ceil(duration_s / period - 1e-9)))
+        tick = 0
+        while tick < ticks:
             if tick:
                 state = self._require_commanding("go on moving")
             self._publish(step_toward(self._q_command, goal(state), max_step))
-            time.sleep(max(0.0, min(start + (tick + 1) * period, deadline) - time.monotonic()))
+            now = time.monotonic()
+            tick = max(tick + 1, int((now - start) / period))  # the next period, or the latest one begun if late
+            time.sleep(max(0.0, min(start + tick * period, deadline) - now))
 
     @property
     def cartesian_spring(self) -> CartesianSpring:
