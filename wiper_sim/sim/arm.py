@@ -202,7 +202,7 @@ class SimArm:
             model.actuator_gainprm[act, 0] = self.joint_kp[i]
             model.actuator_biasprm[act, :3] = [0.0, -self.joint_kp[i], -kv[i]]
             model.actuator_ctrllimited[act] = 0
-        self._kv_now = -model.actuator_biasprm[self.act_ids, 2]
+        self._keep_kv()
 
     def _joint_kv_now(self) -> np.ndarray:
         """The actuators' velocity gains as they are set now (0 in torque mode): kept when this arm sets them,
@@ -214,7 +214,11 @@ class SimArm:
         for act in self.act_ids:
             model.actuator_gainprm[act, 0] = 1.0
             model.actuator_biasprm[act, :3] = 0.0
-        self._kv_now = -model.actuator_biasprm[self.act_ids, 2]
+        self._keep_kv()
+
+    def _keep_kv(self) -> None:
+        """Keep the actuators' velocity gains as just set (the sensing reads them every physics step)."""
+        self._kv_now = -self.world.model.actuator_biasprm[self.act_ids, 2]
 
     def reset_to(self, qpos: np.ndarray) -> None:
         data = self.world.data
@@ -351,8 +355,9 @@ class SimArm:
         self.tau_ext = self.filter.update(residual, dt)
 
     def _arm_block(self, mass: np.ndarray) -> np.ndarray:
-        """The arm's block of an nv x nv mass matrix, as a fresh C-ordered array."""
-        return np.ascontiguousarray(mass[self._arm_ix]) if isinstance(self._dofs, slice) else mass[self._arm_ix]
+        """The arm's block of an nv x nv mass matrix, as a fresh C-ordered array (a slice's block is a view: copied;
+        an np.ix_ block is already one)."""
+        return np.ascontiguousarray(mass[self._arm_ix])
 
     def _cartesian_impedance_torque(self) -> None:
         """τ = Jᵀ (K e − D ẋ) + null-space posture; gravity compensation comes through the actuators."""
