@@ -49,3 +49,19 @@ def test_pixels_away_from_the_mask_do_not(before_after):
     # Sub-threshold film just outside the visible edge is still faintly drawn: leave an 8 px margin.
     far = ~ndimage.binary_dilation(truth, iterations=8)
     assert np.mean(diff[far] <= OUTSIDE_MAX_DN) > 0.99
+
+
+def test_a_true_mask_has_the_image_size_when_a_quarter_of_it_is_not_whole_pixels():
+    # The occlusion pass renders a quarter of the image each way: 90 rows and 162 columns are 22.5 x 40.5 of them.
+    scenario = load_scenario(None, ["reality.profile=ideal", "camera.width=162", "camera.height=90"])
+    backend = SimBackend(scenario, with_ink=False)
+    try:
+        start = spray_start_pose(backend.world.cell.world_T_stage, 0.1)
+        backend.arm.reset_to(backend.arm.solve_ik(start, "nozzle"))
+        path = cross_spray_path(start, 0.05, scenario.spray.one_way_time_s, scenario.spray.reciprocations)
+        spray_path(backend.mist, path, backend.world.world_T_plate(), dt_s=0.01)
+        backend.mist_layer._wet = True
+        truth = backend.truth.mist_mask(backend.camera.frame())
+    finally:
+        backend.close()
+    assert truth.shape == (90, 162) and truth.sum() > 200

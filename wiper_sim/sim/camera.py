@@ -294,8 +294,9 @@ class SimCamera:
         """Pixels where something other than the plate and its decals is in front (1/4-resolution pass)."""
         cfg = self.config
         if self._occlusion_renderer is None:
-            self._occlusion_renderer = SimRenderer(self.world, max(cfg.width // 4, 16), max(cfg.height // 4, 12),
-                                                   segmentation=True)
+            # A quarter of the image each way, rounded up (at least 16 x 12), scaled back to the image's size.
+            self._occlusion_renderer = SimRenderer(self.world, max(-(-cfg.width // 4), 16),
+                                                   max(-(-cfg.height // 4), 12), segmentation=True)
         seg = self._occlusion_renderer.render(self.camera_id)
         ids = seg[..., 0]
         types = seg[..., 1]
@@ -304,7 +305,9 @@ class SimCamera:
         on_plate = np.isin(ids, plate_geoms) & (types == int(mujoco.mjtObj.mjOBJ_GEOM))
         background = ids < 0
         occluded_small = ~(on_plate | background)
-        return np.repeat(np.repeat(occluded_small, 4, axis=0), 4, axis=1)[: cfg.height, : cfg.width]
+        # Nearest-pixel scaling (at an exact quarter, each small pixel becomes a 4 x 4 block).
+        return cv2.resize(occluded_small.astype(np.uint8), (cfg.width, cfg.height),
+                          interpolation=cv2.INTER_NEAREST).astype(bool)
 
     def _develop(self, image: np.ndarray, motion_px: np.ndarray | None, velocity_px_s: np.ndarray | None,
                  stamp_s: float) -> tuple[np.ndarray, float]:
