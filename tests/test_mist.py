@@ -234,8 +234,8 @@ def test_true_mask_matches_ray_casting_and_excludes_behind_and_occluded():
     mask = f.true_mask(cam, intr)
     ref = _naive_mask(f, cam, intr)
     assert mask.shape == (120, 160) and ref.any()
-    assert np.count_nonzero(mask != ref) <= 2  # float32 rounding on cell borders
-    assert f.true_mask(cam, intr, step=2).shape == (60, 80)
+    assert np.count_nonzero(mask != ref) <= 2  # rounding on cell borders
+    np.testing.assert_array_equal(f.true_mask(cam, intr, step=2), f.true_mask(cam, intr)[::2, ::2])
     behind = cam.copy()
     behind[2, 3] = -0.2
     assert not f.true_mask(behind, intr).any()
@@ -245,6 +245,20 @@ def test_true_mask_matches_ray_casting_and_excludes_behind_and_occluded():
     occluded[:, :80] = True
     assert not f.true_mask(cam, intr, occluded)[:, :80].any()
     np.testing.assert_array_equal(f.true_mask(cam, intr, occluded)[:, 80:], mask[:, 80:])
+
+
+def test_true_mask_of_a_view_across_the_plates_horizon_is_the_ray_cast_one():
+    # Looking along the plate from low over it: the image's top rows see above the plane's horizon, where the
+    # ray-plane homography would wrap round to the plate behind the camera.
+    f = field()
+    for x_mm, y_mm in ((0.0, -40.0), (0.0, 40.0)):  # mist behind the camera and in front of it
+        f.deposit(facing(50.0, x_mm, y_mm), 1.5)
+    intr = CameraIntrinsics(160, 120, 60.0, 60.0, 79.5, 59.5)  # 90 deg of view, looking 6 deg down
+    cam = make_pose(look_at_rotation([0.0, 1.0, -0.1], up_hint=[0.0, 0.0, 1.0]), [0.0, 0.0, 0.02])
+    mask, ref = f.true_mask(cam, intr), _naive_mask(f, cam, intr)
+    above = (intr.pixel_rays(1) @ cam[:3, :3].T)[..., 2] >= 0
+    assert above.any() and ref.any()  # the horizon crosses the image, and mist is seen below it
+    assert np.count_nonzero(mask != ref) <= 2 and not mask[above].any()
 
 
 # --------------------------------------------------------------------------------------------- bad input

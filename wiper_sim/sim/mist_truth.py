@@ -1,13 +1,15 @@
 """The true mist mask: which pixels of a camera see visible mist, the ground truth perception is scored against.
 
-Pure numpy (no MuJoCo). `TrueMask(field)` casts each pixel centre's ray of a pinhole camera onto the plane of a
-`mist.MistField`'s plate and samples the field's visible mask (`MistField.visible_thickness_um`) at the nearest
-cell. Poses are 4x4 `plate_T_cam` in metres, camera in the CV convention (x right, y down, z forward); the plate
-frame and the grid as in mist.py (docs/CONTRACTS.md), lengths on the plate in mm.
+numpy and OpenCV (no MuJoCo). `TrueMask(field)` casts each pixel centre's ray of a pinhole camera onto the plane of
+a `mist.MistField`'s plate and samples the field's visible mask (`MistField.visible_thickness_um`) at the cell the
+point falls in (the ray-plane map is a homography: one `cv2.warpPerspective`). Poses are 4x4 `plate_T_cam` in
+metres, camera in the CV convention (x right, y down, z forward); the plate frame and the grid as in mist.py
+(docs/CONTRACTS.md), lengths on the plate in mm.
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from wiper_sim.geometry import CameraIntrinsics
@@ -33,44 +35,13 @@ class TrueMask:
 
         `plate_T_cam`: the camera pose in the plate frame (metres, CV convention: x right, y down, z forward).
         Each pixel centre's ray is cut with the plate's plane z = 0 (the decal's fraction of a mm is ignored) and
-        the visible mask is sampled at the nearest cell. Pixels whose ray misses the plate, reaches it from
-        behind, or is `occluded` (bool, the image's shape or the output's) are False.
+        the visible mask is sampled at the cell the point falls in. Pixels whose ray misses the plate, reaches it
+        from behind, or is `occluded` (bool, the image's shape or the output's) are False.
         """
-        field = self.field
         pose = check_pose("plate_T_cam", plate_T_cam)
         if not isinstance(step, int) or step < 1:
             raise MistError(f"step = {step!r}: allowed: an integer >= 1")
-        xn = ((np.arange(0, intrinsics.width, step) - intrinsics.cx) / intrinsics.fx).astype(np.float32)
-        yn = ((np.arange(0, intrinsics.height, step) - intrinsics.cy) / intrinsics.fy).astype(np.float32)
-        shape = (yn.size, xn.size)
-        origin = pose[:3, 3] * 1e3  # mm
-        if origin[2] <= 0.0:
-            return np.zeros(shape, bool)  # the camera is behind the plate's plane: it sees the back face
-        f32 = np.float32
-        r = pose[:3, :3]
-        # Unnormalised ray directions d = R (xn, yn, 1): each component is a row term plus a column term.
-        dz = (f32(r[2, 1]) * yn + f32(r[2, 2]))[:, None] + (f32(r[2, 0]) * xn)[None, :]
-        front = dz < 0.0
-        t = np.zeros(shape, f32)
-        np.divide(f32(-origin[2]), dz, out=t, where=front)  # ray length to z = 0, in units of d
-        padded = self._padded_visible()
-        index = None
-        # Column and row in cells, +1 for the False border of the padded mask: x -> j + 1, y -> i + 1.
-        for k, sign, offset in ((0, 1.0, origin[0] + field.size_mm / 2), (1, -1.0, field.size_mm / 2 - origin[1])):
-            scale = sign / field.cell_mm
-            c = (f32(scale * r[k, 1]) * yn + f32(scale * r[k, 2]))[:, None] + (f32(scale * r[k, 0]) * xn)[None, :]
-            c *= t
-            c += f32(offset / field.cell_mm + 1.0)
-            np.clip(c, 0.0, field.n + 1.0, out=c)
-            cell = c.astype(np.int32)
-            np.minimum(cell, field.n + 1, out=cell)
-            if index is None:
-                index = cell
-            else:
-                cell *= field.n + 2
-                index += cell
-        mask = np.take(padded.ravel(), index)
-        mask &= front
+        shape = (len(range(0, intrinsics.height, step)), len(range(0, intrinsics.width, step)))
         if occluded is not None:
             occluded = np.asarray(occluded, bool)
             if occluded.shape == (intrinsics.height, intrinsics.width) and step > 1:
@@ -78,5 +49,29 @@ class TrueMask:
             if occluded.shape != shape:
                 raise MistError(f"occluded: a bool array of shape {(intrinsics.height, intrinsics.width)} or "
                                 f"{shape} is required, got {occluded.shape}")
+        origin_mm = pose[:3, 3] * 1e3
+        if origin_mm[2] <= 0.0:
+            return np.zeros(shape, bool)  # the camera is behind the plate's plane: it sees the back face
+        # The ray of output pixel (j, i) is d = plate_R_cam K^-1 (j step, i step, 1); it meets z = 0 at
+        # origin - (origin_z / d_z) d. In cells of the bordered mask (x -> column j + 1, y -> row i + 1) that is
+        # a homography of the pixel, with d_z as its last row. OpenCV's nearest rounds: the -0.5 makes it the
+        # cell the point falls in. Coordinates off the bordered mask read 0 (False), as its border does.
+        k = intrinsics
+        rays = pose[:3, :3] @ np.array([[step / k.fx, 0.0, -k.cx / k.fx], [0.0, step / k.fy, -k.cy / k.fy],
+                                        [0.0, 0.0, 1.0]])
+        field = self.field
+        cell, centre = field.cell_mm, field.size_mm / (2.0 * field.cell_mm) + 1.0 - 0.5
+        to_cells = np.array([[-origin_mm[2] / cell, 0.0, origin_mm[0] / cell + centre],
+                             [0.0, origin_mm[2] / cell, centre - origin_mm[1] / cell], [0.0, 0.0, 1.0]])
+        mask = cv2.warpPerspective(self._padded_visible().view(np.uint8), to_cells @ rays, shape[::-1],
+                                   flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
+                                   borderValue=0).view(bool)
+        # Rays at or above the plane's horizon (d_z >= 0) never reach it. d_z is affine in the pixel: if the
+        # image's corners are below the horizon, every pixel is.
+        dz = rays[2]
+        rows, cols = np.arange(shape[0]), np.arange(shape[1])
+        if max(dz[0] * x + dz[1] * y + dz[2] for x in (0, cols[-1]) for y in (0, rows[-1])) >= 0.0:
+            mask &= (dz[1] * rows + dz[2])[:, None] + (dz[0] * cols)[None, :] < 0.0
+        if occluded is not None:
             mask &= ~occluded
         return mask
