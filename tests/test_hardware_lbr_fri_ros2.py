@@ -99,9 +99,14 @@ def test_state_joint_states_and_tool_pose(bridge, arm):
     assert arm.external_joint_torques().shape == (7,)
     np.testing.assert_allclose(arm.tool_pose("flange"), forward_kinematics(Q0), atol=1e-12)
     np.testing.assert_allclose(arm.tool_pose("wiper"), forward_kinematics(Q0) @ TOOLS["wiper"], atol=1e-12)
-    subscribed = {m["topic"]: m["type"] for m in bridge.received if m["op"] == "subscribe"}
-    assert subscribed == {"/lbr/state": "lbr_fri_idl/msg/LBRState", "/lbr/joint_states": "sensor_msgs/msg/JointState",
-                          "/lbr/force_torque_broadcaster/wrench": "geometry_msgs/msg/WrenchStamped"}
+    expected = {"/lbr/state": "lbr_fri_idl/msg/LBRState", "/lbr/joint_states": "sensor_msgs/msg/JointState",
+                "/lbr/force_torque_broadcaster/wrench": "geometry_msgs/msg/WrenchStamped"}
+
+    def subscribed():
+        return {m["topic"]: m["type"] for m in list(bridge.received) if m["op"] == "subscribe"}
+
+    # The state topics' data has come, but the bridge's thread may not have read the last subscribe op yet.
+    _wait_for(lambda: subscribed() == expected, f"the bridge got subscriptions {subscribed()}, not {expected}")
     with pytest.raises(KeyError, match="unknown tcp 'brush'"):
         arm.tool_pose("brush")
 
