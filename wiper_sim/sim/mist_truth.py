@@ -17,17 +17,11 @@ from wiper_sim.sim.mist_checks import MistError, check_pose
 
 
 class TrueMask:
-    """The true-mask projection of one MistField (it keeps a bordered copy of the visible mask between calls)."""
+    """The true-mask projection of one MistField (it keeps a buffer for the visible mask between calls)."""
 
     def __init__(self, field):
         self.field = field
-        self._padded = np.zeros((field.n + 2, field.n + 2), bool)
-
-    def _padded_visible(self) -> np.ndarray:
-        """The visible mask with a one-cell False border (n + 2, n + 2): indices off the plate land on it."""
-        field = self.field
-        np.greater_equal(field.film_um, field.visible_thickness_um, out=self._padded[1:-1, 1:-1])
-        return self._padded
+        self._visible = np.zeros((field.n, field.n), bool)
 
     def project(self, plate_T_cam: np.ndarray, intrinsics: CameraIntrinsics, occluded: np.ndarray | None = None,
                 step: int = 1) -> np.ndarray:
@@ -53,22 +47,23 @@ class TrueMask:
         if origin_mm[2] <= 0.0:
             return np.zeros(shape, bool)  # the camera is behind the plate's plane: it sees the back face
         # The ray of output pixel (j, i) is d = plate_R_cam K^-1 (j step, i step, 1); it meets z = 0 at
-        # origin - (origin_z / d_z) d. In cells of the bordered mask (x -> column j + 1, y -> row i + 1) that is
-        # a homography of the pixel, with d_z as its last row. OpenCV's nearest rounds: the -0.5 makes it the
-        # cell the point falls in. Coordinates off the bordered mask read 0 (False), as its border does.
+        # origin - (origin_z / d_z) d. In the grid's cells (x -> column, y -> row, from the plate's corner) that
+        # is a homography of the pixel, with d_z as its last row. OpenCV's nearest rounds: the -0.5 makes it the
+        # cell the point falls in. Points off the grid read 0 (False).
         k = intrinsics
-        rays = pose[:3, :3] @ np.array([[step / k.fx, 0.0, -k.cx / k.fx], [0.0, step / k.fy, -k.cy / k.fy],
-                                        [0.0, 0.0, 1.0]])
+        pixel_to_ray = pose[:3, :3] @ np.array([[step / k.fx, 0.0, -k.cx / k.fx],
+                                                [0.0, step / k.fy, -k.cy / k.fy], [0.0, 0.0, 1.0]])
         field = self.field
-        cell, centre = field.cell_mm, field.size_mm / (2.0 * field.cell_mm) + 1.0 - 0.5
-        to_cells = np.array([[-origin_mm[2] / cell, 0.0, origin_mm[0] / cell + centre],
-                             [0.0, origin_mm[2] / cell, centre - origin_mm[1] / cell], [0.0, 0.0, 1.0]])
-        mask = cv2.warpPerspective(self._padded_visible().view(np.uint8), to_cells @ rays, shape[::-1],
+        cell, centre = field.cell_mm, field.size_mm / (2.0 * field.cell_mm) - 0.5
+        ray_to_cell = np.array([[-origin_mm[2] / cell, 0.0, origin_mm[0] / cell + centre],
+                                [0.0, origin_mm[2] / cell, centre - origin_mm[1] / cell], [0.0, 0.0, 1.0]])
+        visible = np.greater_equal(field.film_um, field.visible_thickness_um, out=self._visible)
+        mask = cv2.warpPerspective(visible.view(np.uint8), ray_to_cell @ pixel_to_ray, shape[::-1],
                                    flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
                                    borderValue=0).view(bool)
         # Rays at or above the plane's horizon (d_z >= 0) never reach it. d_z is affine in the pixel: if the
         # image's corners are below the horizon, every pixel is.
-        dz = rays[2]
+        dz = pixel_to_ray[2]
         rows, cols = np.arange(shape[0]), np.arange(shape[1])
         if max(dz[0] * x + dz[1] * y + dz[2] for x in (0, cols[-1]) for y in (0, rows[-1])) >= 0.0:
             mask &= (dz[1] * rows + dz[2])[:, None] + (dz[0] * cols)[None, :] < 0.0
