@@ -1,7 +1,7 @@
 """The true mist mask: which pixels of a camera see visible mist, the ground truth perception is scored against.
 
 numpy and OpenCV (no MuJoCo). `TrueMask(field)` casts each pixel centre's ray of a pinhole camera onto the plane of
-a `mist.MistField`'s plate and samples the field's visible mask (`MistField.visible_thickness_um`) at the cell the
+a `mist.MistField`'s plate and samples the field's visible mask (`MistField.visible_mask`) at the cell the
 point falls in (the ray-plane map is a homography: one `cv2.warpPerspective`). Poses are 4x4 `plate_T_cam` in
 metres, camera in the CV convention (x right, y down, z forward); the plate frame and the grid as in mist.py
 (docs/CONTRACTS.md), lengths on the plate in mm.
@@ -17,11 +17,10 @@ from wiper_sim.sim.mist_checks import MistError, check_pose
 
 
 class TrueMask:
-    """The true-mask projection of one MistField (it keeps a buffer for the visible mask between calls)."""
+    """The true-mask projection of one MistField."""
 
     def __init__(self, field):
         self.field = field
-        self._visible = np.zeros((field.n, field.n), bool)
 
     def project(self, plate_T_cam: np.ndarray, intrinsics: CameraIntrinsics, occluded: np.ndarray | None = None,
                 step: int = 1) -> np.ndarray:
@@ -57,8 +56,7 @@ class TrueMask:
         cell, centre = field.cell_mm, field.size_mm / (2.0 * field.cell_mm) - 0.5
         ray_to_cell = np.array([[-origin_mm[2] / cell, 0.0, origin_mm[0] / cell + centre],
                                 [0.0, origin_mm[2] / cell, centre - origin_mm[1] / cell], [0.0, 0.0, 1.0]])
-        visible = np.greater_equal(field.film_um, field.visible_thickness_um, out=self._visible)
-        mask = cv2.warpPerspective(visible.view(np.uint8), ray_to_cell @ pixel_to_ray, shape[::-1],
+        mask = cv2.warpPerspective(field.visible_mask().view(np.uint8), ray_to_cell @ pixel_to_ray, shape[::-1],
                                    flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
                                    borderValue=0).view(bool)
         # Rays at or above the plane's horizon (d_z >= 0) never reach it. d_z is affine in the pixel: if the
