@@ -18,6 +18,7 @@ import numpy as np
 
 from wiper_sim.geometry import MUJOCO_CAM_T_CV_CAM, CameraIntrinsics, axis_angle, invert
 from wiper_sim.robot.interfaces import Frame
+from wiper_sim.sim.decal_culling import DecalQuad, Footprint, texel_footprint
 from wiper_sim.sim.optics import add_sensor_noise, image_motion_px, motion_blur
 from wiper_sim.sim.reality import TrialReality, reality_of
 from wiper_sim.sim.webcam import WebcamParams, WebcamPipeline, apply_rolling_shutter, rolling_shutter_matrix
@@ -44,13 +45,17 @@ class DecalBoard:
 
     A view-dependent decal (`register(..., view_dependent=True)`: the mist's forward scattering) is drawn for the
     camera being rendered: its source takes that camera's world position (m), and a renderer uploads it again
-    whenever its version or the camera's position has moved since its last upload."""
+    whenever its version or the camera's position has moved since its last upload. Each write also finds the texels
+    that can show (`footprints`, sim/decal_culling.py), so that a renderer can leave out a decal its view misses."""
 
     def __init__(self, world: SimWorld):
         self.world = world
         self.versions: dict[str, int] = {}
         self.sources: dict[str, Callable[..., np.ndarray]] = {}
         self.view_dependent: dict[str, bool] = {}
+        self.footprints: dict[str, Footprint] = {}  # of the texture last written into the model
+        self.quads = {name: DecalQuad(world.model, mesh, world.cell.decal_textures[name])
+                      for name, mesh in world.cell.decal_meshes.items()}
 
     def register(self, geom_name: str, rgba_source: Callable[..., np.ndarray], view_dependent: bool = False) -> None:
         self.sources[geom_name] = rgba_source
@@ -76,6 +81,8 @@ class DecalBoard:
         if rgba.size != expected:
             raise ValueError(f"decal {geom_name}: texture has {rgba.size} values, the model expects {expected}")
         model.tex_data[adr:adr + expected] = rgba.reshape(-1)
+        self.footprints[geom_name] = texel_footprint(
+            np.reshape(rgba, (model.tex_height[tex], model.tex_width[tex], model.tex_nchannel[tex])))
         return tex
 
 
@@ -86,7 +93,11 @@ def decal_board(world: SimWorld) -> DecalBoard:
 
 
 class SimRenderer:
-    """One offscreen renderer with its own GL context, keeping the decals current."""
+    """One offscreen renderer with its own GL context, keeping the decals current.
+
+    With `cull_decals` (the default) a frame leaves out each decal whose texture shows nothing inside the view
+    (sim/decal_culling.py): the same pixels, bit for bit, at about half a 1280x720 frame's cost on a CPU rasteriser
+    while the mist is dry or the ink out of view. A segmentation renderer or one with shadows draws them all."""
 
     def __init__(self, world: SimWorld, width: int, height: int, segmentation: bool = False):
         self.world = world
@@ -94,8 +105,11 @@ class SimRenderer:
         self.segmentation = segmentation
         if segmentation:
             self.renderer.enable_segmentation_rendering()
+        self.cull_decals = True
         self._uploaded: dict[str, int] = {}
+        self._footprints: dict[str, Footprint] = {}  # of each decal texture as uploaded into this context
         self.board = decal_board(world)
+        self.culled: list[str] = []  # the decals the last frame left out
 
     def _camera_position(self, camera: str | int) -> np.ndarray:
         """World position (m) of the MJCF camera about to render (its true pose: the reality profile moves it)."""
@@ -117,10 +131,34 @@ class SimRenderer:
             self.renderer._gl_context.make_current()
             mujoco.mjr_uploadTexture(self.world.model, self.renderer._mjr_context, tex)
             self._uploaded[name] = stamp
+            self._footprints[name] = self.board.footprints[name]
+
+    def _cull_decals(self) -> None:
+        """Leave out of the updated scene every decal whose showing texels lie outside the view (drawn as nothing,
+        so that the other transparent geoms keep their order)."""
+        self.culled = []
+        scene = self.renderer.scene
+        if not self.cull_decals or self.segmentation or (scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW]
+                                                          and self.renderer._mjr_context.shadowSize > 0):
+            return
+        geom_ids = {self.world.cell.ids[f"geom:{name}"]: name for name in self.board.quads if name in self._footprints}
+        if not geom_ids:
+            return
+        camera = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
+        for k in range(scene.ngeom):
+            geom = scene.geoms[k]
+            name = geom_ids.get(geom.objid) if geom.objtype == mujoco.mjtObj.mjOBJ_GEOM else None
+            if name is None or not self.board.quads[name].outside_view(
+                    self._footprints[name], np.asarray(geom.mat, dtype=float).reshape(3, 3),
+                    np.asarray(geom.pos, dtype=float), camera, self.renderer.width, self.renderer.height):
+                continue
+            geom.type = mujoco.mjtGeom.mjGEOM_NONE
+            self.culled.append(name)
 
     def render(self, camera: str | int) -> np.ndarray:
         self._upload_decals(camera)
         self.renderer.update_scene(self.world.data, camera=camera)
+        self._cull_decals()
         return self.renderer.render()
 
     def close(self) -> None:

@@ -42,6 +42,7 @@ class Cell:
     world_T_stage: np.ndarray
     ids: dict[str, int] = field(default_factory=dict)
     decal_textures: dict[str, int] = field(default_factory=dict)
+    decal_meshes: dict[str, int] = field(default_factory=dict)  # each decal's quad (sim/decal_quads.py)
     decal_cells: int = 0
 
 
@@ -215,6 +216,7 @@ def build_cell(scenario: Scenario) -> Cell:
             cell.ids[f"{kind}:{name}"] = model.__getattribute__(kind)(name).id
     for name in ("ink_decal", "mist_decal"):
         cell.decal_textures[name] = model.texture(f"{name}_texture").id
+        cell.decal_meshes[name] = model.mesh(f"{name}_quad").id
     cell.decal_cells = int(round(scenario.plate.size_mm / scenario.mist.grid_mm))
     return cell
 

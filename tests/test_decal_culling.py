@@ -1,0 +1,108 @@
+"""A frame leaves out the decals that cannot show in it, and its pixels stay what they were, bit for bit."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from wiper_sim.config import load_scenario
+from wiper_sim.robot.motion import cross_spray_path
+from wiper_sim.sim.backend import SimBackend
+from wiper_sim.sim.camera import SimRenderer
+from wiper_sim.sim.decal_culling import outside_frustum, sample_margin_texels, texel_footprint
+from wiper_sim.sim.mist import spray_path
+from wiper_sim.trial.poses import EstimatedPlane, scoring_views, spray_start_pose
+
+
+def test_a_footprint_is_the_box_of_the_texels_that_show():
+    rgba = np.zeros((40, 50, 4), np.uint8)
+    assert texel_footprint(rgba) is None
+    rgba[10:13, 20:31, 3] = 1
+    rgba[25, 5, 3] = 255
+    assert texel_footprint(rgba) == (10, 26, 5, 31)
+    assert texel_footprint(np.zeros((40, 50, 3), np.uint8)) == (0, 40, 0, 50)  # no alpha: the whole of it
+    with pytest.raises(ValueError, match=r"\(height, width, 3 or 4\)"):
+        texel_footprint(np.zeros((40, 50), np.uint8))
+
+
+def _camera(fovy_half_rad=0.4):
+    camera = mujoco.MjvGLCamera()
+    camera.pos[:] = (0.0, 0.0, 0.0)
+    camera.forward[:] = (1.0, 0.0, 0.0)
+    camera.up[:] = (0.0, 0.0, 1.0)
+    camera.frustum_near, camera.frustum_far = 0.01, 10.0
+    camera.frustum_bottom, camera.frustum_top = -0.01 * np.tan(fovy_half_rad), 0.01 * np.tan(fovy_half_rad)
+    camera.frustum_center, camera.frustum_width = 0.0, 0.0
+    return camera
+
+
+def test_points_beyond_one_face_of_the_frustum_are_out_of_view():
+    camera = _camera()
+    square = np.array([[1.0, -0.1, -0.1], [1.0, 0.1, -0.1], [1.0, 0.1, 0.1], [1.0, -0.1, 0.1]])
+    assert not outside_frustum(square, camera, 16 / 9)
+    assert outside_frustum(square - [2.0, 0.0, 0.0], camera, 16 / 9)        # behind the eye
+    assert outside_frustum(square + [0.0, 0.0, 0.6], camera, 16 / 9)        # above the top face (tan 0.4 = 0.42)
+    assert not outside_frustum(square + [0.0, 0.0, 0.5], camera, 16 / 9)    # its lower edge still in view
+    # Across the faces but not beyond any one of them: a polygon spanning the view is in it.
+    wide = np.array([[1.0, -5.0, 0.0], [1.0, 5.0, 0.0], [1.0, 5.0, 0.01], [1.0, -5.0, 0.01]])
+    assert not outside_frustum(wide, camera, 16 / 9)
+    # Right of the view (x / depth > aspect x tan 0.4 = 0.75), the right is -y for a camera looking along +x, z up.
+    assert outside_frustum(square + [0.0, -0.9, 0.0], camera, 16 / 9)
+
+
+def test_the_sample_margin_grows_with_the_mip_level_and_gives_up_at_grazing_views():
+    normal = np.array([0.0, 0.0, 1.0])
+    corners = np.array([[-0.05, -0.05, 0.0], [0.05, -0.05, 0.0], [0.05, 0.05, 0.0], [-0.05, 0.05, 0.0]])
+    pixel_rad = 0.8 / 720  # a 46 deg field over 720 rows
+    close = sample_margin_texels(corners, normal, np.array([0.0, 0.0, 0.2]), 0.001, pixel_rad)
+    far = sample_margin_texels(corners, normal, np.array([0.0, 0.0, 3.0]), 0.001, pixel_rad)
+    assert close == 2   # 0.5 texel a pixel: magnified, the linear filter reads a texel's neighbours
+    assert far > close
+    assert sample_margin_texels(corners, normal, np.array([3.0, 0.0, 0.001]), 0.001, pixel_rad) is None
+
+
+@pytest.fixture(scope="module")
+def cell_views():
+    """Frames of the default cell rendered with and without culling: dry, with the cross sprayed, and at the
+    stain, each with the decals the culled frame left out."""
+    scenario = load_scenario(None, ["camera.noise_std=0", "camera.motion_blur=false"])
+    backend = SimBackend(scenario)
+    world, arm = backend.world, backend.arm
+    stage = world.cell.world_T_stage
+    full = SimRenderer(world, scenario.camera.width, scenario.camera.height)
+    full.cull_decals = False
+    culled = backend.camera.renderer
+    camera_id = backend.camera.camera_id
+
+    def both():
+        image = culled.render(camera_id)
+        return image, full.render(camera_id), list(culled.culled)
+
+    start = spray_start_pose(stage, 0.1)
+    arm.reset_to(arm.solve_ik(start, "nozzle"))
+    views = {"dry": both()}
+    path = cross_spray_path(start, 0.05, scenario.spray.one_way_time_s, scenario.spray.reciprocations)
+    spray_path(backend.mist, path, world.world_T_plate(), dt_s=0.01)
+    backend.mist_layer._wet = True
+    world.decals.touch("mist_decal")
+    views["wet"] = both()
+    plane = EstimatedPlane.from_normal(stage, [1.0, 0.0, 0.0])
+    view, _ = next(scoring_views(plane, scenario, arm, backend.camera.intrinsics, []))
+    arm.reset_to(arm.solve_ik(view, "camera"))
+    views["stain"] = both()
+    full.close()
+    backend.close()
+    return views
+
+
+def test_a_culled_frame_is_the_full_frame_bit_for_bit(cell_views):
+    for name, (image, reference, _) in cell_views.items():
+        assert np.array_equal(image, reference), f"{name}: {(image != reference).any(axis=2).sum()} pixels differ"
+
+
+def test_frames_leave_out_the_dry_mist_and_the_unseen_stain_and_draw_the_rest(cell_views):
+    assert set(cell_views["dry"][2]) == {"mist_decal", "ink_decal"}  # no mist yet; the stain is 60 mm below
+    assert cell_views["wet"][2] == ["ink_decal"]
+    assert "ink_decal" not in cell_views["stain"][2]
+    # The decals left out mattered for the cost, not the picture: the stain's view shows blue ink.
+    image = cell_views["stain"][0].astype(int)
+    assert ((image[..., 2] - image[..., 0]) > 40).mean() > 0.02

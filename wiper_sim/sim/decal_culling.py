@@ -1,0 +1,145 @@
+"""Which of the plate's decals a view can leave out, because it would not change one pixel.
+
+A decal (the mist film, the ink stain) is a textured quad over the whole plate face, and MuJoCo draws a
+transparent geom four times a frame (front to back and back to front, in the mirror's reflection pass and in the
+regular pass). On a CPU rasteriser each decal costs about a quarter of a 1280x720 frame, although most of its texture
+is fully transparent: during the dry reference scan the mist texture is empty, and the ink stain lies outside the
+camera's view until the scoring view. A fragment whose texture alpha is 0 blends to exactly what was there
+(src x 0 + dst x 1), so a decal may be left out of a frame when no texel with alpha above 0 can reach the frame:
+
+- `texel_footprint`: the texels whose alpha is above 0, as a rectangle;
+- `DecalQuad.outside_view`: that rectangle, grown by the texels a linear or mipmapped sample near it can read in
+  this view (`sample_margin_texels`: 2 where the camera magnifies the texture, more for coarser mip levels), lies
+  outside the rendering camera's frustum: all its corners beyond one face (`outside_frustum`). The corners are
+  taken a little in front of and behind the plate, so that the test also holds for the decal's image in the mirror
+  (as far behind the mirror's face as the decal is in front of it).
+
+Left out means drawn as nothing (sim/camera.py sets the scene geom's type to mjGEOM_NONE after the scene update), so
+the order MuJoCo sorts the other transparent geoms in does not move. Shadows (the quality profile) are cast by
+every geom, seen or not, so a renderer with shadows leaves nothing out.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+# The corners are tested this far in front of and behind the decal (m): the decal lies 0.1-0.3 mm in front of the
+# mirror face, its image as far behind.
+MIRROR_SLAB_M = 0.002
+# Frustum faces are widened by this share of their slope before the test (float rounding of the GL camera).
+FRUSTUM_SLACK = 1e-3
+# Past this margin (texels: a view that samples coarse mip levels of the decal, far away or grazing) nothing is left
+# out.
+MAX_MARGIN_TEXELS = 64
+
+Footprint = tuple[int, int, int, int] | None  # (row0, row1, col0, col1), half-open, in texels; None: nothing shows
+
+
+def texel_footprint(rgba: np.ndarray) -> Footprint:
+    """The texel rectangle of an (H, W, C) uint8 texture that can show anything: the bounding box of the texels
+    whose alpha is above 0; the whole texture without an alpha channel (an opaque decal); None when every texel is
+    transparent."""
+    if rgba.ndim != 3 or rgba.shape[2] not in (3, 4):
+        raise ValueError(f"decal texture of shape {rgba.shape}: expected (height, width, 3 or 4)")
+    height, width = rgba.shape[:2]
+    if rgba.shape[2] == 3:
+        return (0, height, 0, width)
+    shows = rgba[..., 3] > 0
+    rows = np.flatnonzero(shows.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(shows[rows[0]:rows[-1] + 1].any(axis=0))
+    return (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+
+
+class DecalQuad:
+    """One decal's quad mesh: four corners whose texture coordinates are 0 or 1 (u along the texture's columns,
+    v down its rows). The quad is flat, so a point on it is an affine function of its (u, v)."""
+
+    def __init__(self, model: mujoco.MjModel, mesh_id: int, texture_id: int):
+        self.texture_shape = (int(model.tex_height[texture_id]), int(model.tex_width[texture_id]))
+        first, count = int(model.mesh_vertadr[mesh_id]), int(model.mesh_vertnum[mesh_id])
+        vert = np.array(model.mesh_vert[first:first + count], dtype=float)
+        first_tc, count_tc = int(model.mesh_texcoordadr[mesh_id]), int(model.mesh_texcoordnum[mesh_id])
+        texcoord = np.array(model.mesh_texcoord[first_tc:first_tc + count_tc], dtype=float)
+        faces = slice(int(model.mesh_faceadr[mesh_id]), int(model.mesh_faceadr[mesh_id] + model.mesh_facenum[mesh_id]))
+        if not (count == 4 and count_tc == 4 and np.array_equal(model.mesh_face[faces], model.mesh_facetexcoord[faces])
+                and np.isin(texcoord, (0.0, 1.0)).all()):
+            raise ValueError(f"mesh {model.mesh(mesh_id).name!r}: a decal quad needs 4 corners whose texture "
+                             "coordinates are 0 or 1, shared by vertex and texture index")
+        self._uv_to_point, *_ = np.linalg.lstsq(np.column_stack([texcoord, np.ones(4)]), vert, rcond=None)
+        normal = np.cross(vert[1] - vert[0], vert[2] - vert[0])
+        self.normal = normal / np.linalg.norm(normal)
+        height, width = self.texture_shape
+        # The larger side of a texel on the quad (m).
+        self.texel_m = max(np.linalg.norm(self._uv_to_point[0]) / width, np.linalg.norm(self._uv_to_point[1]) / height)
+
+    def corners(self, footprint: tuple[int, int, int, int], margin_texels: int = 0) -> np.ndarray:
+        """(4, 3): the corners of the footprint's rectangle grown by `margin_texels` (kept on the texture), on the
+        quad (geom frame, m)."""
+        height, width = self.texture_shape
+        row0, row1, col0, col1 = footprint
+        row0, col0 = max(row0 - margin_texels, 0), max(col0 - margin_texels, 0)
+        row1, col1 = min(row1 + margin_texels, height), min(col1 + margin_texels, width)
+        uv = np.array([[col0 / width, row0 / height], [col1 / width, row0 / height],
+                       [col1 / width, row1 / height], [col0 / width, row1 / height]])
+        return np.column_stack([uv, np.ones(4)]) @ self._uv_to_point
+
+    def outside_view(self, footprint: Footprint, world_R_geom: np.ndarray, world_p_geom: np.ndarray,
+                     camera: mujoco.MjvGLCamera, width_px: int, height_px: int) -> bool:
+        """Whether nothing of the decal (its texels in `footprint`, the geom at that pose) can reach a frame of
+        `camera` (the scene's GL camera) rendered at width_px x height_px."""
+        if footprint is None:
+            return True
+        if camera.orthographic:
+            return False
+        eye = np.array(camera.pos, dtype=float)
+        bare = self.corners(footprint) @ world_R_geom.T + world_p_geom
+        margin = sample_margin_texels(bare, world_R_geom @ self.normal, eye, self.texel_m,
+                                      (camera.frustum_top - camera.frustum_bottom) / camera.frustum_near / height_px)
+        if margin is None:
+            return False
+        grown = self.corners(footprint, margin)
+        slab = np.concatenate([grown + MIRROR_SLAB_M * self.normal, grown - MIRROR_SLAB_M * self.normal])
+        return outside_frustum(slab @ world_R_geom.T + world_p_geom, camera, width_px / height_px)
+
+
+def sample_margin_texels(corners_world: np.ndarray, normal_world: np.ndarray, eye_world: np.ndarray, texel_m: float,
+                         pixel_rad: float) -> int | None:
+    """Texels around a decal's showing rectangle (corners in the world, m) that a frame's texture samples can read:
+    2 where the camera magnifies the texture (the linear filter reads a texel's neighbours), 2^(ceil(lod) + 2) for
+    mip level `lod`; None past MAX_MARGIN_TEXELS. `pixel_rad` is the angle a pixel subtends at the image's centre
+    (the largest anywhere in the image).
+
+    A pixel's footprint on the plane at a point r from the eye is at most r * pixel_rad / cos(incidence), and
+    r / cos(incidence) = r^2 / h (h: the eye's distance from the plane), largest at a corner; twice that bounds the
+    rasteriser's level of detail, which it takes from the texture coordinates' screen derivatives."""
+    rel = corners_world - eye_world
+    height_m = abs(float(rel[0] @ normal_world))
+    if height_m < 1e-9:
+        return None
+    texels_per_pixel = 2.0 * float((rel * rel).sum(axis=1).max()) / height_m * pixel_rad / texel_m
+    if texels_per_pixel <= 1.0:
+        return 2
+    margin = 2 ** (int(np.ceil(np.log2(texels_per_pixel))) + 2)
+    return margin if margin <= MAX_MARGIN_TEXELS else None
+
+
+def outside_frustum(points_world: np.ndarray, camera: mujoco.MjvGLCamera, aspect: float) -> bool:
+    """Whether all `points_world` (N, 3) lie beyond one face of the perspective frustum MuJoCo renders `camera`
+    with in a viewport of width/height `aspect` (mjr_render's setView): a convex polygon with its corners there
+    is out of view. Each face is a half-space, so the test holds for points behind the eye too."""
+    forward = np.array(camera.forward, dtype=float)
+    up = np.array(camera.up, dtype=float)
+    rel = points_world - np.array(camera.pos, dtype=float)
+    depth, x, y = rel @ forward, rel @ np.cross(forward, up), rel @ up
+    near = float(camera.frustum_near)
+    halfwidth = float(camera.frustum_width) or 0.5 * aspect * (camera.frustum_top - camera.frustum_bottom)
+    # The side faces pass through the eye: x / depth within [left, right], y / depth within [bottom, top].
+    left, right = (camera.frustum_center - halfwidth) / near, (camera.frustum_center + halfwidth) / near
+    bottom, top = camera.frustum_bottom / near, camera.frustum_top / near
+    slack = FRUSTUM_SLACK * (abs(left) + abs(right) + abs(bottom) + abs(top) + 1.0)
+    return bool((depth < near).all() or (depth > camera.frustum_far).all()
+                or (x < (left - slack) * depth).all() or (x > (right + slack) * depth).all()
+                or (y < (bottom - slack) * depth).all() or (y > (top + slack) * depth).all())
