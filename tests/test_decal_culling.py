@@ -55,7 +55,7 @@ def test_the_sample_margin_grows_with_the_mip_level_and_gives_up_at_grazing_view
     pixel_rad = 0.8 / 720  # a 46 deg field over 720 rows
     close = sample_margin_texels(corners, normal, np.array([0.0, 0.0, 0.2]), 0.001, pixel_rad)
     far = sample_margin_texels(corners, normal, np.array([0.0, 0.0, 3.0]), 0.001, pixel_rad)
-    assert close == 2   # 0.5 texel a pixel: magnified, the linear filter reads a texel's neighbours
+    assert close == 1   # 0.5 texel a pixel: magnified, the linear filter reads a texel's neighbours
     assert far > close
     assert sample_margin_texels(corners, normal, np.array([3.0, 0.0, 0.001]), 0.001, pixel_rad) is None
 

@@ -24,9 +24,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-# The corners are tested this far in front of and behind the decal (m): the decal lies 0.1-0.3 mm in front of the
-# mirror face, its image as far behind.
-MIRROR_SLAB_M = 0.002
+# The corners are tested this far in front of and behind the decal (m): the decals lie 0.1 and 0.3 mm in front of
+# the mirror face (scene.DECAL_GAP_M), their images as far behind.
+MIRROR_SLAB_M = 0.0005
 # Frustum faces are widened by this share of their slope before the test (float rounding of the GL camera).
 FRUSTUM_SLACK = 1e-3
 # Past this margin (texels: a view that samples coarse mip levels of the decal, far away or grazing) nothing is left
@@ -108,9 +108,10 @@ class DecalQuad:
 def sample_margin_texels(corners_world: np.ndarray, normal_world: np.ndarray, eye_world: np.ndarray, texel_m: float,
                          pixel_rad: float) -> int | None:
     """Texels around a decal's showing rectangle (corners in the world, m) that a frame's texture samples can read:
-    2 where the camera magnifies the texture (the linear filter reads a texel's neighbours), 2^(ceil(lod) + 2) for
-    mip level `lod`; None past MAX_MARGIN_TEXELS. `pixel_rad` is the angle a pixel subtends at the image's centre
-    (the largest anywhere in the image).
+    1 where the camera magnifies the texture (a linear sample reads the texels whose centres lie within one texel
+    of it, so a texel reaches half a texel past its edge), 2^(ceil(lod) + 2) for mip level `lod`; None past
+    MAX_MARGIN_TEXELS. `pixel_rad` is the angle a pixel subtends at the image's centre (the largest anywhere in the
+    image).
 
     A pixel's footprint on the plane at a point r from the eye is at most r * pixel_rad / cos(incidence), and
     r / cos(incidence) = r^2 / h (h: the eye's distance from the plane), largest at a corner; twice that bounds the
@@ -121,7 +122,7 @@ def sample_margin_texels(corners_world: np.ndarray, normal_world: np.ndarray, ey
         return None
     texels_per_pixel = 2.0 * float((rel * rel).sum(axis=1).max()) / height_m * pixel_rad / texel_m
     if texels_per_pixel <= 1.0:
-        return 2
+        return 1
     margin = 2 ** (int(np.ceil(np.log2(texels_per_pixel))) + 2)
     return margin if margin <= MAX_MARGIN_TEXELS else None
 
