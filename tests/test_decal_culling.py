@@ -13,13 +13,26 @@ from wiper_sim.sim.mist import spray_path
 from wiper_sim.trial.poses import EstimatedPlane, scoring_views, spray_start_pose
 
 
-def test_a_footprint_is_the_box_of_the_texels_that_show():
+def test_a_footprint_covers_the_texels_that_show_with_runs_of_tiles():
     rgba = np.zeros((40, 50, 4), np.uint8)
     assert texel_footprint(rgba) is None
-    rgba[10:13, 20:31, 3] = 1
-    rgba[25, 5, 3] = 255
-    assert texel_footprint(rgba) == (10, 26, 5, 31)
-    assert texel_footprint(np.zeros((40, 50, 3), np.uint8)) == (0, 40, 0, 50)  # no alpha: the whole of it
+    rgba[10:13, 20:31, 3] = 1      # tiles (1, 2) and (1, 3) of 8 texels
+    rgba[25, 5, 3] = 255           # tile (3, 0)
+    rgba[38, 45:50, 3] = 7         # the last tile of the last row, cut short by the texture's edge: (4, 5)
+    rgba[33, 9, 3] = 2             # (4, 1): a run of its own beside (4, 5)
+    assert texel_footprint(rgba).tolist() == [[10, 13, 20, 31], [25, 26, 5, 6], [33, 34, 9, 10], [38, 39, 45, 50]]
+    assert texel_footprint(rgba, tile_texels=1).shape == (3 + 1 + 1 + 1, 4)  # a row of texels each, and its runs
+    assert texel_footprint(np.zeros((40, 50, 3), np.uint8)).tolist() == [[0, 40, 0, 50]]  # no alpha: all of it
+    # Every texel that shows lies in a rectangle, and each rectangle is the box of the texels that show in it.
+    texels = np.random.default_rng(3).random((61, 77)) > 0.995
+    rgba = np.zeros((61, 77, 4), np.uint8)
+    rgba[..., 3] = texels * 9
+    covered = np.zeros_like(texels)
+    for row0, row1, col0, col1 in texel_footprint(rgba):
+        covered[row0:row1, col0:col1] = True
+        inside = texels[row0:row1, col0:col1]
+        assert inside[0].any() and inside[-1].any() and inside[:, 0].any() and inside[:, -1].any()
+    assert not (texels & ~covered).any()
     with pytest.raises(ValueError, match=r"\(height, width, 3 or 4\)"):
         texel_footprint(np.zeros((40, 50), np.uint8))
 
@@ -47,6 +60,10 @@ def test_points_beyond_one_face_of_the_frustum_are_out_of_view():
     assert not outside_frustum(wide, camera, 16 / 9)
     # Right of the view (x / depth > aspect x tan 0.4 = 0.75), the right is -y for a camera looking along +x, z up.
     assert outside_frustum(square + [0.0, -0.9, 0.0], camera, 16 / 9)
+    # Several polygons: out of view when each is beyond a face, whichever face that is (left and right here).
+    beside = np.stack([square + [0.0, -0.9, 0.0], square + [0.0, 0.9, 0.0]])
+    assert outside_frustum(beside, camera, 16 / 9)
+    assert not outside_frustum(np.concatenate([beside, square[None]]), camera, 16 / 9)
 
 
 def test_the_sample_margin_grows_with_the_mip_level_and_gives_up_at_grazing_views():

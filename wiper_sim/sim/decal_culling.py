@@ -7,9 +7,11 @@ is fully transparent: during the dry reference scan the mist texture is empty, a
 camera's view until the scoring view. A fragment whose texture alpha is 0 blends to exactly what was there
 (src x 0 + dst x 1), so a decal may be left out of a frame when no texel with alpha above 0 can reach the frame:
 
-- `texel_footprint`: the texels whose alpha is above 0, as a rectangle;
-- `DecalQuad.outside_view`: that rectangle, grown by the texels a linear or mipmapped sample near it can read in
-  this view (`sample_margin_texels`: 2 where the camera magnifies the texture, more for coarser mip levels), lies
+- `texel_footprint`: the texels whose alpha is above 0, as a few rectangles (runs of TILE_TEXELS-square tiles
+  holding any, one row of tiles at a time), so that a stain's outline and the mist's two arms are followed, not
+  their bounding box;
+- `DecalQuad.outside_view`: each rectangle, grown by the texels a linear or mipmapped sample near it can read in
+  this view (`sample_margin_texels`: 1 where the camera magnifies the texture, more for coarser mip levels), lies
   outside the rendering camera's frustum: all its corners beyond one face (`outside_frustum`). The corners are
   taken a little in front of and behind the plate, so that the test also holds for the decal's image in the mirror
   (as far behind the mirror's face as the decal is in front of it).
@@ -32,25 +34,40 @@ FRUSTUM_SLACK = 1e-3
 # Past this margin (texels: a view that samples coarse mip levels of the decal, far away or grazing) nothing is left
 # out.
 MAX_MARGIN_TEXELS = 64
+# The footprint's tiles (texels a side): 8 mm on the default 1 mm grid, a few dozen rectangles for the mist's cross.
+TILE_TEXELS = 8
 
-Footprint = tuple[int, int, int, int] | None  # (row0, row1, col0, col1), half-open, in texels; None: nothing shows
+# (N, 4) int rows of (row0, row1, col0, col1), half-open, in texels; None: nothing shows.
+Footprint = np.ndarray | None
 
 
-def texel_footprint(rgba: np.ndarray) -> Footprint:
-    """The texel rectangle of an (H, W, C) uint8 texture that can show anything: the bounding box of the texels
-    whose alpha is above 0; the whole texture without an alpha channel (an opaque decal); None when every texel is
-    transparent."""
+def texel_footprint(rgba: np.ndarray, tile_texels: int = TILE_TEXELS) -> Footprint:
+    """The texels of an (H, W, C) uint8 texture that can show anything, as rectangles covering every texel whose
+    alpha is above 0: in each row of `tile_texels`-square tiles, one rectangle for each run of tiles that hold any,
+    the bounding box of those texels in it. The whole texture without an alpha channel (an opaque decal); None when
+    every texel is transparent."""
     if rgba.ndim != 3 or rgba.shape[2] not in (3, 4):
         raise ValueError(f"decal texture of shape {rgba.shape}: expected (height, width, 3 or 4)")
     height, width = rgba.shape[:2]
     if rgba.shape[2] == 3:
-        return (0, height, 0, width)
-    shows = rgba[..., 3] > 0
-    rows = np.flatnonzero(shows.any(axis=1))
-    if rows.size == 0:
+        return np.array([[0, height, 0, width]])
+    t = int(tile_texels)
+    shows = np.zeros((-(-height // t) * t, -(-width // t) * t), bool)
+    shows[:height, :width] = rgba[..., 3] > 0
+    tiles = shows.reshape(shows.shape[0] // t, t, shows.shape[1] // t, t).any(axis=(1, 3))
+    if not tiles.any():
         return None
-    cols = np.flatnonzero(shows[rows[0]:rows[-1] + 1].any(axis=0))
-    return (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+    # Runs of occupied tiles along each row of tiles: where a row's padded occupancy steps up and down.
+    steps = np.diff(np.pad(tiles, ((0, 0), (1, 1))).astype(np.int8), axis=1)
+    tile_row, start_col = np.nonzero(steps == 1)
+    _, end_col = np.nonzero(steps == -1)  # row-major order pairs each run's start with its end
+    rectangles = []
+    for row, col0, col1 in zip(tile_row * t, start_col * t, end_col * t):
+        # Each run's rectangle shrunk to the texels in it that show, so that tiles never widen the footprint.
+        block = shows[row:row + t, col0:col1]
+        rows, cols = np.flatnonzero(block.any(axis=1)), np.flatnonzero(block.any(axis=0))
+        rectangles.append((row + rows[0], row + rows[-1] + 1, col0 + cols[0], col0 + cols[-1] + 1))
+    return np.array(rectangles, dtype=int)
 
 
 class DecalQuad:
@@ -75,16 +92,18 @@ class DecalQuad:
         # The larger side of a texel on the quad (m).
         self.texel_m = max(np.linalg.norm(self._uv_to_point[0]) / width, np.linalg.norm(self._uv_to_point[1]) / height)
 
-    def corners(self, footprint: tuple[int, int, int, int], margin_texels: int = 0) -> np.ndarray:
-        """(4, 3): the corners of the footprint's rectangle grown by `margin_texels` (kept on the texture), on the
-        quad (geom frame, m)."""
+    def corners(self, rectangles: np.ndarray, margin_texels: int = 0) -> np.ndarray:
+        """(N, 4, 3): the corners of each of the (N, 4) texel rectangles (row0, row1, col0, col1) grown by
+        `margin_texels` (kept on the texture), on the quad (geom frame, m)."""
         height, width = self.texture_shape
-        row0, row1, col0, col1 = footprint
-        row0, col0 = max(row0 - margin_texels, 0), max(col0 - margin_texels, 0)
-        row1, col1 = min(row1 + margin_texels, height), min(col1 + margin_texels, width)
-        uv = np.array([[col0 / width, row0 / height], [col1 / width, row0 / height],
-                       [col1 / width, row1 / height], [col0 / width, row1 / height]])
-        return np.column_stack([uv, np.ones(4)]) @ self._uv_to_point
+        rect = np.asarray(rectangles, dtype=float).reshape(-1, 4)
+        v0 = np.maximum(rect[:, 0] - margin_texels, 0) / height
+        v1 = np.minimum(rect[:, 1] + margin_texels, height) / height
+        u0 = np.maximum(rect[:, 2] - margin_texels, 0) / width
+        u1 = np.minimum(rect[:, 3] + margin_texels, width) / width
+        uv1 = np.stack([np.stack([u0, v0, np.ones_like(u0)], -1), np.stack([u1, v0, np.ones_like(u0)], -1),
+                        np.stack([u1, v1, np.ones_like(u0)], -1), np.stack([u0, v1, np.ones_like(u0)], -1)], axis=1)
+        return uv1 @ self._uv_to_point
 
     def outside_view(self, footprint: Footprint, world_R_geom: np.ndarray, world_p_geom: np.ndarray,
                      camera: mujoco.MjvGLCamera, width_px: int, height_px: int) -> bool:
@@ -95,13 +114,15 @@ class DecalQuad:
         if camera.orthographic:
             return False
         eye = np.array(camera.pos, dtype=float)
-        bare = self.corners(footprint) @ world_R_geom.T + world_p_geom
+        rect = np.asarray(footprint)
+        box = [rect[:, 0].min(), rect[:, 1].max(), rect[:, 2].min(), rect[:, 3].max()]
+        bare = self.corners(box)[0] @ world_R_geom.T + world_p_geom
         margin = sample_margin_texels(bare, world_R_geom @ self.normal, eye, self.texel_m,
                                       (camera.frustum_top - camera.frustum_bottom) / camera.frustum_near / height_px)
         if margin is None:
             return False
-        grown = self.corners(footprint, margin)
-        slab = np.concatenate([grown + MIRROR_SLAB_M * self.normal, grown - MIRROR_SLAB_M * self.normal])
+        grown = self.corners(rect, margin)
+        slab = np.concatenate([grown + MIRROR_SLAB_M * self.normal, grown - MIRROR_SLAB_M * self.normal], axis=1)
         return outside_frustum(slab @ world_R_geom.T + world_p_geom, camera, width_px / height_px)
 
 
@@ -130,7 +151,8 @@ def sample_margin_texels(corners_world: np.ndarray, normal_world: np.ndarray, ey
 def outside_frustum(points_world: np.ndarray, camera: mujoco.MjvGLCamera, aspect: float) -> bool:
     """Whether all `points_world` (N, 3) lie beyond one face of the perspective frustum MuJoCo renders `camera`
     with in a viewport of width/height `aspect` (mjr_render's setView): a convex polygon with its corners there
-    is out of view. Each face is a half-space, so the test holds for points behind the eye too."""
+    is out of view. Each face is a half-space, so the test holds for points behind the eye too. With (P, N, 3)
+    points: whether each of the P polygons is out of view (each beyond a face of its own)."""
     forward = np.array(camera.forward, dtype=float)
     up = np.array(camera.up, dtype=float)
     rel = points_world - np.array(camera.pos, dtype=float)
@@ -141,6 +163,7 @@ def outside_frustum(points_world: np.ndarray, camera: mujoco.MjvGLCamera, aspect
     left, right = (camera.frustum_center - halfwidth) / near, (camera.frustum_center + halfwidth) / near
     bottom, top = camera.frustum_bottom / near, camera.frustum_top / near
     slack = FRUSTUM_SLACK * (abs(left) + abs(right) + abs(bottom) + abs(top) + 1.0)
-    return bool((depth < near).all() or (depth > camera.frustum_far).all()
-                or (x < (left - slack) * depth).all() or (x > (right + slack) * depth).all()
-                or (y < (bottom - slack) * depth).all() or (y > (top + slack) * depth).all())
+    beyond = ((depth < near).all(-1) | (depth > camera.frustum_far).all(-1)
+              | (x < (left - slack) * depth).all(-1) | (x > (right + slack) * depth).all(-1)
+              | (y < (bottom - slack) * depth).all(-1) | (y > (top + slack) * depth).all(-1))
+    return bool(np.all(beyond))
