@@ -186,6 +186,39 @@ def _twin(*sets):
     return backend
 
 
+def test_a_dry_films_texture_is_drawn_once_whatever_the_view_and_a_wet_one_for_each_view():
+    from wiper_sim.trial.poses import spray_start_pose
+    backend = _twin("reality.profile=realistic", "reality.webcam=ideal")
+    try:
+        layer, world, arm = backend.mist_layer, backend.world, backend.arm
+        board = world.decals
+        writes = []
+        source = board.sources["mist_decal"]
+        board.sources["mist_decal"] = lambda camera_world_m: writes.append(tuple(camera_world_m)) or source(
+            camera_world_m)
+        start = spray_start_pose(world.cell.world_T_stage, 0.1)
+        moved = start.copy()
+        moved[:3, 3] += [0.0, 0.03, 0.0]
+
+        def frame_at(pose):
+            arm.reset_to(arm.solve_ik(pose, "nozzle"))
+            return backend.camera.frame().image
+
+        dry = [frame_at(start), frame_at(moved), frame_at(start)]
+        assert len(writes) == 1 and not board.view_matters("mist_decal")  # all transparent: no view changes it
+        # What the one write gave is what any other view's write would give.
+        tex = world.cell.decal_textures["mist_decal"]
+        uploaded = world.model.tex_data[world.model.tex_adr[tex]:][:backend.mist.n ** 2 * 4]
+        np.testing.assert_array_equal(uploaded, source(np.array(writes[0]) + [0.0, 0.2, 0.1]).reshape(-1))
+        layer.deposit(make_pose(np.diag([1.0, -1.0, -1.0]), (0.0, 0.0, 0.1)), 0.5, 1.0, False)
+        world.tick()
+        wet = [frame_at(start), frame_at(moved)]
+        assert board.view_matters("mist_decal") and len(writes) == 3  # shaded again for each camera position
+        assert not np.array_equal(wet[0], dry[0])
+    finally:
+        backend.close()
+
+
 def test_the_uploaded_decal_is_shaded_for_the_rendering_cameras_true_pose():
     backend = _twin("reality.profile=realistic", "reality.webcam=ideal", "reality.hand_eye_translation_mm=5")
     try:

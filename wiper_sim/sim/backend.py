@@ -82,8 +82,10 @@ class MistLayer:
         self.board = decal_board(world)
         if self.decal.view_dependent:  # forward scattering: shaded per frame for the camera being rendered
             self.shading = ViewShading(world, mist)
+            # Only the wet window is shaded: a dry film's texture (all transparent) is the same from every view.
             self.board.register("mist_decal", lambda camera_world_m: self.decal.rgba(
-                double_draw_correction=True, shade=self.shading.factor(camera_world_m)), view_dependent=True)
+                double_draw_correction=True, shade=self.shading.factor(camera_world_m)), view_dependent=True,
+                view_matters=lambda: self.mist.wet_window is not None)
         else:
             self.board.register("mist_decal", lambda: self.decal.rgba(double_draw_correction=True))
         self._wet = False

@@ -45,7 +45,8 @@ class DecalBoard:
 
     A view-dependent decal (`register(..., view_dependent=True)`: the mist's forward scattering) is drawn for the
     camera being rendered: its source takes that camera's world position (m), and a renderer uploads it again
-    whenever its version or the camera's position has moved since its last upload. Each write also finds the texels
+    whenever its version or the camera's position has moved since its last upload, unless its `view_matters`
+    says that no view can change it now (a dry mist film: every texel transparent). Each write also finds the texels
     that can show (`footprints`, sim/decal_culling.py), so that a renderer can leave out a decal its view misses."""
 
     def __init__(self, world: SimWorld):
@@ -53,14 +54,24 @@ class DecalBoard:
         self.versions: dict[str, int] = {}
         self.sources: dict[str, Callable[..., np.ndarray]] = {}
         self.view_dependent: dict[str, bool] = {}
+        self._view_matters: dict[str, Callable[[], bool]] = {}
         self.footprints: dict[str, Footprint] = {}  # of the texture last written into the model
         self.quads = {name: DecalQuad(world.model, mesh, world.cell.decal_textures[name])
                       for name, mesh in world.cell.decal_meshes.items()}
 
-    def register(self, geom_name: str, rgba_source: Callable[..., np.ndarray], view_dependent: bool = False) -> None:
+    def register(self, geom_name: str, rgba_source: Callable[..., np.ndarray], view_dependent: bool = False,
+                 view_matters: Callable[[], bool] | None = None) -> None:
+        """`rgba_source()` (or `rgba_source(camera_world_m)` if `view_dependent`) gives the texture; for a
+        view-dependent one, `view_matters()` (default: always) says whether two views would get different textures
+        now, so that a texture no view can change is not drawn and uploaded again for every camera position."""
         self.sources[geom_name] = rgba_source
         self.view_dependent[geom_name] = bool(view_dependent)
+        self._view_matters[geom_name] = view_matters or (lambda: True)
         self.versions[geom_name] = self.versions.get(geom_name, 0) + 1
+
+    def view_matters(self, geom_name: str) -> bool:
+        """Whether the decal's texture now differs from one camera position to another."""
+        return self.view_dependent.get(geom_name, False) and self._view_matters[geom_name]()
 
     def touch(self, geom_name: str) -> None:
         self.versions[geom_name] += 1
@@ -124,7 +135,8 @@ class SimRenderer:
             stamp = version
             if self.board.view_dependent.get(name):
                 view = self._camera_position(camera) if view is None else view
-                stamp = (version, tuple(view))
+                if self.board.view_matters(name):
+                    stamp = (version, tuple(view))
             if self._uploaded.get(name) == stamp:
                 continue
             tex = self.board.write(name, view)
