@@ -58,6 +58,7 @@ class DecalBoard:
         self.footprints: dict[str, Footprint] = {}  # of the texture last written into the model
         self.quads = {name: DecalQuad(world.model, mesh, world.cell.decal_textures[name])
                       for name, mesh in world.cell.decal_meshes.items()}
+        self.quad_geoms = {world.cell.ids[f"geom:{name}"]: name for name in self.quads}  # geom id -> decal
 
     def register(self, geom_name: str, rgba_source: Callable[..., np.ndarray], view_dependent: bool = False,
                  view_matters: Callable[[], bool] | None = None) -> None:
@@ -153,7 +154,7 @@ class SimRenderer:
         if not self.cull_decals or self.segmentation or (scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW]
                                                           and self.renderer._mjr_context.shadowSize > 0):
             return
-        geom_ids = {self.world.cell.ids[f"geom:{name}"]: name for name in self.board.quads if name in self._footprints}
+        geom_ids = {gid: name for gid, name in self.board.quad_geoms.items() if name in self._footprints}
         if not geom_ids:
             return
         camera = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])

@@ -42,7 +42,7 @@ class Cell:
     world_T_stage: np.ndarray
     ids: dict[str, int] = field(default_factory=dict)
     decal_textures: dict[str, int] = field(default_factory=dict)
-    decal_meshes: dict[str, int] = field(default_factory=dict)  # each decal's quad mesh (sim/decal_culling.py DecalQuad)
+    decal_meshes: dict[str, int] = field(default_factory=dict)  # each decal's quad (sim/decal_culling.DecalQuad)
     decal_cells: int = 0
 
 
