@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from wiper_sim.linalg import solve
+
 
 class MomentumObserver:
     """τ_ext from p = M q̇:  r = K_O (p − p₀ − ∫(τ_m + τ_passive − bias + Ṁ q̇ + r) dt).
@@ -40,14 +42,15 @@ class MomentumObserver:
 
     def update(self, mass: np.ndarray, qvel: np.ndarray, tau_measured: np.ndarray,
                bias: np.ndarray, tau_passive: np.ndarray, dt: float) -> np.ndarray:
-        momentum = mass @ qvel
+        # ndarray.dot rather than @ (the same BLAS product, the same bits, less dispatch: this runs every step).
+        momentum = mass.dot(qvel)
         if self._p0 is None:
-            self._p0 = momentum.copy()
+            self._p0 = momentum
             self._mass_prev = mass.copy()
             return self.residual
         mass_dot = (mass - self._mass_prev) / dt
         self._mass_prev = mass.copy()
-        self._integral += (tau_measured + tau_passive - bias + mass_dot @ qvel + self.residual) * dt
+        self._integral += (tau_measured + tau_passive - bias + mass_dot.dot(qvel) + self.residual) * dt
         self.residual = self.gain * (momentum - self._p0 - self._integral)
         return self.residual
 
@@ -59,7 +62,7 @@ def wrench_from_joint_torques(jacobian: np.ndarray, tau_ext: np.ndarray, damping
     near singularities as lbr_fri_ros2_stack does (0.2)."""
     jt = jacobian.T
     # pinv_damped(Jᵀ) = (J Jᵀ + λ² I)⁻¹ J
-    return np.linalg.solve(jacobian @ jt + damping**2 * np.eye(6), jacobian @ tau_ext)
+    return solve(jacobian @ jt + damping**2 * np.eye(6), jacobian @ tau_ext)
 
 
 @dataclass
@@ -79,8 +82,10 @@ class WrenchFilter:
             self.state = np.array(wrench, dtype=float)
         else:
             self.state = self.state + self._alpha(dt) * (wrench - self.state)
+        if self.deadband_n <= 0.0 and self.deadband_nm <= 0.0:
+            return self.state.copy()  # |x| < 0 holds for no x: without a deadband nothing to zero
         out = self.state.copy()
-        if self.deadband_n > 0.0:  # |x| < 0 holds for no x: without a deadband nothing to zero
+        if self.deadband_n > 0.0:
             out[:3][np.abs(out[:3]) < self.deadband_n] = 0.0
         if self.deadband_nm > 0.0:
             out[3:][np.abs(out[3:]) < self.deadband_nm] = 0.0
@@ -88,11 +93,10 @@ class WrenchFilter:
 
     def _alpha(self, dt: float) -> float:
         """The low-pass's step gain for a step of `dt` s (kept for the last dt and cut-off: every physics step asks)."""
-        key = (dt, self.cutoff_hz)
-        if getattr(self, "_alpha_key", None) != key:
-            self._alpha_key = key
-            self._alpha_value = 1.0 - np.exp(-2.0 * np.pi * self.cutoff_hz * dt)
-        return self._alpha_value
+        key = self.__dict__.get("_alpha_key")
+        if key is None or key[0] != dt or key[1] != self.cutoff_hz:
+            key = self._alpha_key = (dt, self.cutoff_hz, 1.0 - np.exp(-2.0 * np.pi * self.cutoff_hz * dt))
+        return key[2]
 
 
 @dataclass

@@ -26,6 +26,7 @@ import mujoco
 import numpy as np
 
 from wiper_sim.geometry import cross3, pose_error
+from wiper_sim.linalg import solve
 from wiper_sim.config.force_profiles import resolve_force
 from wiper_sim.robot.force import MomentumObserver, WrenchFilter
 from wiper_sim.robot.interfaces import TCP_NAMES, CartesianSpring, CartesianStiffness, ControlMode
@@ -87,9 +88,13 @@ class PadContacts:
         self.model, self.data = model, data
         self.pad_geoms = pad_contact_geoms(model)
         self.plate_geom = model.geom(PLATE_GEOM).id
-        self._is_pad = np.zeros(model.ngeom, dtype=bool)
-        self._is_pad[self.pad_geoms] = True
+        # Per (geom1, geom2) of a contact: which of its two geoms is the pad's (0 or 1) when the other is the plate's
+        # face, else -1: one lookup per step picks the pad-plate contacts and their pad side.
+        self._pad_side = np.full((model.ngeom, model.ngeom), -1, dtype=np.int8)
+        self._pad_side[self.pad_geoms, self.plate_geom] = 0
+        self._pad_side[self.plate_geom, self.pad_geoms] = 1
         self._pyramidal = model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+        self._edge_rows = {}  # a pyramidal cone's edge rows (2(condim - 1)) -> arange(rows), made once
         self._stamp: tuple | None = None
         self._last = (np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0))
 
@@ -115,25 +120,31 @@ class PadContacts:
             return empty
         con = data.contact
         geom = con.geom[:ncon]
-        pad1, pad2 = self._is_pad[geom[:, 0]], self._is_pad[geom[:, 1]]
-        sel = (pad1 & (geom[:, 1] == self.plate_geom)) | (pad2 & (geom[:, 0] == self.plate_geom))
-        if not sel.any():
+        side = self._pad_side[geom[:, 0], geom[:, 1]]
+        sel = np.flatnonzero(side >= 0)  # in MuJoCo's order, as a boolean mask would pick them
+        if sel.size == 0:
             self._last = empty
             return empty
-        adr, dim = con.efc_address[:ncon][sel], con.dim[:ncon][sel]
-        force = np.zeros(adr.size)
-        live = adr >= 0
+        adr, dim = con.efc_address[sel], con.dim[sel]
         if self._pyramidal:
-            rows = np.maximum(2 * (dim - 1), 1)
-            if live.all() and (rows == rows[0]).all():  # the usual case: every tuft has condim 3
-                force = data.efc_force[adr[:, None] + np.arange(rows[0])].sum(axis=1)
+            dims = dim.tolist()
+            if adr.min() >= 0 and dims.count(dims[0]) == len(dims):  # the usual case: every tuft has condim 3
+                rows = max(2 * (dims[0] - 1), 1)
+                offsets = self._edge_rows.get(rows)
+                if offsets is None:
+                    offsets = self._edge_rows[rows] = np.arange(rows)
+                force = data.efc_force[adr[:, None] + offsets].sum(axis=1)
             else:
-                for k in np.flatnonzero(live):
+                force = np.zeros(adr.size)
+                rows = np.maximum(2 * (dim - 1), 1)
+                for k in np.flatnonzero(adr >= 0):
                     force[k] = data.efc_force[adr[k]:adr[k] + rows[k]].sum()
         else:
+            force = np.zeros(adr.size)
+            live = adr >= 0
             force[live] = data.efc_force[adr[live]]
-        geoms = np.where(pad1[sel], geom[sel, 0], geom[sel, 1])
-        self._last = (geoms, con.pos[:ncon][sel], np.maximum(force, 0.0))
+        geoms = geom[sel, side[sel]]
+        self._last = (geoms, con.pos[sel], np.maximum(force, 0.0))
         return self._last
 
 
@@ -156,6 +167,7 @@ class SimArm:
         self._implicit = model.opt.integrator in (mujoco.mjtIntegrator.mjINT_IMPLICIT,
                                                   mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
         self.joint_damping = model.dof_damping[self.dof_adr].copy()
+        self._neg_damping = -self.joint_damping  # the passive torque is −D q̇ (made once: sensed every step)
         physics = world.scenario.physics
         self.joint_kp = np.full(7, physics.joint_stiffness_nm_per_rad)
         self.ik = DifferentialIK(model, self.joint_ids, self.velocity_limits, rest_qpos=READY_QPOS)
@@ -325,9 +337,12 @@ class SimArm:
     # ------------------------------------------------------------------ internals
     def _site_jacobian(self, site: int) -> np.ndarray:
         mujoco.mj_jacSite(self.world.model, self.world.data, self._jacp, self._jacr, site)
-        # The index array, not the slice, on purpose: it lays the Jacobian out column-major, and BLAS sums the
-        # products of a column-major and a row-major Jacobian in different orders (the last bits of a trial).
-        return np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
+        # Column-major on purpose (as np.vstack of the index-array reads laid it out): BLAS sums the products of a
+        # column-major and a row-major Jacobian in different orders (the last bits of a trial).
+        jac = np.empty((6, 7), order="F")
+        jac[:3] = self._jacp[:, self.dof_adr]
+        jac[3:] = self._jacr[:, self.dof_adr]
+        return jac
 
     def measured_torques(self) -> np.ndarray:
         """Joint torque sensor readings (N·m) with the sensors' noise.
@@ -336,12 +351,23 @@ class SimArm:
         velocity, while the sensor is evaluated at the old one; the torque a joint really transmitted over the
         step is the sensor's value less kv·dt·q̈. Without this, fast motions read tens of N of phantom force."""
         data = self.world.data
-        tau = data.sensordata[self._torque_rows].copy()
         if self.world.step_torque_law is None and self._implicit:
-            tau -= self._joint_kv_now() * self.world.model.opt.timestep * data.qacc[self._dofs]
+            tau = data.sensordata[self._torque_rows] - self._kv_dt() * data.qacc[self._dofs]
+        else:
+            tau = data.sensordata[self._torque_rows].copy()
         if self.torque_noise > 0.0:
             tau += self.world.rng.normal(0.0, self.torque_noise, 7)
         return tau
+
+    def _kv_dt(self) -> np.ndarray:
+        """kv·dt (N·m·s/rad times the timestep s) of the velocity gains set now, kept while gains and step stay."""
+        timestep = self.world.model.opt.timestep
+        kv = self._kv_now
+        cached = getattr(self, "_kv_dt_key", None)
+        if cached is None or cached[0] is not kv or cached[1] != timestep:
+            self._kv_dt_key = (kv, timestep, kv * timestep)
+            cached = self._kv_dt_key
+        return cached[2]
 
     def _sense(self, world: SimWorld, dt: float) -> None:
         model, data = world.model, world.data
@@ -351,7 +377,7 @@ class SimArm:
         qvel = data.qvel[self._dofs].copy()
         # qvel is the step's new velocity: the joint damping acted at it under the implicit integrator.
         residual = self.observer.update(mass, qvel, self.measured_torques(), data.qfrc_bias[self._dofs].copy(),
-                                        -self.joint_damping * qvel, dt)
+                                        self._neg_damping * qvel, dt)
         self.tau_ext = self.filter.update(residual, dt)
 
     def _arm_block(self, mass: np.ndarray) -> np.ndarray:
@@ -366,30 +392,33 @@ class SimArm:
         current = self.tool_pose_site(site)
         error = pose_error(current, target)
         jac = self._site_jacobian(site)
+        jac_t = jac.T
         qvel = data.qvel[self._dofs]
-        twist = jac @ qvel
-        k, d, limits = self._impedance_gains()
+        # ndarray.dot, not @: the same BLAS call (the same bits) without the matmul ufunc's dispatch, every step.
+        twist = jac.dot(qvel)
+        k, d, lower, upper = self._impedance_gains()
         force = k * error - d * twist
-        tau = jac.T @ force
+        tau = jac_t.dot(force)
         q = data.qpos[self._qpos_rows]
         # J⁺J through a 6x6 solve (an SVD-based pinv every physics step costs more than the rest of the law).
-        null = _EYE7 - jac.T @ np.linalg.solve(jac @ jac.T + _SOLVE_DAMPING6, jac)
-        tau += null @ (20.0 * (READY_QPOS - q) - 2.0 * qvel)
-        data.ctrl[self._act_rows] = np.clip(tau, -limits, limits)
+        null = _EYE7 - jac_t.dot(solve(jac.dot(jac_t) + _SOLVE_DAMPING6, jac))
+        tau += null.dot(20.0 * (READY_QPOS - q) - 2.0 * qvel)
+        data.ctrl[self._act_rows] = np.minimum(np.maximum(tau, lower), upper)  # np.clip's values, without its wrapper
 
-    def _impedance_gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The law's stiffness k, damping d (6,) and the actuators' torque limits (7,), kept while the stiffness and
-        the limits are the ones they were made from (the law runs every physics step)."""
+    def _impedance_gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The law's stiffness k, damping d (6,) and the actuators' torque limits, lower and upper (7,), kept while
+        the stiffness and the limits are the ones they were made from (the law runs every physics step)."""
         stiffness = self.stiffness
-        limits = self.world.model.actuator_forcerange[self.act_ids, 1]
+        limits = self.world.model.actuator_forcerange[self._act_rows, 1]
         cached = getattr(self, "_gains", None)
         if cached is None or cached[0] is not stiffness or not np.array_equal(cached[3], limits):
             k = np.concatenate([stiffness.translational_n_per_m, stiffness.rotational_nm_per_rad])
             # Damping from the stiffness and an effective Cartesian mass of a few kg (rotational inertia ~0.05).
             mass = np.array([3.0, 3.0, 3.0, 0.05, 0.05, 0.05])
             d = 2.0 * stiffness.damping_ratio * np.sqrt(k * mass)
-            cached = self._gains = (stiffness, k, d, limits)
-        return cached[1], cached[2], cached[3]
+            limits = limits.copy()
+            cached = self._gains = (stiffness, k, d, limits, -limits)
+        return cached[1], cached[2], cached[4], cached[3]
 
     def tool_pose_site(self, site: int) -> np.ndarray:
         """The true pose of a site (ground truth and the controller's own use)."""

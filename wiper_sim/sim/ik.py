@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 
 from wiper_sim.geometry import pose_error
+from wiper_sim.linalg import solve
 from wiper_sim.sim.indexing import as_slice
 
 
@@ -33,6 +34,8 @@ class DifferentialIK:
         self._jacr = np.zeros((3, model.nv))
         # Keep a safety margin from the hard limits, as the iiwa's software limits do.
         self.margin = np.deg2rad(2.0)
+        self._q_min = self.lower + self.margin  # the set-point's bounds (the margin inside the hard limits)
+        self._q_max = self.upper - self.margin
         # The elbow-angle task row (joint A3) and its weight (rad of A3 per metre of tool error, roughly).
         self.e1_weight = 0.3
         self._e1_row = np.zeros((1, len(joint_ids)))
@@ -49,11 +52,18 @@ class DifferentialIK:
 
     def site_jacobian(self, site_id: int) -> np.ndarray:
         """6×7 world-frame Jacobian of the site at the configuration of the last `site_pose` call."""
+        # Column-major on purpose (as np.vstack of the index-array reads laid it out): BLAS sums the products of a
+        # column-major and a row-major Jacobian in different orders (the last bits of a trial).
+        jac = np.empty((6, 7), order="F")
+        self._fill_site_jacobian(site_id, jac)
+        return jac
+
+    def _fill_site_jacobian(self, site_id: int, out: np.ndarray) -> None:
+        """The site's Jacobian (linear rows, then angular) into the first six rows of `out`."""
         mujoco.mj_comPos(self.model, self.data)
         mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, site_id)
-        # The index array, not the slice, on purpose: it lays the Jacobian out column-major, and BLAS sums the
-        # products of a column-major and a row-major Jacobian in different orders (the last bits of a trial).
-        return np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
+        out[:3] = self._jacp[:, self.dof_adr]
+        out[3:6] = self._jacr[:, self.dof_adr]
 
     def step(self, qpos_arm: np.ndarray, world_T_target: np.ndarray, site_id: int, dt: float,
              iterations: int = 2) -> np.ndarray:
@@ -63,19 +73,26 @@ class DifferentialIK:
         position of joint A3) is a seventh task, kept at `rest[2]`, so a long arc does not swivel the elbow."""
         q = np.array(qpos_arm, dtype=float)
         start = q.copy()
+        # The augmented Jacobian (the site's 6 rows, then the elbow row), column-major as np.vstack of the
+        # column-major Jacobian laid it out (BLAS's sums follow the layout: the same layout, the same bits).
+        jac_aug = np.empty((7, 7), order="F")
+        jac_aug[6] = self._e1_row[0]
+        err_aug = np.empty(7)
         for _ in range(iterations):
-            error = pose_error(self.site_pose(q, site_id), world_T_target)
-            jac = self.site_jacobian(site_id)
-            jac_aug = np.vstack([jac, self._e1_row])
-            err_aug = np.append(error, self.e1_weight * (self.rest[2] - q[2]))
-            dq = jac_aug.T @ np.linalg.solve(jac_aug @ jac_aug.T + self._damping7, err_aug)
+            err_aug[:6] = pose_error(self.site_pose(q, site_id), world_T_target)
+            err_aug[6] = self.e1_weight * (self.rest[2] - q[2])
+            self._fill_site_jacobian(site_id, jac_aug)
+            # ndarray.dot rather than @ and the linalg gufunc: the same BLAS and LAPACK calls, less Python.
+            jac_aug_t = jac_aug.T
+            dq = jac_aug_t.dot(solve(jac_aug.dot(jac_aug_t) + self._damping7, err_aug))
             q = q + dq
         # Scale the whole step (keeping its direction) so that no joint exceeds its speed limit.
         step = q - start
-        ratio = np.max(np.abs(step) / (self.velocity_limits * dt))
+        ratio = (np.abs(step) / (self.velocity_limits * dt)).max()
         if ratio > 1.0:
             step /= ratio
-        return np.clip(start + step, self.lower + self.margin, self.upper - self.margin)
+        # np.clip's values, without its wrapper's cost (this runs every control tick)
+        return np.minimum(np.maximum(start + step, self._q_min), self._q_max)
 
     def solve(self, qpos_init: np.ndarray, world_T_target: np.ndarray, site_id: int,
               tolerance_m: float = 1e-5, max_iterations: int = 300) -> tuple[np.ndarray, float]:

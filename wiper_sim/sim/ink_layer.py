@@ -27,6 +27,11 @@ from wiper_sim.sim.camera import decal_board
 from wiper_sim.sim.world import SimWorld
 
 
+_NO_TUFTS = (np.zeros(0, dtype=int), np.zeros((0, 2)), np.zeros(0))
+for _array in _NO_TUFTS:
+    _array.flags.writeable = False  # shared: no tuft touches this step
+
+
 def tuft_grid(positions_pad_mm: np.ndarray) -> tuple[int, int]:
     """Columns (along pad x) and rows (along pad y) of a grid of tuft centres (N, 2) in the pad frame (mm)."""
     pts = np.asarray(positions_pad_mm, dtype=float).reshape(-1, 2)
@@ -75,6 +80,7 @@ class InkLayer:
         # The steps of the current tick: each tuft's contact point (plate mm, NaN out of contact) and force (N).
         self._prev_xy = np.full((n, 2), np.nan)  # the last step of the previous tick
         self._steps = 0
+        self._touched_steps = 0  # of the stored steps, those with a tuft on the plate (none: nothing to remove)
         self._xy = np.full((world.steps_per_tick, n, 2), np.nan)
         self._force = np.zeros((world.steps_per_tick, n))
         world.add_step_hook("ink", self._step)
@@ -95,11 +101,11 @@ class InkLayer:
         data = self.world.data
         geoms, pos_world, force = self.contacts.read()
         if geoms.size == 0:
-            return np.zeros(0, dtype=int), np.zeros((0, 2)), np.zeros(0)
+            return _NO_TUFTS
         r_plate = data.xmat[self._plate_body].reshape(3, 3)
         xy = ((pos_world - data.xpos[self._plate_body]) @ r_plate[:, :2]) * 1000.0
         idx = self._tuft_of[geoms]
-        if np.unique(idx).size != idx.size:
+        if len(set(idx.tolist())) != idx.size:  # a tuft with several contacts (a set: np.unique sorts, slower)
             uniq, inv = np.unique(idx, return_inverse=True)
             f = np.bincount(inv, weights=force)
             w = np.where(f[inv] > 0, force / np.where(f[inv] > 0, f[inv], 1.0), 1.0 / np.bincount(inv)[inv])
@@ -109,14 +115,18 @@ class InkLayer:
 
     def _step(self, world: SimWorld, dt: float) -> None:
         idx, xy, force = self.pad_contacts()
-        self.step_force_n = float(force.sum())
         if self._steps == len(self._force):  # more steps than a tick's (a caller stepping on its own): apply now
             self.flush()
         k = self._steps
         self._xy[k] = np.nan
         self._force[k] = 0.0
-        self._xy[k, idx] = xy
-        self._force[k, idx] = force
+        if idx.size:
+            self.step_force_n = float(force.sum())
+            self._xy[k, idx] = xy
+            self._force[k, idx] = force
+            self._touched_steps += 1
+        else:
+            self.step_force_n = 0.0
         self._steps += 1
 
     # ------------------------------------------------------------------ per control tick
@@ -126,6 +136,10 @@ class InkLayer:
         if steps == 0:
             return 0.0
         self._steps = 0
+        if self._touched_steps == 0:  # no tuft touched in any stored step: the last step's points are all NaN
+            self._prev_xy[:] = np.nan
+            return 0.0
+        self._touched_steps = 0
         xy = self._xy[:steps]
         previous = np.concatenate([self._prev_xy[None], xy[:-1]])
         self._prev_xy = xy[-1].copy()

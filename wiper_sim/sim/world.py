@@ -33,6 +33,7 @@ class SimWorld:
         # Run after every physics step (dt = the MuJoCo timestep): sensing that must integrate finely.
         self._step_hooks: list[tuple[str, TickHook]] = []
         self.step_torque_law: Callable[[], None] | None = None
+        self._plate_body = self.model.body("plate").id  # world_T_plate runs every control tick: no name lookup
         self._set_stage()
 
     # ------------------------------------------------------------------ stage
@@ -89,7 +90,7 @@ class SimWorld:
         return pose
 
     def world_T_plate(self) -> np.ndarray:
-        body = self.model.body("plate").id
+        body = self._plate_body
         pose = np.eye(4)
         pose[:3, :3] = self.data.xmat[body].reshape(3, 3)
         pose[:3, 3] = self.data.xpos[body]
