@@ -466,7 +466,8 @@ class SimArm:
 
     def true_pad_force(self) -> float:
         """The pad-plate normal force now (N): the sum over MuJoCo's contacts of the pad's tufts with the plate."""
-        return float(self.pad_contacts.read()[2].sum())
+        force = self.pad_contacts.read()[2]
+        return float(force.sum()) if force.size else 0.0  # (an empty sum is 0.0 too, at a few µs every step)
 
     def _record_pad_force(self, world: SimWorld, dt: float) -> None:
         self._true_pad_steps.append((world.data.time, self.true_pad_force()))

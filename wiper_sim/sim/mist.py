@@ -378,6 +378,8 @@ class MistField:
             return
         i0, i1, j0, j1 = self._wet
         film = self.film_um[i0:i1, j0:j1]
+        if not film.any():  # dried out: nothing to lose (the window stays, as it was, for whoever reads it)
+            return
         loss = self._thickness_factor(film)  # (h / 1 µm)^m
         loss *= np.float32(rate * dt_s)
         if self._psi.max() > 0.0:
