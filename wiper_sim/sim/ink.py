@@ -348,7 +348,9 @@ class InkField:
     def _clip(self, r0, r1, c0, c1):
         """Clip inclusive ranges to the grid; a range wholly off it comes out empty (lo > hi)."""
         n = self.n
-        return np.clip(r0, 0, n), np.clip(r1, -1, n - 1), np.clip(c0, 0, n), np.clip(c1, -1, n - 1)
+        # np.minimum/np.maximum: np.clip's values on ints, without its per-call overflow checks (every control tick)
+        return (np.minimum(np.maximum(r0, 0), n), np.minimum(np.maximum(r1, -1), n - 1),
+                np.minimum(np.maximum(c0, 0), n), np.minimum(np.maximum(c1, -1), n - 1))
 
 
 # ---------------------------------------------------------------------------------------------- helpers
