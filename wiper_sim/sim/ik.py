@@ -34,7 +34,8 @@ class DifferentialIK:
         self._jacr = np.zeros((3, model.nv))
         # Keep a safety margin from the hard limits, as the iiwa's software limits do.
         self.margin = np.deg2rad(2.0)
-        self._q_min = self.lower + self.margin  # the set-point's bounds (the margin inside the hard limits)
+        # The bounds a set-point keeps (the margin inside the hard limits), for the servo step and the full solve.
+        self._q_min = self.lower + self.margin
         self._q_max = self.upper - self.margin
         # The elbow-angle task row (joint A3) and its weight (rad of A3 per metre of tool error, roughly).
         self.e1_weight = 0.3
@@ -110,5 +111,5 @@ class DifferentialIK:
             null = np.eye(len(q)) - jac.T @ np.linalg.solve(jjt, jac)
             # The posture pull fades near the solution so that the damped projection cannot hold it off.
             dq += null @ (0.2 * min(1.0, err_norm / 0.01) * (self.rest - q))
-            q = np.clip(q + np.clip(dq, -0.2, 0.2), self.lower + self.margin, self.upper - self.margin)
+            q = np.clip(q + np.clip(dq, -0.2, 0.2), self._q_min, self._q_max)
         return q, err_norm
