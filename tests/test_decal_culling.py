@@ -123,3 +123,30 @@ def test_frames_leave_out_the_dry_mist_and_the_unseen_stain_and_draw_the_rest(ce
     # The decals left out mattered for the cost, not the picture: the stain's view shows blue ink.
     image = cell_views["stain"][0].astype(int)
     assert ((image[..., 2] - image[..., 0]) > 40).mean() > 0.02
+
+
+def test_the_decals_are_found_again_when_the_scene_lays_its_geoms_out_differently():
+    # The renderer remembers where the decals sat in the scene; hiding a geom group before them moves them.
+    scenario = load_scenario(None, ["camera.width=160", "camera.height=90", "camera.noise_std=0"])
+    backend = SimBackend(scenario)
+    try:
+        world = backend.world
+        renderer = SimRenderer(world, 160, 90)
+        camera_id = backend.camera.camera_id
+        renderer.render(camera_id)
+        assert "mist_decal" in renderer.culled  # dry
+        before = dict((name, k) for k, name in renderer._slots)
+        renderer.renderer._scene_option.geomgroup[0] = 0  # the floor and the stage's group-0 geoms go
+        fresh = SimRenderer(world, 160, 90)
+        fresh.renderer._scene_option.geomgroup[0] = 0
+        image = renderer.render(camera_id)
+        after = dict((name, k) for k, name in renderer._slots)
+        assert after != before and set(after) == {"mist_decal", "ink_decal"}
+        assert np.array_equal(image, fresh.render(camera_id)) and renderer.culled == fresh.culled
+        fresh.close()
+        scene = renderer.renderer.scene
+        for name, k in after.items():
+            assert scene.geoms[k].objid == world.cell.ids[f"geom:{name}"]
+        renderer.close()
+    finally:
+        backend.close()

@@ -1,8 +1,12 @@
 """Offscreen videos of a trial: the overview camera and the gripper camera side by side, with overlays.
 
 While the trial runs, a world hook renders both views at 30 frames per simulated second, at the video's own size
-and with the video profile's render settings (VIDEO_PROFILES: `fast`, the default, without multisampling and
-shadows; `quality` with them), and hands them to an encoder thread. That thread composes each frame with its
+and with the video profile's render settings, and hands them to an encoder thread. VIDEO_PROFILES:
+- `quality`: multisampling and shadows, each view its own mist shading, the mirror's reflection in both views;
+- `fast`, the default: none of those in the overview — no multisampling or shadows in either view, the overview
+  without the mirror's reflection (a render pass of its own) and with the mist as shaded for the gripper camera
+  (one shading a frame pair), and x264's `veryfast` preset. The gripper view keeps the reflection: on a mirror it
+  is what that camera sees. A video never feeds the trial: its record is the same with either profile. That thread composes each frame with its
 overlays — the phase and viewpoint, F_n against the band while wiping, and on the scan's frames the misted-area
 outline and the cross axes from the scan's analysis — and writes it to the mp4 (H.264, 30 fps; imageio's ffmpeg,
 itself a separate process). The scan's frames wait (JPEG-compressed in memory) until the scan's analysis is known
@@ -27,15 +31,26 @@ FPS = 30.0
 
 @dataclass(frozen=True)
 class VideoProfile:
-    """How a video is made: each view's size (px) and the render settings of RENDER_PROFILES its views use."""
+    """How a video is made.
+
+    view_size: each view's size (px). render: the RENDER_PROFILES entry its views use (multisampling, shadows).
+    overview_reflection: whether the overview draws the mirror's reflection (on llvmpipe ~12 of a 640x360 overview
+    frame's ~32 ms here). overview_mist_from_gripper: the overview shows the mist as shaded for the gripper camera's
+    position instead of its own (the forward scattering's brightness is drawn once a frame pair, not twice).
+    x264_preset: the encoder's speed against the file's size."""
 
     view_size: tuple[int, int]
     render: str
+    overview_reflection: bool
+    overview_mist_from_gripper: bool
+    x264_preset: str
 
 
 VIDEO_PROFILES = {
-    "fast": VideoProfile(view_size=(640, 360), render="fast"),
-    "quality": VideoProfile(view_size=(640, 360), render="quality"),
+    "fast": VideoProfile(view_size=(640, 360), render="fast", overview_reflection=False,
+                         overview_mist_from_gripper=True, x264_preset="veryfast"),
+    "quality": VideoProfile(view_size=(640, 360), render="quality", overview_reflection=True,
+                            overview_mist_from_gripper=False, x264_preset="medium"),
 }
 VIEW_SIZE = VIDEO_PROFILES["fast"].view_size  # each of the two views, px (the default profile's)
 QUEUE_FRAMES = 32  # rendered frames the encoder thread may lag behind the trial before the trial waits
@@ -82,11 +97,15 @@ class TrialFilm:
         self.world = backend.world
         self.overview = _profile_renderer(self.world, *self.view_size, self.profile.render)
         self.gripper = _profile_renderer(self.world, *self.view_size, self.profile.render)
+        self.overview.reflection = self.profile.overview_reflection
+        if self.profile.overview_mist_from_gripper:
+            self.overview.decal_view_camera = "gripper_camera"
         scenario = backend.scenario
         self.band = (scenario.wipe.band_min_n, scenario.wipe.band_max_n)
         self.force_limit_n = scenario.wipe.force_limit_n
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.writer = imageio.get_writer(str(self.path), fps=FPS, codec="libx264", quality=7, macro_block_size=8)
+        self.writer = imageio.get_writer(str(self.path), fps=FPS, codec="libx264", quality=7, macro_block_size=8,
+                                         ffmpeg_params=["-preset", self.profile.x264_preset])
         self.ticks: list[Tick] = []
         self.frames_written = 0
         self.phase = "start"

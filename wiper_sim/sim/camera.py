@@ -56,6 +56,10 @@ class DecalBoard:
         self.view_dependent: dict[str, bool] = {}
         self._view_matters: dict[str, Callable[[], bool]] = {}
         self.footprints: dict[str, Footprint] = {}  # of the texture last written into the model
+        # The stamp (version, and the view where it matters) of the texture each decal last wrote into the model:
+        # a second renderer asking for the same one (the video's gripper view beside the scan's camera, the video's
+        # two views sharing one shading) uploads what is there instead of drawing it again.
+        self._in_model: dict[str, object] = {}
         self.quads = {name: DecalQuad(world.model, mesh, world.cell.decal_textures[name])
                       for name, mesh in world.cell.decal_meshes.items()}
         self.quad_geoms = {world.cell.ids[f"geom:{name}"]: name for name in self.quads}  # geom id -> decal
@@ -77,11 +81,15 @@ class DecalBoard:
     def touch(self, geom_name: str) -> None:
         self.versions[geom_name] += 1
 
-    def write(self, geom_name: str, camera_world_m: np.ndarray | None = None) -> int:
+    def write(self, geom_name: str, camera_world_m: np.ndarray | None = None, stamp: object = None) -> int:
         """Copy the current texture (a view-dependent one: as seen from `camera_world_m`) into model.tex_data;
-        returns the texture id."""
+        returns the texture id. With `stamp` (what identifies the texture: its version, and the view where the view
+        matters) a texture that is in the model already under that stamp is not drawn again."""
         model = self.world.model
         tex = self.world.cell.decal_textures[geom_name]
+        if stamp is not None and self._in_model.get(geom_name) == stamp:
+            return tex
+        self._in_model.pop(geom_name, None)  # until the new texture is in
         if self.view_dependent.get(geom_name):
             if camera_world_m is None:
                 raise ValueError(f"decal {geom_name}: a view-dependent decal needs the rendering camera's position")
@@ -95,6 +103,8 @@ class DecalBoard:
         model.tex_data[adr:adr + expected] = rgba.reshape(-1)
         self.footprints[geom_name] = texel_footprint(
             np.reshape(rgba, (model.tex_height[tex], model.tex_width[tex], model.tex_nchannel[tex])))
+        if stamp is not None:
+            self._in_model[geom_name] = stamp
         return tex
 
 
@@ -118,10 +128,14 @@ class SimRenderer:
         if segmentation:
             self.renderer.enable_segmentation_rendering()
         self.cull_decals = True
+        # The camera whose position shades a view-dependent decal (the mist's forward scattering) in this renderer's
+        # frames; None: the camera being rendered. A video's overview may borrow the gripper camera's shading.
+        self.decal_view_camera: str | int | None = None
         self._uploaded: dict[str, int] = {}
         self._footprints: dict[str, Footprint] = {}  # of each decal texture as uploaded into this context
         self.board = decal_board(world)
         self.culled: list[str] = []  # the decals the last frame left out
+        self._slots: list[tuple[int, str]] | None = None  # where the decal geoms sat in the last updated scene
 
     def _camera_position(self, camera: str | int) -> np.ndarray:
         """World position (m) of the MJCF camera about to render (its true pose: the reality profile moves it)."""
@@ -135,12 +149,13 @@ class SimRenderer:
         for name, version in self.board.versions.items():
             stamp = version
             if self.board.view_dependent.get(name):
-                view = self._camera_position(camera) if view is None else view
+                if view is None:
+                    view = self._camera_position(camera if self.decal_view_camera is None else self.decal_view_camera)
                 if self.board.view_matters(name):
                     stamp = (version, tuple(view))
             if self._uploaded.get(name) == stamp:
                 continue
-            tex = self.board.write(name, view)
+            tex = self.board.write(name, view, stamp)
             self.renderer._gl_context.make_current()
             mujoco.mjr_uploadTexture(self.world.model, self.renderer._mjr_context, tex)
             self._uploaded[name] = stamp
@@ -158,15 +173,41 @@ class SimRenderer:
         if not geom_ids:
             return
         camera = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
-        for k in range(scene.ngeom):
+        for k, name in self._decal_slots(scene, geom_ids):
             geom = scene.geoms[k]
-            name = geom_ids.get(geom.objid) if geom.objtype == mujoco.mjtObj.mjOBJ_GEOM else None
-            if name is None or not self.board.quads[name].outside_view(
+            if not self.board.quads[name].outside_view(
                     self._footprints[name], np.asarray(geom.mat, dtype=float).reshape(3, 3),
                     np.asarray(geom.pos, dtype=float), camera, self.renderer.width, self.renderer.height):
                 continue
             geom.type = mujoco.mjtGeom.mjGEOM_NONE
             self.culled.append(name)
+
+    def _decal_slots(self, scene, geom_ids: dict[int, str]) -> list[tuple[int, str]]:
+        """(index in the scene, decal) of each decal geom in the updated scene. mjv_updateScene lays the model's
+        geoms out in the same order every frame, so the slots found once are checked, not searched for again
+        (a search reads every scene geom through Python: ~100 of them)."""
+        slots = self._slots
+        if slots is not None and len(slots) == len(geom_ids) and all(
+                k < scene.ngeom and scene.geoms[k].objtype == mujoco.mjtObj.mjOBJ_GEOM
+                and geom_ids.get(scene.geoms[k].objid) == name for k, name in slots):
+            return slots
+        slots = []
+        for k in range(scene.ngeom):
+            geom = scene.geoms[k]
+            name = geom_ids.get(geom.objid) if geom.objtype == mujoco.mjtObj.mjOBJ_GEOM else None
+            if name is not None:
+                slots.append((k, name))
+        self._slots = slots
+        return slots
+
+    @property
+    def reflection(self) -> bool:
+        """Whether frames draw the mirror's reflection (MuJoCo's reflection pass; on by default)."""
+        return bool(self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION])
+
+    @reflection.setter
+    def reflection(self, on: bool) -> None:
+        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = bool(on)
 
     def render(self, camera: str | int) -> np.ndarray:
         self._upload_decals(camera)
