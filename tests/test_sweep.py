@@ -65,6 +65,12 @@ def dying_trial(scenario) -> dict:
     return fake_trial(scenario)
 
 
+def affinity_trial(scenario) -> dict:
+    """fake_trial's record with the cores its process may run on and its render threads."""
+    return {**fake_trial(scenario), "cores": sorted(os.sched_getaffinity(0)),
+            "render_threads": os.environ.get("LP_NUM_THREADS")}
+
+
 # --------------------------------------------------------------------------------------------- helpers
 
 
@@ -421,3 +427,27 @@ def test_real_cli_sweep_killed_and_resumed(tmp_path):
     assert len(final) == 3 and len({r["trial_id"] for r in final}) == 3
     for tid, record in survivors.items():
         assert records_by_id(out)[tid]["finished_at"] == record["finished_at"]
+
+
+def test_worker_cores_gives_each_slot_its_own_share_and_pins_none_when_workers_outnumber_cores():
+    from wiper_sim.sweep.executors import worker_cores
+
+    assert [worker_cores(k, 2, [0, 1, 2, 3]) for k in range(2)] == [[0, 1], [2, 3]]
+    assert [worker_cores(k, 3, [4, 5, 6, 7]) for k in range(3)] == [[4], [5], [6]]  # the 4th core is spare
+    assert worker_cores(0, 3, [0, 1]) is None and worker_cores(2, 2, [0, 1]) is None
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs two cores this process may run on")
+def test_each_pool_worker_runs_on_its_own_share_of_the_cores(tmp_path):
+    usable = sorted(os.sched_getaffinity(0))
+    path = write_scenario(tmp_path, {"grid": {"seed": [0, 1, 2, 3]}})
+    out = tmp_path / "out"
+    run_sweep(plan_sweep(path), out, workers=2, trial_fn=affinity_trial, progress=False, plots=False)
+    records = list(records_by_id(out).values())
+    share = len(usable) // 2
+    halves = [usable[:share], usable[share:2 * share]]
+    assert len(records) == 4 and all(r["cores"] in halves for r in records)
+    by_worker = {r["worker"]: r["cores"] for r in records}
+    assert sorted(by_worker.values()) == sorted(halves)  # two workers, one share each
+    assert all(r["render_threads"] == str(share) for r in records)

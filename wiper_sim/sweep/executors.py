@@ -98,6 +98,24 @@ def _threads_per_worker(workers: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, workers))
 
 
+def _usable_cores() -> list[int] | None:
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # no affinity on this platform
+        return None
+
+
+def worker_cores(slot: int, workers: int, usable: list[int] | None = None) -> list[int] | None:
+    """The cores pool worker `slot` (0 .. workers-1) is pinned to: its own contiguous share of the cores this
+    process may use, as `taskset` would give it; None (not pinned) where there are fewer cores than workers or no
+    affinity. A pinned worker's render threads and OpenCV's pool stay on its cores instead of crowding the others'."""
+    usable = _usable_cores() if usable is None else usable
+    if not usable or workers < 1 or len(usable) < workers or not 0 <= slot < workers:
+        return None
+    share = len(usable) // workers
+    return usable[slot * share:(slot + 1) * share]
+
+
 def run_local(trials: list[Trial], trial_fn: TrialFn | None, on_record: Callable[[dict], None]) -> None:
     """In the calling process, one after another (for debugging and tests; a crash takes the caller down)."""
     for t in trials:
@@ -129,9 +147,12 @@ def timeout_status(limit_s: float) -> str:
     return f"timeout: trial exceeded {limit_s:g} s"
 
 
-def _worker_main(conn, threads: int) -> None:
+def _worker_main(conn, threads: int, cores: list[int] | None = None) -> None:
     """A pool worker: receive a trial, say it started, run it, send its record; until the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the sweep, which stops its workers
+    if cores:
+        os.sched_setaffinity(0, cores)  # before any renderer or thread pool starts
+        threads = len(cores)
     _init_worker(threads)
     while True:
         try:
@@ -155,9 +176,11 @@ def _worker_main(conn, threads: int) -> None:
 class _Worker:
     """One spawned worker process, the pipe to it, and the trial it holds (None while idle)."""
 
-    def __init__(self, ctx, threads: int):
+    def __init__(self, ctx, threads: int, slot: int = 0, cores: list[int] | None = None):
         self.conn, child = ctx.Pipe(duplex=True)
-        self.proc = ctx.Process(target=_worker_main, args=(child, threads), name="wiper-sim-sweep-worker")
+        self.slot = slot  # which share of the cores it runs on (worker_cores), kept by the worker that replaces it
+        self.cores = cores
+        self.proc = ctx.Process(target=_worker_main, args=(child, threads, cores), name="wiper-sim-sweep-worker")
         self.proc.start()
         child.close()
         self.trial: Trial | None = None
@@ -250,7 +273,8 @@ def run_pool(trials: list[Trial], workers: int, trial_fn: TrialFn | None, on_rec
     (`crashed: worker killed by SIGSEGV (signal 11)`, or `exited with code N`), the other workers run on
     undisturbed, and a new worker takes its place. A trial past its limit (its clock starts when its worker starts
     it, so a fresh worker's imports do not count) has its worker killed and is recorded `timeout: trial exceeded
-    N s`. Neither is tried again in this sweep (`--retry-failed` runs them again).
+    N s`. Neither is tried again in this sweep (`--retry-failed` runs them again). Each worker runs on its own
+    share of the cores where there are as many as workers (worker_cores).
     """
     limits = limits or {}
     threads = _threads_per_worker(workers)
@@ -269,7 +293,8 @@ def run_pool(trials: list[Trial], workers: int, trial_fn: TrialFn | None, on_rec
                 if idle is None:
                     if len(pool) >= workers:
                         break
-                    idle = _Worker(ctx, threads)
+                    slot = min(set(range(workers)) - {w.slot for w in pool})
+                    idle = _Worker(ctx, threads, slot, worker_cores(slot, workers))
                     pool.append(idle)
                 t = queue.popleft()
                 try:
