@@ -1,7 +1,8 @@
 """Offscreen videos of a trial: the overview camera and the gripper camera side by side, with overlays.
 
 While the trial runs, a world hook renders both views at 30 frames per simulated second, at the video's own size
-and with the video profile's render settings, and hands them to an encoder thread. VIDEO_PROFILES:
+and with the video profile's render settings — the overview in a process of its own (sim/remote_view.py) at the
+same time as the gripper view here — and hands them to an encoder thread. VIDEO_PROFILES:
 - `quality`: multisampling and shadows, each view its own mist shading, the mirror's reflection in both views;
 - `fast`, the default: none of those in the overview — no multisampling or shadows in either view, the overview
   without the mirror's reflection (a render pass of its own) and with the mist as shaded for the gripper camera
@@ -24,6 +25,7 @@ import cv2
 import numpy as np
 
 from wiper_sim.geometry import angles_from_normal
+from wiper_sim.sim.remote_view import RemoteView, RemoteViewError
 from wiper_sim.sim.scene import RENDER_PROFILES
 
 FPS = 30.0
@@ -95,11 +97,13 @@ class TrialFilm:
         self.profile = video_profile(profile)
         self.view_size = self.profile.view_size
         self.world = backend.world
-        self.overview = _profile_renderer(self.world, *self.view_size, self.profile.render)
+        render = RENDER_PROFILES[self.profile.render]
+        # The overview renders in a process of its own while this one renders the gripper view (remote_view.py).
+        self.overview = RemoteView(self.world, *self.view_size, offsamples=render["offsamples"],
+                                   shadowsize=render["shadowsize"], reflection=self.profile.overview_reflection,
+                                   decal_view_camera="gripper_camera" if self.profile.overview_mist_from_gripper
+                                   else None)
         self.gripper = _profile_renderer(self.world, *self.view_size, self.profile.render)
-        self.overview.reflection = self.profile.overview_reflection
-        if self.profile.overview_mist_from_gripper:
-            self.overview.decal_view_camera = "gripper_camera"
         scenario = backend.scenario
         self.band = (scenario.wipe.band_min_n, scenario.wipe.band_max_n)
         self.force_limit_n = scenario.wipe.force_limit_n
@@ -141,8 +145,12 @@ class TrialFilm:
             self._next_t += 1.0 / FPS
             if self._error is not None:
                 raise RuntimeError(f"video {self.path}: the encoder failed: {self._error}") from self._error
-            overview = self.overview.render("overview_camera")
-            gripper = self.gripper.render("gripper_camera")
+            try:
+                self.overview.request("overview_camera")  # drawn over there while the gripper view is drawn here
+                gripper = self.gripper.render("gripper_camera")
+                overview = self.overview.result()
+            except RemoteViewError as exc:
+                raise RuntimeError(f"video {self.path}: the overview: {exc}") from exc
             force = -float(self.backend.arm.wrench("wiper")[2])
             tick = Tick(world.time, self.phase, self._viewpoint_deg(), force)
             self.ticks.append(tick)

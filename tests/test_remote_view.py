@@ -1,0 +1,73 @@
+"""A view rendered in a process of its own (sim/remote_view.py): the same pixels as the view rendered here, the
+decals as this process draws them, and a clear error when that process is gone."""
+
+import numpy as np
+import pytest
+
+from wiper_sim.config import load_scenario
+from wiper_sim.geometry import make_pose
+from wiper_sim.sim.backend import SimBackend
+from wiper_sim.sim.camera import SimRenderer
+from wiper_sim.sim.remote_view import RemoteView, RemoteViewError
+from wiper_sim.trial.poses import spray_start_pose
+
+
+@pytest.fixture(scope="module")
+def twin():
+    scenario = load_scenario(None, ["camera.width=160", "camera.height=90", "reality.profile=realistic",
+                                    "reality.webcam=ideal"])
+    backend = SimBackend(scenario)
+    arm = backend.arm
+    arm.reset_to(arm.solve_ik(spray_start_pose(backend.world.cell.world_T_stage, 0.1), "nozzle"))
+    yield backend
+    backend.close()
+
+
+@pytest.mark.parametrize("reflection", [True, False])
+def test_a_remote_view_gives_the_pixels_of_the_same_view_rendered_here(twin, reflection):
+    world = twin.world
+    here = SimRenderer(world, 320, 180)
+    here.reflection = reflection
+    there = RemoteView(world, 320, 180, reflection=reflection)
+    try:
+        for camera in ("overview_camera", "gripper_camera"):
+            assert np.array_equal(there.render(camera), here.render(camera)), camera
+        # the arm moves (stepped: the poses drawn are those of the last step's start) and the mist goes on the
+        # plate: the poses and a changed, view-shaded decal travel
+        twin.arm.servo(spray_start_pose(world.cell.world_T_stage, 0.16), 0.04, "nozzle")
+        twin.mist_layer.deposit(make_pose(np.diag([1.0, -1.0, -1.0]), (0.0, 0.0, 0.1)), 0.5, 1.0, False)
+        world.tick()
+        assert np.abs(world.data.qvel).max() > 1e-3  # caught moving
+        assert world.decals.view_matters("mist_decal")
+        for camera in ("gripper_camera", "overview_camera"):
+            image = there.render(camera)
+            assert np.array_equal(image, here.render(camera)), camera
+        assert image.shape == (180, 320, 3) and image.mean() > 5.0
+    finally:
+        there.close()
+        here.close()
+
+
+def test_a_remote_view_whose_process_died_says_so(twin):
+    view = RemoteView(twin.world, 64, 36)
+    try:
+        view._proc.kill()
+        view._proc.join(10.0)
+        with pytest.raises(RemoteViewError, match="render process ended"):
+            view.render("overview_camera")
+    finally:
+        view.close()
+    assert not view._model_path.exists()  # its model file is removed
+
+
+def test_one_frame_at_a_time(twin):
+    view = RemoteView(twin.world, 64, 36)
+    try:
+        with pytest.raises(RemoteViewError, match="no frame was requested"):
+            view.result()
+        view.request("overview_camera")
+        with pytest.raises(RemoteViewError, match="still pending"):
+            view.request("overview_camera")
+        assert view.result().shape == (36, 64, 3)
+    finally:
+        view.close()
