@@ -71,3 +71,20 @@ def test_one_frame_at_a_time(twin):
         assert view.result().shape == (36, 64, 3)
     finally:
         view.close()
+
+
+def test_a_script_without_a_main_guard_is_told_what_to_change(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = tmp_path / "film.py"
+    script.write_text("from wiper_sim.config import load_scenario\n"
+                      "from wiper_sim.sim.world import SimWorld\n"
+                      "from wiper_sim.sim.remote_view import RemoteView\n"
+                      "RemoteView(SimWorld(load_scenario(None)), 64, 36).close()\n")
+    repo = Path(__file__).resolve().parents[1]
+    run = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                         env={**__import__("os").environ, "PYTHONPATH": str(repo)})
+    assert run.returncode != 0
+    assert 'if __name__ == "__main__":' in run.stderr.splitlines()[-1]

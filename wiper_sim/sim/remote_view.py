@@ -105,6 +105,10 @@ class RemoteView:
         child.close()
         try:
             kind, value = self._receive(START_TIMEOUT_S, "start")
+        except RemoteViewError as exc:
+            self.close()
+            raise RemoteViewError(f"{exc} while starting; it is spawned, so it imports the main script again: a "
+                                  "script must start its work under `if __name__ == \"__main__\":`") from None
         except BaseException:
             self.close()
             raise
