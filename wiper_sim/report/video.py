@@ -2,16 +2,17 @@
 
 While the trial runs, a world hook renders both views at 30 frames per simulated second, at the video's own size
 and with the video profile's render settings — the overview in a process of its own (sim/remote_view.py) at the
-same time as the gripper view here — and hands them to an encoder thread. VIDEO_PROFILES:
-- `quality`: multisampling and shadows, each view its own mist shading, the mirror's reflection in both views;
-- `fast`, the default: none of those in the overview — no multisampling or shadows in either view, the overview
-  without the mirror's reflection (a render pass of its own) and with the mist as shaded for the gripper camera
-  (one shading a frame pair), and x264's `veryfast` preset. The gripper view keeps the reflection: on a mirror it
-  is what that camera sees. A video never feeds the trial: its record is the same with either profile. That thread composes each frame with its
+same time as the gripper view here — and hands them to an encoder thread. That thread composes each frame with its
 overlays — the phase and viewpoint, F_n against the band while wiping, and on the scan's frames the misted-area
 outline and the cross axes from the scan's analysis — and writes it to the mp4 (H.264, 30 fps; imageio's ffmpeg,
 itself a separate process). The scan's frames wait (JPEG-compressed in memory) until the scan's analysis is known
 (`scan_analysed`, called by the app after the estimate; else at `finish`); the frames behind them wait with them.
+
+VIDEO_PROFILES: `quality` has multisampling and shadows, each view's own mist shading and the mirror's reflection
+in both views. `fast`, the default, has no multisampling or shadows, an overview without the mirror's reflection (a
+render pass of its own) that shows the mist as shaded for the gripper camera (one shading a frame pair), and x264's
+`veryfast` preset; its gripper view keeps the reflection, which on a mirror is what that camera sees. A video never
+feeds the trial: the record is the same with either profile.
 """
 
 from __future__ import annotations

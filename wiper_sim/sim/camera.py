@@ -74,6 +74,25 @@ class DecalBoard:
         self._view_matters[geom_name] = view_matters or (lambda: True)
         self.versions[geom_name] = self.versions.get(geom_name, 0) + 1
 
+    def camera_position(self, camera: str | int) -> np.ndarray:
+        """World position (m) of an MJCF camera now (its true pose: the reality profile moves it)."""
+        cam = self.world.model.camera(camera).id if isinstance(camera, str) else int(camera)
+        return np.array(self.world.data.cam_xpos[cam], float)
+
+    def written(self, have: dict[str, object], camera: str | int):
+        """Each decal whose texture as seen from `camera` differs from the one stamped in `have` (name -> stamp: its
+        version, and the camera's position where the view matters), drawn into the model now: yields (name, stamp,
+        texture id). The caller uploads the texture and records the stamp."""
+        view = None
+        for name, version in self.versions.items():
+            stamp = version
+            if self.view_dependent.get(name):
+                view = self.camera_position(camera) if view is None else view
+                if self.view_matters(name):
+                    stamp = (version, tuple(view))
+            if have.get(name) != stamp:
+                yield name, stamp, self.write(name, view, stamp)
+
     def view_matters(self, geom_name: str) -> bool:
         """Whether the decal's texture now differs from one camera position to another."""
         return self.view_dependent.get(geom_name, False) and self._view_matters[geom_name]()
@@ -137,25 +156,11 @@ class SimRenderer:
         self.culled: list[str] = []  # the decals the last frame left out
         self._slots: list[tuple[int, str]] | None = None  # where the decal geoms sat in the last updated scene
 
-    def _camera_position(self, camera: str | int) -> np.ndarray:
-        """World position (m) of the MJCF camera about to render (its true pose: the reality profile moves it)."""
-        cam = self.world.model.camera(camera).id if isinstance(camera, str) else int(camera)
-        return np.array(self.world.data.cam_xpos[cam], float)
-
     def _upload_decals(self, camera: str | int) -> None:
         if self.segmentation:
             return
-        view = None
-        for name, version in self.board.versions.items():
-            stamp = version
-            if self.board.view_dependent.get(name):
-                if view is None:
-                    view = self._camera_position(camera if self.decal_view_camera is None else self.decal_view_camera)
-                if self.board.view_matters(name):
-                    stamp = (version, tuple(view))
-            if self._uploaded.get(name) == stamp:
-                continue
-            tex = self.board.write(name, view, stamp)
+        shading = camera if self.decal_view_camera is None else self.decal_view_camera
+        for name, stamp, tex in self.board.written(self._uploaded, shading):
             self.renderer._gl_context.make_current()
             mujoco.mjr_uploadTexture(self.world.model, self.renderer._mjr_context, tex)
             self._uploaded[name] = stamp

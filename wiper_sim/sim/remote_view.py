@@ -127,20 +127,10 @@ class RemoteView:
             raise RemoteViewError(f"the view's render process ended (exit code {self._proc.exitcode})") from None
 
     def _changed_textures(self, camera: str | int) -> dict[int, np.ndarray]:
-        model, data = self.world.model, self.world.data
+        model = self.world.model
+        shading = camera if self.decal_view_camera is None else self.decal_view_camera
         out = {}
-        view = None
-        for name, version in self.board.versions.items():
-            stamp = version
-            if self.board.view_dependent.get(name):
-                if view is None:
-                    shading = camera if self.decal_view_camera is None else self.decal_view_camera
-                    view = np.array(data.cam_xpos[model.camera(shading).id if isinstance(shading, str) else shading])
-                if self.board.view_matters(name):
-                    stamp = (version, tuple(view))
-            if self._sent.get(name) == stamp:
-                continue
-            tex = self.board.write(name, view, stamp)
+        for name, stamp, tex in self.board.written(self._sent, shading):
             adr = model.tex_adr[tex]
             size = model.tex_height[tex] * model.tex_width[tex] * model.tex_nchannel[tex]
             out[int(tex)] = model.tex_data[adr:adr + size].copy()

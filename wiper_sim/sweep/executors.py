@@ -179,7 +179,6 @@ class _Worker:
     def __init__(self, ctx, threads: int, slot: int = 0, cores: list[int] | None = None):
         self.conn, child = ctx.Pipe(duplex=True)
         self.slot = slot  # which share of the cores it runs on (worker_cores), kept by the worker that replaces it
-        self.cores = cores
         self.proc = ctx.Process(target=_worker_main, args=(child, threads, cores), name="wiper-sim-sweep-worker")
         self.proc.start()
         child.close()
