@@ -88,7 +88,7 @@ class RemoteView:
                  reflection: bool = True, decal_view_camera: str | None = None):
         self.world = world
         self.board = decal_board(world)
-        self.width, self.height, self.reflection = int(width), int(height), bool(reflection)
+        self.reflection = bool(reflection)
         self.decal_view_camera = decal_view_camera
         self._sent: dict[str, object] = {}  # each decal's stamp as last sent
         self._pending = False
@@ -106,7 +106,10 @@ class RemoteView:
         try:
             kind, value = self._receive(START_TIMEOUT_S, "start")
         except RemoteViewError as exc:
+            ended = self._proc.exitcode is not None
             self.close()
+            if not ended:
+                raise
             raise RemoteViewError(f"{exc} while starting; it is spawned, so it imports the main script again: a "
                                   "script must start its work under `if __name__ == \"__main__\":`") from None
         except BaseException:
@@ -123,8 +126,11 @@ class RemoteView:
         try:
             return self._conn.recv()
         except (EOFError, OSError):
-            self._proc.join(5.0)
-            raise RemoteViewError(f"the view's render process ended (exit code {self._proc.exitcode})") from None
+            raise self._ended() from None
+
+    def _ended(self) -> RemoteViewError:
+        self._proc.join(5.0)
+        return RemoteViewError(f"the view's render process ended (exit code {self._proc.exitcode})")
 
     def _changed_textures(self, camera: str | int) -> dict[int, np.ndarray]:
         model = self.world.model
@@ -146,9 +152,8 @@ class RemoteView:
                    self._changed_textures(camera))
         try:
             self._conn.send(message)
-        except (BrokenPipeError, OSError):
-            self._proc.join(5.0)
-            raise RemoteViewError(f"the view's render process ended (exit code {self._proc.exitcode})") from None
+        except OSError:  # BrokenPipeError among them
+            raise self._ended() from None
         self._pending = True
 
     def result(self) -> np.ndarray:
