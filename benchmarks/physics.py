@@ -5,6 +5,8 @@
 physics_rtf: simulated seconds per wall second of the full cell (arm, gripper, stage, plate, with the arm's
   sensing hook and IK servo at the control rate), one core, no rendering, the nozzle sweeping 100 mm lines
   at 50 mm/s in front of the plate.
+replay_step_rtf: the same motion replayed with bare mj_step (its actuator commands, tick by tick, from the same
+  start state; replay_matches: it ends in the same state bit for bit): physics_rtf with no Python around the step.
 render_ms_fast_720p / render_ms_quality_720p: median ms per 1280x720 gripper-camera frame, decals uploaded.
 """
 
@@ -29,6 +31,15 @@ def _machine() -> dict:
 
 
 def physics_rtf(sim_seconds: float = 5.0) -> float:
+    return physics_and_replay_rtf(sim_seconds)["physics_rtf"]
+
+
+def physics_and_replay_rtf(sim_seconds: float = 5.0) -> dict:
+    """physics_rtf, and replay_step_rtf: the same motion again with bare mj_step alone, from the same start state
+    with the same actuator commands tick by tick (what the physics costs without the Python around it: the
+    bound physics_rtf can approach). `replay_matches`: the replay ended in the same state, bit for bit."""
+    import mujoco
+
     from wiper_sim.config import load_scenario
     from wiper_sim.sim.arm import SimArm
     from wiper_sim.sim.world import SimWorld
@@ -42,12 +53,41 @@ def physics_rtf(sim_seconds: float = 5.0) -> float:
     arm.reset_to(arm.solve_ik(start, "nozzle"))
     goal = start.copy()
     goal[:3, 3] += world.cell.world_T_stage[:3, 1] * 0.1
+    model, data = world.model, world.data
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    start_state = np.empty(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, data, start_state, spec)
+    commands = []  # the actuator commands each tick's steps ran with (the hooks set them after a tick)
+    plain_tick = world.tick
+
+    def recorded_tick():
+        if world.step_torque_law is not None:
+            raise RuntimeError("physics benchmark: a per-step torque law cannot be replayed tick by tick")
+        commands.append(data.ctrl.copy())
+        plain_tick()
+
+    world.tick = recorded_tick
     t0 = time.perf_counter()
     sim0 = world.time
     while world.time - sim0 < sim_seconds:
         follow(arm, Line(start, goal, 0.05, "nozzle"), world.scenario.physics.control_rate_hz)
         follow(arm, Line(goal, start, 0.05, "nozzle"), world.scenario.physics.control_rate_hz)
-    return (world.time - sim0) / (time.perf_counter() - t0)
+    physics_wall = time.perf_counter() - t0
+    sim = world.time - sim0
+    end_state = np.empty_like(start_state)
+    mujoco.mj_getState(model, data, end_state, spec)
+    mujoco.mj_setState(model, data, start_state, spec)
+    mujoco.mj_forward(model, data)
+    steps = world.steps_per_tick
+    t0 = time.perf_counter()
+    for ctrl in commands:
+        data.ctrl[:] = ctrl
+        mujoco.mj_step(model, data, nstep=steps)
+    replay_wall = time.perf_counter() - t0
+    replayed = np.empty_like(start_state)
+    mujoco.mj_getState(model, data, replayed, spec)
+    return {"physics_rtf": sim / physics_wall, "replay_step_rtf": sim / replay_wall,
+            "replay_matches": bool(np.array_equal(replayed, end_state))}
 
 
 def render_ms(profile: str, frames: int = 15) -> float:
@@ -78,7 +118,8 @@ def main() -> int:
     result = {
         "command": " ".join(["python", *sys.argv]),
         "machine": _machine(),
-        "physics_rtf": round(physics_rtf(args.sim_seconds), 2),
+        **{key: round(value, 2) if isinstance(value, float) else value
+           for key, value in physics_and_replay_rtf(args.sim_seconds).items()},
         "render_ms_fast_720p": round(render_ms("fast"), 1),
         "render_ms_quality_720p": round(render_ms("quality", frames=5), 1),
         "targets": {"physics_rtf": ">= 10", "render_ms_fast_720p": "<= 80"},

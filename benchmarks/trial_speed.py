@@ -10,7 +10,10 @@ video_rtf: the same trial with `--video` (default profile) on two cores: `sim_ti
 sweep_paper_2workers_s: wall seconds of `wiper-sim sweep scenarios/paper_protocol.yaml --workers 2`;
   sweep_speedup_2v1: the same sweep's wall time with 1 worker over that with 2 (not with --quick).
 physics_rtf: benchmarks/physics.py's physics_rtf (the cell with the arm's sensing and IK servo, one core);
-  raw_step_rtf: bare mj_step of the same model from the same pose in the same run (its ratio is physics_ratio).
+  raw_step_rtf: bare mj_step of the same model from the same pose in the same run (its ratio is physics_ratio);
+  replay_step_rtf: bare mj_step replaying that motion's own actuator commands from its start (replay_matches:
+  it ends in the same state, bit for bit): the most physics_rtf could reach with no Python around the step
+  (replay_ratio: replay_step_rtf / raw_step_rtf; the moving arm's step costs more than the resting one's).
 Every trial entry carries its command, its record's `phase_wall_s`, `render_ms_per_frame` and `capture_ms_per_frame`.
 Targets (issue 14): trial_rtf_1core >= 3, trial_rtf_2core >= 4, sweep_paper_2workers_s <= 200 with
 sweep_speedup_2v1 >= 1.8, video_rtf >= 1, physics_rtf >= 0.5 raw_step_rtf. It runs real trials: minutes
@@ -36,7 +39,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(REPO))
 
-from physics import physics_rtf  # noqa: E402  (benchmarks/physics.py)
+from physics import physics_and_replay_rtf  # noqa: E402  (benchmarks/physics.py)
 
 TARGETS = {"trial_rtf_1core": ">= 3", "trial_rtf_2core": ">= 4", "sweep_paper_2workers_s": "<= 200",
            "sweep_speedup_2v1": ">= 1.8", "video_rtf": ">= 1", "physics_rtf": ">= 0.5 * raw_step_rtf"}
@@ -146,19 +149,26 @@ def raw_step_rtf(sim_seconds: float = 5.0) -> float:
 
 
 def physics(rounds: int = 3) -> dict:
-    """physics_rtf and raw_step_rtf interleaved in this process, pinned to one core; medians."""
+    """physics_rtf, replay_step_rtf and raw_step_rtf interleaved in this process, pinned to one core; medians."""
     saved = os.sched_getaffinity(0)
     os.sched_setaffinity(0, _cores(1))
     try:
-        full, raw = [], []
+        full, replay, raw, matches = [], [], [], []
         for _ in range(rounds):
-            full.append(physics_rtf(3.0))
+            run = physics_and_replay_rtf(3.0)
+            full.append(run["physics_rtf"])
+            replay.append(run["replay_step_rtf"])
+            matches.append(run["replay_matches"])
             raw.append(raw_step_rtf(3.0))
     finally:
         os.sched_setaffinity(0, saved)
-    return {"physics_rtf": round(statistics.median(full), 2), "raw_step_rtf": round(statistics.median(raw), 2),
-            "physics_ratio": round(statistics.median(full) / statistics.median(raw), 3),
-            "rounds": {"physics_rtf": [round(x, 2) for x in full], "raw_step_rtf": [round(x, 2) for x in raw]}}
+    med = {name: statistics.median(values) for name, values in (("full", full), ("replay", replay), ("raw", raw))}
+    return {"physics_rtf": round(med["full"], 2), "raw_step_rtf": round(med["raw"], 2),
+            "physics_ratio": round(med["full"] / med["raw"], 3),
+            "replay_step_rtf": round(med["replay"], 2), "replay_matches": all(matches),
+            "replay_ratio": round(med["replay"] / med["raw"], 3),
+            "rounds": {"physics_rtf": [round(x, 2) for x in full], "replay_step_rtf": [round(x, 2) for x in replay],
+                       "raw_step_rtf": [round(x, 2) for x in raw]}}
 
 
 def main() -> int:
@@ -208,8 +218,8 @@ def main() -> int:
         print(json.dumps(result, indent=1))
     else:
         for key in ("trial_rtf_1core", "trial_rtf_2core", "video_rtf", "sweep_paper_2workers_s", "sweep_speedup_2v1",
-                    "physics_rtf", "raw_step_rtf"):
-            print(f"{key}: {result[key]}  (target {TARGETS.get(key.replace('raw_step_rtf', ''), '-')})")
+                    "physics_rtf", "replay_step_rtf", "raw_step_rtf"):
+            print(f"{key}: {result[key]}  (target {TARGETS.get(key, '-')})")
         for name, entry in trials.items():
             print(f"{name}: {entry.get('phase_wall_s')}; render {entry.get('render_ms_per_frame')} ms/frame")
     ok = all(t.get("status") == "ok" for t in trials.values()) and all(s["rc"] == 0 for s in sweeps.values())

@@ -135,12 +135,12 @@ def test_the_decals_are_found_again_when_the_scene_lays_its_geoms_out_differentl
         camera_id = backend.camera.camera_id
         renderer.render(camera_id)
         assert "mist_decal" in renderer.culled  # dry
-        before = dict((name, k) for k, name in renderer._slots)
+        before = dict((name, k) for k, name in renderer._culler._slots)
         renderer.renderer._scene_option.geomgroup[0] = 0  # the floor and the stage's group-0 geoms go
         fresh = SimRenderer(world, 160, 90)
         fresh.renderer._scene_option.geomgroup[0] = 0
         image = renderer.render(camera_id)
-        after = dict((name, k) for k, name in renderer._slots)
+        after = dict((name, k) for k, name in renderer._culler._slots)
         assert after != before and set(after) == {"mist_decal", "ink_decal"}
         assert np.array_equal(image, fresh.render(camera_id)) and renderer.culled == fresh.culled
         fresh.close()

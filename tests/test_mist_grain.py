@@ -248,6 +248,26 @@ def test_the_uploaded_decal_is_shaded_for_the_rendering_cameras_true_pose():
         backend.close()
 
 
+def test_the_shading_kept_from_the_last_frame_is_the_one_drawn_afresh():
+    from wiper_sim.sim.mist_light import ViewShading
+
+    backend = _twin("reality.profile=realistic", "reality.webcam=ideal")
+    try:
+        layer, world = backend.mist_layer, backend.world
+        layer.deposit(make_pose(np.diag([1.0, -1.0, -1.0]), (0.0, 0.0, 0.1)), 0.5, 1.0, False)
+        world.tick()
+        camera = np.array(world.data.cam_xpos[backend.camera.camera_id])
+        for offset in ([0.0, 0.0, 0.0], [0.0, 0.15, 0.0], [0.05, 0.0, -0.1]):  # the head-on part kept between them
+            np.testing.assert_array_equal(layer.shading.factor(camera + offset),
+                                          ViewShading(world, backend.mist).factor(camera + offset))
+        window = backend.mist.wet_window
+        layer.deposit(make_pose(np.diag([1.0, -1.0, -1.0]), (0.06, 0.0, 0.1)), 0.5, 1.0, False)  # a wider film
+        assert backend.mist.wet_window != window
+        np.testing.assert_array_equal(layer.shading.factor(camera), ViewShading(world, backend.mist).factor(camera))
+    finally:
+        backend.close()
+
+
 # --------------------------------------------------------------------------------------------- the profiles
 
 

@@ -32,6 +32,7 @@ def test_a_remote_view_gives_the_pixels_of_the_same_view_rendered_here(twin, ref
     try:
         for camera in ("overview_camera", "gripper_camera"):
             assert np.array_equal(there.render(camera), here.render(camera)), camera
+            assert there.culled == here.culled, camera  # the same decals left out
         # the arm moves (stepped: the poses drawn are those of the last step's start) and the mist goes on the
         # plate: the poses and a changed, view-shaded decal travel
         twin.arm.servo(spray_start_pose(world.cell.world_T_stage, 0.16), 0.04, "nozzle")
@@ -42,10 +43,24 @@ def test_a_remote_view_gives_the_pixels_of_the_same_view_rendered_here(twin, ref
         for camera in ("gripper_camera", "overview_camera"):
             image = there.render(camera)
             assert np.array_equal(image, here.render(camera)), camera
+            assert there.culled == here.culled, camera  # the same decals left out
         assert image.shape == (180, 320, 3) and image.mean() > 5.0
     finally:
         there.close()
         here.close()
+
+
+def test_a_remote_view_leaves_out_the_decals_that_cannot_show_as_a_renderer_here_does():
+    backend = SimBackend(load_scenario(None, ["camera.width=160", "camera.height=90"]), with_ink=False)
+    here, there = SimRenderer(backend.world, 160, 90), RemoteView(backend.world, 160, 90)
+    try:
+        image = there.render("gripper_camera")
+        assert np.array_equal(image, here.render("gripper_camera"))
+        assert there.culled == here.culled == ["mist_decal"]  # a dry film: no texel shows
+    finally:
+        there.close()
+        here.close()
+        backend.close()
 
 
 def test_a_remote_view_whose_process_died_says_so(twin):
@@ -58,6 +73,14 @@ def test_a_remote_view_whose_process_died_says_so(twin):
     finally:
         view.close()
     assert not view._model_path.exists()  # its model file is removed
+
+
+def test_a_view_closed_with_a_frame_in_flight_takes_it_and_ends_its_process(twin):
+    # 640x360: more than a pipe holds, so the process is still sending the image when the view closes
+    view = RemoteView(twin.world, 640, 360)
+    view.request("gripper_camera")
+    view.close()
+    assert view._proc.exitcode == 0  # it stopped when asked, rather than being killed
 
 
 def test_one_frame_at_a_time(twin):

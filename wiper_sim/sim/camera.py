@@ -18,7 +18,7 @@ import numpy as np
 
 from wiper_sim.geometry import MUJOCO_CAM_T_CV_CAM, CameraIntrinsics, axis_angle, invert
 from wiper_sim.robot.interfaces import Frame
-from wiper_sim.sim.decal_culling import DecalQuad, Footprint, texel_footprint
+from wiper_sim.sim.decal_culling import DecalCuller, DecalQuad, Footprint, texel_footprint
 from wiper_sim.sim.optics import add_sensor_noise, image_motion_px, motion_blur
 from wiper_sim.sim.reality import TrialReality, reality_of
 from wiper_sim.sim.webcam import WebcamParams, WebcamPipeline, apply_rolling_shutter, rolling_shutter_matrix
@@ -154,7 +154,7 @@ class SimRenderer:
         self._footprints: dict[str, Footprint] = {}  # of each decal texture as uploaded into this context
         self.board = decal_board(world)
         self.culled: list[str] = []  # the decals the last frame left out
-        self._slots: list[tuple[int, str]] | None = None  # where the decal geoms sat in the last updated scene
+        self._culler = DecalCuller(self.board.quads, self.board.quad_geoms)
 
     def _upload_decals(self, camera: str | int) -> None:
         if self.segmentation:
@@ -169,41 +169,12 @@ class SimRenderer:
     def _cull_decals(self) -> None:
         """Leave out of the updated scene every decal whose showing texels lie outside the view (drawn as nothing,
         so that the other transparent geoms keep their order)."""
-        self.culled = []
         scene = self.renderer.scene
         if not self.cull_decals or self.segmentation or (scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW]
                                                           and self.renderer._mjr_context.shadowSize > 0):
+            self.culled = []
             return
-        geom_ids = {gid: name for gid, name in self.board.quad_geoms.items() if name in self._footprints}
-        if not geom_ids:
-            return
-        camera = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
-        for k, name in self._decal_slots(scene, geom_ids):
-            geom = scene.geoms[k]
-            if not self.board.quads[name].outside_view(
-                    self._footprints[name], np.asarray(geom.mat, dtype=float).reshape(3, 3),
-                    np.asarray(geom.pos, dtype=float), camera, self.renderer.width, self.renderer.height):
-                continue
-            geom.type = mujoco.mjtGeom.mjGEOM_NONE
-            self.culled.append(name)
-
-    def _decal_slots(self, scene, geom_ids: dict[int, str]) -> list[tuple[int, str]]:
-        """(index in the scene, decal) of each decal geom in the updated scene. mjv_updateScene lays the model's
-        geoms out in the same order every frame, so the slots found once are checked, not searched for again
-        (a search reads every scene geom through Python: ~100 of them)."""
-        slots = self._slots
-        if slots is not None and len(slots) == len(geom_ids) and all(
-                k < scene.ngeom and scene.geoms[k].objtype == mujoco.mjtObj.mjOBJ_GEOM
-                and geom_ids.get(scene.geoms[k].objid) == name for k, name in slots):
-            return slots
-        slots = []
-        for k in range(scene.ngeom):
-            geom = scene.geoms[k]
-            name = geom_ids.get(geom.objid) if geom.objtype == mujoco.mjtObj.mjOBJ_GEOM else None
-            if name is not None:
-                slots.append((k, name))
-        self._slots = slots
-        return slots
+        self.culled = self._culler.cull(scene, self._footprints, self.renderer.width, self.renderer.height)
 
     @property
     def reflection(self) -> bool:

@@ -16,8 +16,9 @@ camera's view until the scoring view. A fragment whose texture alpha is 0 blends
   taken a little in front of and behind the plate, so that the test also holds for the decal's image in the mirror
   (as far behind the mirror's face as the decal is in front of it).
 
-Left out means drawn as nothing (sim/camera.py sets the scene geom's type to mjGEOM_NONE after the scene update), so
-the order MuJoCo sorts the other transparent geoms in does not move. Shadows (the quality profile) are cast by
+Left out means drawn as nothing (`DecalCuller` sets the scene geom's type to mjGEOM_NONE after the scene update, for
+sim/camera.py's renderers and a remote view's process alike), so the order MuJoCo sorts the other transparent geoms
+in does not move. Shadows (the quality profile) are cast by
 every geom, seen or not, so a renderer with shadows leaves nothing out.
 """
 
@@ -167,3 +168,53 @@ def outside_frustum(points_world: np.ndarray, camera: mujoco.MjvGLCamera, aspect
               | (x < (left - slack) * depth).all(-1) | (x > (right + slack) * depth).all(-1)
               | (y < (bottom - slack) * depth).all(-1) | (y > (top + slack) * depth).all(-1))
     return bool(np.all(beyond))
+
+
+class DecalCuller:
+    """Leaves out of an updated scene each decal whose showing texels lie outside its view.
+
+    `quads`: decal name -> DecalQuad; `quad_geoms`: the decals' geom ids -> name. `cull` is given the footprints of
+    the textures as uploaded into the context that will render the scene (name -> Footprint; a decal not among them
+    is drawn)."""
+
+    def __init__(self, quads: dict[str, DecalQuad], quad_geoms: dict[int, str]):
+        self.quads = quads
+        self.quad_geoms = quad_geoms
+        self._slots: list[tuple[int, str]] | None = None  # where the decal geoms sat in the last updated scene
+
+    def cull(self, scene: mujoco.MjvScene, footprints: dict[str, Footprint], width_px: int,
+             height_px: int) -> list[str]:
+        """Set each decal that cannot show in a width_px x height_px frame of `scene` to mjGEOM_NONE (after
+        mjv_updateScene); returns their names. Nothing is left out with shadows on (every geom casts one)."""
+        geom_ids = {gid: name for gid, name in self.quad_geoms.items() if name in footprints}
+        if not geom_ids:
+            return []
+        camera = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
+        culled = []
+        for k, name in self._decal_slots(scene, geom_ids):
+            geom = scene.geoms[k]
+            if not self.quads[name].outside_view(
+                    footprints[name], np.asarray(geom.mat, dtype=float).reshape(3, 3),
+                    np.asarray(geom.pos, dtype=float), camera, width_px, height_px):
+                continue
+            geom.type = mujoco.mjtGeom.mjGEOM_NONE
+            culled.append(name)
+        return culled
+
+    def _decal_slots(self, scene: mujoco.MjvScene, geom_ids: dict[int, str]) -> list[tuple[int, str]]:
+        """(index in the scene, decal) of each decal geom in the updated scene. mjv_updateScene lays the model's
+        geoms out in the same order every frame, so the slots found once are checked, not searched for again
+        (a search reads every scene geom through Python: ~100 of them)."""
+        slots = self._slots
+        if slots is not None and len(slots) == len(geom_ids) and all(
+                k < scene.ngeom and scene.geoms[k].objtype == mujoco.mjtObj.mjOBJ_GEOM
+                and geom_ids.get(scene.geoms[k].objid) == name for k, name in slots):
+            return slots
+        slots = []
+        for k in range(scene.ngeom):
+            geom = scene.geoms[k]
+            name = geom_ids.get(geom.objid) if geom.objtype == mujoco.mjtObj.mjOBJ_GEOM else None
+            if name is not None:
+                slots.append((k, name))
+        self._slots = slots
+        return slots

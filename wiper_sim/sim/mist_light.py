@@ -113,6 +113,9 @@ class ViewShading:
         self.g = float(field.appearance.forward_scattering_g)
         self.reflectance = float(field.appearance.plate_reflectance)
         self.reference_distance_m = float(field.appearance.spray_distance_mm) / 1000.0
+        # The head-on factor depends on the window, the plate's pose and the lights, not on the camera: it is kept
+        # while they stay (the same values; a video's frames ask for the shading some 30 times a second).
+        self._head_on: tuple[tuple, np.ndarray] | None = None
 
     def factor(self, camera_world_m: np.ndarray) -> np.ndarray | None:
         """(h, w) float32 over `field.wet_window`, or None for a dry plate."""
@@ -126,8 +129,18 @@ class ViewShading:
         y = self.field.y_mm[i0:i1] * 1e-3
         points = origin + y[:, None, None] * r[:, 1] + x[None, :, None] * r[:, 0]
         lights, ambient, headlight = model_lights(self.world.model, self.world.data)
-        reference = origin + self.reference_distance_m * r[:, 2]
         seen = scatter_factor(points, r[:, 2], np.asarray(camera_world_m, float), lights, ambient, headlight,
                               self.g, self.reflectance)
-        head_on = scatter_factor(points, r[:, 2], reference, lights, ambient, headlight, self.g, self.reflectance)
-        return seen / head_on
+        return seen / self._head_on_factor(tuple(window), world_T_plate, points, lights, ambient, headlight)
+
+    def _head_on_factor(self, window: tuple, world_T_plate: np.ndarray, points: np.ndarray, lights: list[dict],
+                        ambient: float, headlight: float) -> np.ndarray:
+        """The factor seen from the reference camera (on the plate's normal at the spray distance)."""
+        key = (window, world_T_plate.tobytes(), ambient, headlight,
+               tuple((light["pos"].tobytes(), light["dir"].tobytes()) for light in lights))
+        if self._head_on is None or self._head_on[0] != key:
+            r, origin = world_T_plate[:3, :3], world_T_plate[:3, 3]
+            reference = origin + self.reference_distance_m * r[:, 2]
+            self._head_on = (key, scatter_factor(points, r[:, 2], reference, lights, ambient, headlight, self.g,
+                                                 self.reflectance))
+        return self._head_on[1]

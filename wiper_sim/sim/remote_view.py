@@ -8,9 +8,11 @@ another view or steps the physics.
 The process loads the world's model as it is when the view is made (saved as MJB: the reality profile's camera
 already set), and for every frame gets what changes: the joint positions, and each decal texture whose stamp (its
 version, and the shading camera's position where the view matters, as SimRenderer stamps it) moved since the last
-frame, drawn by this process's DecalBoard. Its poses are copied, not computed again (after mj_step a renderer sees
-the kinematics of the step's start), so the pixels are those an in-process SimRenderer of the same size and settings
-gives at that moment (the decals drawn, not culled: a culled decal adds no pixel). The spawn start method, as every process that renders must (FACTS.md).
+frame, drawn by this process's DecalBoard, with the texels that can show (its footprint). Its poses are copied, not
+computed again (after mj_step a renderer sees the kinematics of the step's start), and it leaves out the decals
+that cannot show in its view as SimRenderer does (sim/decal_culling.py's DecalCuller), so the pixels are those an
+in-process SimRenderer of the same size and settings gives at that moment. The spawn start method, as every process
+that renders must (FACTS.md).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import mujoco
 import numpy as np
 
 from wiper_sim.sim.camera import decal_board
+from wiper_sim.sim.decal_culling import DecalCuller, DecalQuad
 from wiper_sim.sim.world import SimWorld
 
 # What mjv_updateScene reads of a frame's state: the poses this process's renderers see (after mj_step, those of the
@@ -32,6 +35,7 @@ POSE_FIELDS = ("qpos", "xpos", "xmat", "xipos", "ximat", "geom_xpos", "geom_xmat
                "cam_xpos", "cam_xmat", "light_xpos", "light_xdir", "subtree_com")
 START_TIMEOUT_S = 120.0  # a spawned process's imports and GL context, on a loaded machine
 FRAME_TIMEOUT_S = 120.0
+CLOSE_WAIT_S = 10.0  # for a frame still in flight when the view closes
 
 
 class RemoteViewError(RuntimeError):
@@ -39,8 +43,9 @@ class RemoteViewError(RuntimeError):
 
 
 def _serve(conn, model_path: str, width: int, height: int, offsamples: int, shadowsize: int,
-           reflection: bool) -> None:
-    """The view's process: load the model, make the renderer, then render each frame it is sent."""
+           reflection: bool, decals: dict[str, tuple[int, int, int]]) -> None:
+    """The view's process: load the model, make the renderer, then render each frame it is sent. `decals`: name ->
+    (geom id, mesh id, texture id) of each decal quad."""
     try:
         model = mujoco.MjModel.from_binary_path(model_path)
         model.vis.quality.offsamples = offsamples
@@ -48,6 +53,11 @@ def _serve(conn, model_path: str, width: int, height: int, offsamples: int, shad
         data = mujoco.MjData(model)
         renderer = mujoco.Renderer(model, height, width)
         renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = bool(reflection)
+        culler = DecalCuller({name: DecalQuad(model, mesh, tex) for name, (_, mesh, tex) in decals.items()},
+                             {geom: name for name, (geom, _, _) in decals.items()})
+        # As SimRenderer: with shadows every geom casts one, seen or not, so nothing is left out.
+        cull = not (renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] and shadowsize > 0)
+        footprints = {}  # of each decal texture as uploaded here
     except Exception as exc:  # reported to the parent, which raises it
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
@@ -63,13 +73,15 @@ def _serve(conn, model_path: str, width: int, height: int, offsamples: int, shad
             poses, camera, textures = message
             for name, values in poses.items():
                 getattr(data, name)[...] = values
-            for tex, values in textures.items():
+            for name, (tex, values, footprint) in textures.items():
                 adr = model.tex_adr[tex]
                 model.tex_data[adr:adr + values.size] = values
                 renderer._gl_context.make_current()
                 mujoco.mjr_uploadTexture(model, renderer._mjr_context, tex)
+                footprints[name] = footprint
             renderer.update_scene(data, camera=camera)
-            conn.send(("image", renderer.render()))
+            culled = culler.cull(renderer.scene, footprints, width, height) if cull else []
+            conn.send(("image", (renderer.render(), culled)))
         except Exception as exc:
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
             break
@@ -91,6 +103,7 @@ class RemoteView:
         self.reflection = bool(reflection)
         self.decal_view_camera = decal_view_camera
         self._sent: dict[str, object] = {}  # each decal's stamp as last sent
+        self.culled: list[str] = []  # the decals the last frame left out (as SimRenderer.culled)
         self._pending = False
         handle, path = tempfile.mkstemp(prefix="wiper_view_", suffix=".mjb")
         os.close(handle)
@@ -98,8 +111,11 @@ class RemoteView:
         mujoco.mj_saveModel(world.model, str(self._model_path), None)
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe(duplex=True)
+        cell = world.cell
+        decals = {name: (gid, int(cell.decal_meshes[name]), int(cell.decal_textures[name]))
+                  for gid, name in self.board.quad_geoms.items()}
         self._proc = ctx.Process(target=_serve, args=(child, str(self._model_path), int(width), int(height),
-                                                      int(offsamples), int(shadowsize), bool(reflection)),
+                                                      int(offsamples), int(shadowsize), bool(reflection), decals),
                                  name="wiper-sim-view", daemon=True)
         self._proc.start()
         child.close()
@@ -132,14 +148,15 @@ class RemoteView:
         self._proc.join(5.0)
         return RemoteViewError(f"the view's render process ended (exit code {self._proc.exitcode})")
 
-    def _changed_textures(self, camera: str | int) -> dict[int, np.ndarray]:
+    def _changed_textures(self, camera: str | int) -> dict[str, tuple[int, np.ndarray, object]]:
+        """name -> (texture id, its texels, its footprint) of each decal whose stamp moved since it was last sent."""
         model = self.world.model
         shading = camera if self.decal_view_camera is None else self.decal_view_camera
         out = {}
         for name, stamp, tex in self.board.written(self._sent, shading):
             adr = model.tex_adr[tex]
             size = model.tex_height[tex] * model.tex_width[tex] * model.tex_nchannel[tex]
-            out[int(tex)] = model.tex_data[adr:adr + size].copy()
+            out[name] = (int(tex), model.tex_data[adr:adr + size].copy(), self.board.footprints[name])
             self._sent[name] = stamp
         return out
 
@@ -164,7 +181,8 @@ class RemoteView:
         kind, value = self._receive(FRAME_TIMEOUT_S, "render a frame")
         if kind != "image":
             raise RemoteViewError(f"the view's render process failed: {value}")
-        return value
+        image, self.culled = value
+        return image
 
     def render(self, camera: str | int) -> np.ndarray:
         self.request(camera)
@@ -172,6 +190,14 @@ class RemoteView:
 
     def close(self) -> None:
         try:
+            if self._pending and self._proc.is_alive() and self._conn.poll(CLOSE_WAIT_S):
+                # A frame still in flight is taken first: the process may be waiting to send it, and would not
+                # read the request to stop.
+                try:
+                    self._conn.recv()
+                except (EOFError, OSError):
+                    pass
+            self._pending = False
             if self._proc.is_alive():
                 try:
                     self._conn.send(None)
