@@ -18,8 +18,8 @@ camera's view until the scoring view. A fragment whose texture alpha is 0 blends
 
 Left out means drawn as nothing (`DecalCuller` sets the scene geom's type to mjGEOM_NONE after the scene update, for
 sim/camera.py's renderers and a remote view's process alike), so the order MuJoCo sorts the other transparent geoms
-in does not move. Shadows (the quality profile) are cast by
-every geom, seen or not, so a renderer with shadows leaves nothing out.
+in does not move. Shadows (the quality profile) are cast by every geom, seen or not, so a renderer with shadows
+leaves nothing out.
 """
 
 from __future__ import annotations
@@ -185,7 +185,7 @@ class DecalCuller:
     def cull(self, scene: mujoco.MjvScene, footprints: dict[str, Footprint], width_px: int,
              height_px: int) -> list[str]:
         """Set each decal that cannot show in a width_px x height_px frame of `scene` to mjGEOM_NONE (after
-        mjv_updateScene); returns their names. Nothing is left out with shadows on (every geom casts one)."""
+        mjv_updateScene); returns their names. With shadows on the caller does not call it (every geom casts one)."""
         geom_ids = {gid: name for gid, name in self.quad_geoms.items() if name in footprints}
         if not geom_ids:
             return []
