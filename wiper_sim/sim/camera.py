@@ -169,12 +169,11 @@ class SimRenderer:
     def _cull_decals(self) -> None:
         """Leave out of the updated scene every decal whose showing texels lie outside the view (drawn as nothing,
         so that the other transparent geoms keep their order)."""
-        scene = self.renderer.scene
-        if not self.cull_decals or self.segmentation or (scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW]
-                                                          and self.renderer._mjr_context.shadowSize > 0):
+        if not self.cull_decals or self.segmentation:
             self.culled = []
             return
-        self.culled = self._culler.cull(scene, self._footprints, self.renderer.width, self.renderer.height)
+        self.culled = self._culler.cull(self.renderer.scene, self._footprints, self.renderer.width,
+                                        self.renderer.height, self.renderer._mjr_context.shadowSize)
 
     @property
     def reflection(self) -> bool:

@@ -182,10 +182,13 @@ class DecalCuller:
         self.quad_geoms = quad_geoms
         self._slots: list[tuple[int, str]] | None = None  # where the decal geoms sat in the last updated scene
 
-    def cull(self, scene: mujoco.MjvScene, footprints: dict[str, Footprint], width_px: int,
-             height_px: int) -> list[str]:
+    def cull(self, scene: mujoco.MjvScene, footprints: dict[str, Footprint], width_px: int, height_px: int,
+             shadow_size: int) -> list[str]:
         """Set each decal that cannot show in a width_px x height_px frame of `scene` to mjGEOM_NONE (after
-        mjv_updateScene); returns their names. With shadows on the caller does not call it (every geom casts one)."""
+        mjv_updateScene); returns their names. `shadow_size`: the rendering context's shadow map size; with shadows
+        drawn nothing is left out (every geom casts one, seen or not)."""
+        if scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] and shadow_size > 0:
+            return []
         geom_ids = {gid: name for gid, name in self.quad_geoms.items() if name in footprints}
         if not geom_ids:
             return []

@@ -55,8 +55,6 @@ def _serve(conn, model_path: str, width: int, height: int, offsamples: int, shad
         renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = bool(reflection)
         culler = DecalCuller({name: DecalQuad(model, mesh, tex) for name, (_, mesh, tex) in decals.items()},
                              {geom: name for name, (geom, _, _) in decals.items()})
-        # As SimRenderer: with shadows every geom casts one, seen or not, so nothing is left out.
-        cull = not (renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] and shadowsize > 0)
         footprints = {}  # of each decal texture as uploaded here
     except Exception as exc:  # reported to the parent, which raises it
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
@@ -80,7 +78,7 @@ def _serve(conn, model_path: str, width: int, height: int, offsamples: int, shad
                 mujoco.mjr_uploadTexture(model, renderer._mjr_context, tex)
                 footprints[name] = footprint
             renderer.update_scene(data, camera=camera)
-            culled = culler.cull(renderer.scene, footprints, width, height) if cull else []
+            culled = culler.cull(renderer.scene, footprints, width, height, renderer._mjr_context.shadowSize)
             conn.send(("image", (renderer.render(), culled)))
         except Exception as exc:
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
