@@ -150,3 +150,33 @@ def test_the_decals_are_found_again_when_the_scene_lays_its_geoms_out_differentl
         renderer.close()
     finally:
         backend.close()
+
+
+def test_a_renderer_that_draws_shadows_leaves_no_decal_out():
+    # Every geom casts a shadow, seen or not: with a shadow map the dry film stays in, here and in a remote view.
+    from wiper_sim.sim.remote_view import RemoteView
+
+    backend = SimBackend(load_scenario(None, ["camera.width=160", "camera.height=90"]), with_ink=False)
+    try:
+        world = backend.world
+        plain = SimRenderer(world, 160, 90)
+        plain.render("gripper_camera")
+        assert plain.culled == ["mist_decal"]
+        quality = world.model.vis.quality
+        saved, quality.shadowsize = quality.shadowsize, 1024
+        try:
+            shadowed = SimRenderer(world, 160, 90)
+        finally:
+            quality.shadowsize = saved
+        shadowed.render("gripper_camera")
+        assert shadowed.culled == []
+        remote = RemoteView(world, 160, 90, shadowsize=1024)
+        try:
+            remote.render("gripper_camera")
+            assert remote.culled == []
+        finally:
+            remote.close()
+        for renderer in (plain, shadowed):
+            renderer.close()
+    finally:
+        backend.close()
