@@ -7,6 +7,8 @@ physics_rtf: simulated seconds per wall second of the full cell (arm, gripper, s
   at 50 mm/s in front of the plate.
 replay_step_rtf: the same motion replayed with bare mj_step (its actuator commands, tick by tick, from the same
   start state; replay_matches: it ends in the same state bit for bit): physics_rtf with no Python around the step.
+kernel_load_s: loading the compiled per-step code (sim/step_kernels.py) in this process, before the clock starts
+  (~1 s from numba's cache; its first run on a machine compiles, a few seconds more); every trial's process pays it.
 render_ms_fast_720p / render_ms_quality_720p: median ms per 1280x720 gripper-camera frame, decals uploaded.
 """
 
@@ -46,6 +48,9 @@ def physics_and_replay_rtf(sim_seconds: float = 5.0) -> dict:
     from wiper_sim.trial.poses import spray_start_pose
     from wiper_sim.robot.motion import Line, follow
 
+    from wiper_sim.sim import step_kernels
+
+    kernel_load_s = step_kernels.warm_up()  # once a process (a trial pays it too): reported, not timed below
     scenario = load_scenario()
     world = SimWorld(scenario)
     arm = SimArm(world)
@@ -87,7 +92,7 @@ def physics_and_replay_rtf(sim_seconds: float = 5.0) -> dict:
     replayed = np.empty_like(start_state)
     mujoco.mj_getState(model, data, replayed, spec)
     return {"physics_rtf": sim / physics_wall, "replay_step_rtf": sim / replay_wall,
-            "replay_matches": bool(np.array_equal(replayed, end_state))}
+            "replay_matches": bool(np.array_equal(replayed, end_state)), "kernel_load_s": kernel_load_s}
 
 
 def render_ms(profile: str, frames: int = 15) -> float:

@@ -153,12 +153,13 @@ def physics(rounds: int = 3) -> dict:
     saved = os.sched_getaffinity(0)
     os.sched_setaffinity(0, _cores(1))
     try:
-        full, replay, raw, matches = [], [], [], []
+        full, replay, raw, matches, load = [], [], [], [], []
         for _ in range(rounds):
             run = physics_and_replay_rtf(3.0)
             full.append(run["physics_rtf"])
             replay.append(run["replay_step_rtf"])
             matches.append(run["replay_matches"])
+            load.append(run["kernel_load_s"])
             raw.append(raw_step_rtf(3.0))
     finally:
         os.sched_setaffinity(0, saved)
@@ -167,6 +168,7 @@ def physics(rounds: int = 3) -> dict:
             "physics_ratio": round(med["full"] / med["raw"], 3),
             "replay_step_rtf": round(med["replay"], 2), "replay_matches": all(matches),
             "replay_ratio": round(med["replay"] / med["raw"], 3),
+            "kernel_load_s": round(load[0], 3),  # the process's first load of the compiled per-step code
             "rounds": {"physics_rtf": [round(x, 2) for x in full], "replay_step_rtf": [round(x, 2) for x in replay],
                        "raw_step_rtf": [round(x, 2) for x in raw]}}
 

@@ -1,6 +1,7 @@
-"""The per-physics-step code's faster forms give the plain forms' bits: the small solves, the Cartesian impedance law,
-the IK servo's step, the pad-plate contact reading and the ink layer's steps without a touch. (A trial's record is
-bit-identical across them too; speed is measured by benchmarks/physics.py and benchmarks/trial_speed.py.)"""
+"""The per-physics-step code's faster forms against the plain forms: the small solves, the pad-plate contact reading and
+the ink layer's steps without a touch give the plain forms' bits; the compiled Cartesian impedance law, IK servo step,
+joint command and torque sensing (sim/step_kernels.py) give their numbers to rounding (1e-12 relative). Speed is
+measured by benchmarks/physics.py and benchmarks/trial_speed.py."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from wiper_sim import linalg
 from wiper_sim.config import load_scenario
 from wiper_sim.geometry import look_at_rotation, pose_error
 from wiper_sim.robot.interfaces import ControlMode
-from wiper_sim.sim.arm import _EYE7, _SOLVE_DAMPING6, READY_QPOS, PadContacts, SimArm
+from wiper_sim.robot.force import MomentumObserver, WrenchFilter
+from wiper_sim.sim.arm import READY_QPOS, SOLVE_DAMPING, PadContacts, SimArm
 from wiper_sim.sim.backend import SimBackend
 from wiper_sim.sim.world import SimWorld
 from wiper_sim.trial.poses import spray_start_pose
@@ -53,12 +55,18 @@ def _plain_cartesian_torque(arm: SimArm) -> np.ndarray:
     qvel = data.qvel[arm._dofs]
     k, d, lower, upper = arm._impedance_gains()
     tau = jac.T @ (k * error - d * (jac @ qvel))
-    null = _EYE7 - jac.T @ np.linalg.solve(jac @ jac.T + _SOLVE_DAMPING6, jac)
+    null = np.eye(7) - jac.T @ np.linalg.solve(jac @ jac.T + SOLVE_DAMPING * np.eye(6), jac)
     tau += null @ (20.0 * (READY_QPOS - data.qpos[arm._qpos_rows]) - 2.0 * qvel)
     return np.clip(tau, lower, upper)
 
 
-def test_the_cartesian_impedance_law_gives_the_plain_laws_bits_while_the_arm_moves():
+def _close(fast: np.ndarray, plain: np.ndarray, rtol: float = 1e-12) -> bool:
+    """Equal to rounding: within rtol of the larger magnitude (the compiled forms sum in another order)."""
+    scale = max(float(np.max(np.abs(plain))), 1e-300)
+    return bool(np.max(np.abs(fast - plain)) <= rtol * scale)
+
+
+def test_the_compiled_cartesian_impedance_law_gives_the_plain_laws_numbers_while_the_arm_moves():
     world, arm = _arm_at_spray_start()
     arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE)
     target, site = arm._cart_target
@@ -70,7 +78,7 @@ def test_the_cartesian_impedance_law_gives_the_plain_laws_bits_while_the_arm_mov
         world.tick()
         arm._cartesian_impedance_torque()
         fast = world.data.ctrl[arm._act_rows].copy()
-        assert np.array_equal(fast, _plain_cartesian_torque(arm))
+        assert _close(fast, _plain_cartesian_torque(arm))
         checked += np.count_nonzero(fast)
     assert checked > 0
 
@@ -84,9 +92,11 @@ def _plain_ik_step(ik, qpos_arm, world_T_target, site_id, dt, iterations=2):
         mujoco.mj_comPos(ik.model, ik.data)
         mujoco.mj_jacSite(ik.model, ik.data, ik._jacp, ik._jacr, site_id)
         jac = np.vstack([ik._jacp[:, ik.dof_adr], ik._jacr[:, ik.dof_adr]])
-        jac_aug = np.vstack([jac, ik._e1_row])
+        e1_row = np.zeros((1, 7))
+        e1_row[0, 2] = ik.e1_weight
+        jac_aug = np.vstack([jac, e1_row])
         err_aug = np.append(error, ik.e1_weight * (ik.rest[2] - q[2]))
-        q = q + jac_aug.T @ np.linalg.solve(jac_aug @ jac_aug.T + ik._damping7, err_aug)
+        q = q + jac_aug.T @ np.linalg.solve(jac_aug @ jac_aug.T + ik.damping**2 * np.eye(7), err_aug)
     step = q - start
     ratio = np.max(np.abs(step) / (ik.velocity_limits * dt))
     if ratio > 1.0:
@@ -94,7 +104,7 @@ def _plain_ik_step(ik, qpos_arm, world_T_target, site_id, dt, iterations=2):
     return np.clip(start + step, ik.lower + ik.margin, ik.upper - ik.margin)
 
 
-def test_the_ik_step_gives_the_plain_steps_bits_near_and_far_and_at_the_speed_limit():
+def test_the_compiled_ik_step_gives_the_plain_steps_numbers_near_and_far_and_at_the_speed_limit():
     world, arm = _arm_at_spray_start()
     site = arm.site_ids["nozzle"]
     q = arm.joint_positions()
@@ -104,7 +114,13 @@ def test_the_ik_step_gives_the_plain_steps_bits_near_and_far_and_at_the_speed_li
         target = start.copy()
         target[:3, 3] += rng.standard_normal(3) * shift_m
         fast = arm.ik.step(q, target, site, world.control_dt)
-        assert np.array_equal(fast, _plain_ik_step(arm.ik, q, target, site, world.control_dt))
+        plain = _plain_ik_step(arm.ik, q, target, site, world.control_dt)
+        assert _close(fast - q, plain - q, rtol=1e-10) and _close(fast, plain)  # the step itself, and the set-point
+    far = start.copy()
+    far[:3, 3] += 0.2
+    step = arm.ik.step(q, far, site, world.control_dt) - q
+    # at the speed limit: the fastest joint moves exactly its limit in the tick, the others less
+    assert np.isclose(np.max(np.abs(step) / (arm.ik.velocity_limits * world.control_dt)), 1.0, rtol=1e-12, atol=0)
     assert np.array_equal(arm.ik.site_jacobian(site), np.vstack([arm.ik._jacp[:, arm.ik.dof_adr],
                                                                 arm.ik._jacr[:, arm.ik.dof_adr]]))
     assert arm.ik.site_jacobian(site).flags.f_contiguous  # the layout BLAS's sums follow
@@ -179,3 +195,78 @@ def test_ink_steps_without_a_touch_remove_nothing_and_leave_no_previous_points()
     pressed.world.tick()
     assert pressed.ink_layer.in_contact and pressed.ink_layer.step_force_n > 0.0
     assert np.isfinite(pressed.ink_layer._prev_xy).any()
+
+
+def _plain_sensing(arm: SimArm, observer: MomentumObserver, lowpass: WrenchFilter, noise: np.ndarray) -> np.ndarray:
+    """One physics step of the arm's torque sensing as written in numpy: robot/force.py's observer and low-pass."""
+    model, data = arm.world.model, arm.world.data
+    mass_full = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, mass_full)
+    dofs = arm.dof_adr
+    mass = mass_full[np.ix_(dofs, dofs)]
+    qvel = data.qvel[dofs].copy()
+    kv = -model.actuator_biasprm[arm.act_ids, 2]
+    tau = data.sensordata[arm.torque_adr] - kv * model.opt.timestep * data.qacc[dofs] + noise
+    residual = observer.update(mass, qvel, tau, data.qfrc_bias[dofs].copy(), -arm.joint_damping * qvel,
+                               model.opt.timestep)
+    return lowpass.update(residual, model.opt.timestep)
+
+
+@pytest.mark.parametrize("mode", [ControlMode.JOINT_IMPEDANCE, ControlMode.CARTESIAN_IMPEDANCE])
+def test_the_compiled_torque_sensing_gives_the_momentum_observers_numbers_step_by_step(mode):
+    """The arm pushed by a set-point step (joint or Cartesian impedance): at every physics step the compiled sensing
+    (the sensors with their noise, the observer and the low-pass) equals robot/force.py's numpy chain fed the same
+    sensor values, and the noise is the world generator's, seven values a step."""
+    world, arm = _arm_at_spray_start()
+    arm.set_control_mode(mode)
+    site = arm.site_ids["nozzle"]
+    target = arm.tool_pose_site(site)
+    target[:3, 3] += [0.01, -0.02, 0.015]
+    observer = MomentumObserver(7, gain_per_s=arm.observer_gain_per_s)
+    lowpass = WrenchFilter(cutoff_hz=arm.lowpass_hz)
+    twin = np.random.default_rng(world.scenario.seed)  # the world's stream, drawn as the sensors draw it
+    twin.bit_generator.state = world.rng.bit_generator.state
+    assert arm.torque_noise > 0.0
+    arm.reset_to(arm.joint_positions())
+    hooks = world._step_hooks
+    compared = []
+
+    def check(world_, dt):
+        noise = twin.normal(0.0, arm.torque_noise, 7)
+        plain = _plain_sensing(arm, observer, lowpass, noise)
+        compared.append((arm.tau_ext.copy(), plain))
+
+    world._step_hooks = hooks + [("check", check)]
+    if mode == ControlMode.CARTESIAN_IMPEDANCE:
+        arm._cart_target = (target, site)
+        for _ in range(30):
+            world.tick()
+    else:
+        for _ in range(30):
+            arm._command_joints(arm.ik.step(arm.q_set, target, site, world.control_dt), world.control_dt)
+    assert len(compared) == 30 * world.steps_per_tick
+    assert max(np.max(np.abs(fast)) for fast, _ in compared) > 0.05  # it sensed something (N·m)
+    for fast, plain in compared:
+        assert _close(fast, plain, rtol=1e-9)
+    assert world.rng.bit_generator.state == twin.bit_generator.state  # the same draws, no more, no fewer
+
+
+def test_the_compiled_joint_command_gives_the_feed_forward_law():
+    """ctrl = q_d + (kv q̇_d + M q̈_d) / kp, with the finite-difference velocity and acceleration of the set-points."""
+    world, arm = _arm_at_spray_start()
+    q0 = arm.q_set.copy()
+    dt = world.control_dt
+    q1 = q0 + np.linspace(0.001, 0.007, 7)
+    mass_full = np.zeros((world.model.nv, world.model.nv))
+    mujoco.mj_fullM(world.model, world.data, mass_full)
+    mass = mass_full[np.ix_(arm.dof_adr, arm.dof_adr)]
+    qd = (q1 - q0) / dt
+    expected = q1 + (arm.joint_kv * qd + mass @ (qd / dt)) / arm.joint_kp
+    world_tick = world.tick
+    world.tick = lambda: None  # the command alone, no step after it
+    try:
+        arm._command_joints(q1, dt)
+    finally:
+        world.tick = world_tick
+    assert _close(world.data.ctrl[arm.act_ids], expected)
+    assert _close(arm._qd_set, qd)

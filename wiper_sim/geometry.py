@@ -89,11 +89,16 @@ def pose_error(current_T: np.ndarray, target_T: np.ndarray) -> np.ndarray:
 
 def slerp_rotation(r0: np.ndarray, r1: np.ndarray, s: float) -> np.ndarray:
     """Rotation a fraction s of the way from r0 to r1 along the geodesic."""
-    delta = rotation_log(r1 @ r0.T)
-    angle = np.linalg.norm(delta)
+    return turn_fraction(r0, rotation_log(r1 @ r0.T), s)
+
+
+def turn_fraction(r0: np.ndarray, turn: np.ndarray, s: float) -> np.ndarray:
+    """r0 turned by the fraction s of `turn`, a rotation vector (rad) in the frame r0 is expressed in: the geodesic
+    from r0 to exp(turn) r0 (slerp_rotation with the turn worked out once, for a path that asks every tick)."""
+    angle = np.linalg.norm(turn)
     if angle < 1e-12:
         return r0.copy()
-    return axis_angle(delta / angle, s * angle) @ r0
+    return axis_angle(turn / angle, s * angle) @ r0
 
 
 def look_at_rotation(forward, up_hint=(0.0, 0.0, 1.0)) -> np.ndarray:

@@ -15,7 +15,7 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from wiper_sim.geometry import axis_angle, make_pose, rotation_log, slerp_rotation
+from wiper_sim.geometry import axis_angle, make_pose, rotation_log, turn_fraction
 
 DEFAULT_ACCEL_M_S2 = 0.5  # tool acceleration limit for path timing; the iiwa does far more, the mist prefers less
 # A free joint-space move's speed and acceleration (rad/s, rad/s²): about a fifth of the iiwa 14's slowest axis
@@ -101,7 +101,8 @@ class Line:
     def __post_init__(self):
         _check_speed(self.speed_m_s)
         self._distance = float(np.linalg.norm(self.goal[:3, 3] - self.start[:3, 3]))
-        self._angle = float(np.linalg.norm(rotation_log(self.goal[:3, :3] @ self.start[:3, :3].T)))
+        self._turn = rotation_log(self.goal[:3, :3] @ self.start[:3, :3].T)  # rad, world frame
+        self._angle = float(np.linalg.norm(self._turn))
         # Time the motion by whichever of translation and rotation takes longer, on a common unit profile.
         t_lin = trapezoid_duration(self._distance, self.speed_m_s, self.accel_m_s2)
         t_rot = self._angle / self.angular_speed_rad_s * 1.2
@@ -120,7 +121,7 @@ class Line:
     def pose_at(self, t: float) -> np.ndarray:
         s = self.fraction_at(t)
         position = (1.0 - s) * self.start[:3, 3] + s * self.goal[:3, 3]
-        return make_pose(slerp_rotation(self.start[:3, :3], self.goal[:3, :3], s), position)
+        return make_pose(turn_fraction(self.start[:3, :3], self._turn, s), position)
 
 
 @dataclass

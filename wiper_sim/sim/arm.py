@@ -25,15 +25,14 @@ from collections import deque
 import mujoco
 import numpy as np
 
-from wiper_sim.geometry import cross3, pose_error
-from wiper_sim.linalg import solve
+from wiper_sim.geometry import cross3
 from wiper_sim.config.force_profiles import resolve_force
-from wiper_sim.robot.force import MomentumObserver, WrenchFilter
 from wiper_sim.robot.interfaces import TCP_NAMES, CartesianSpring, CartesianStiffness, ControlMode
 from wiper_sim.sim.force_estimate import StackWrench
 from wiper_sim.sim.ik import DifferentialIK
 from wiper_sim.sim.indexing import as_slice
 from wiper_sim.sim.reality import reality_of
+from wiper_sim.sim.step_kernels import impedance_torque_into, joint_command_into, observe_step
 from wiper_sim.sim.world import SimWorld
 
 ARM_JOINTS = [f"iiwa_joint_{i}" for i in range(1, 8)]
@@ -69,8 +68,8 @@ def pad_contact_geoms(model: mujoco.MjModel) -> np.ndarray:
     return np.array(out, dtype=int)
 
 
-_EYE7 = np.eye(7)
-_SOLVE_DAMPING6 = 1e-6 * np.eye(6)
+SOLVE_DAMPING = 1e-6  # λ of the impedance law's null-space projector, (J Jᵀ + λ I)⁻¹
+_ZERO7 = np.zeros(7)  # no noise, no kv·dt term: read by the compiled sensing, never written
 _NO_CONTACTS = (np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0))
 for _array in _NO_CONTACTS:
     _array.flags.writeable = False  # shared by every reader: no contact this step
@@ -175,10 +174,14 @@ class SimArm:
         self.stiffness = CartesianStiffness()
         self._cart_target: tuple[np.ndarray, int] | None = None
         force = resolve_force(world.scenario.force)  # a Scenario built without load_scenario has it unset
-        # Two first-order stages at the published cut-off: the observer itself, then the low-pass.
-        self.observer = MomentumObserver(7, gain_per_s=2.0 * np.pi * force.lowpass_hz)
+        # Two first-order stages at the published cut-off: the momentum observer itself (gain 2π f_c), then the
+        # low-pass on the external joint torques, as lbr_fri's; robot/force.py's MomentumObserver and WrenchFilter,
+        # compiled into one call a step (sim/step_kernels.observe_step).
+        self.lowpass_hz = force.lowpass_hz
+        self.observer_gain_per_s = 2.0 * np.pi * force.lowpass_hz
+        self._sensing = np.zeros((5, 7))  # residual, integral, p0, filtered τ_ext, started flags
+        self._sensed_mass_prev = np.zeros((7, 7))
         self.torque_noise = force.torque_noise_nm
-        self.filter = WrenchFilter(cutoff_hz=force.lowpass_hz)  # on the external joint torques, as lbr_fri
         self.estimate = StackWrench(self, force)  # the profile's damping, deadband and point
         self.tau_ext = np.zeros(7)
         self._mass = np.zeros((model.nv, model.nv))
@@ -188,6 +191,13 @@ class SimArm:
         self._qpos_rows = as_slice(self.qpos_adr)
         self._act_rows = as_slice(self.act_ids)
         self._torque_rows = as_slice(self.torque_adr)
+        if not all(isinstance(rows, slice) for rows in (self._dofs, self._qpos_rows, self._act_rows,
+                                                           self._torque_rows)):
+            raise SimArmError("the arm's qpos, dof, actuator and torque-sensor rows must each be consecutive in the "
+                              "model (the compiled per-step code reads them as blocks): "
+                              f"dofs {self.dof_adr.tolist()}, actuators {self.act_ids.tolist()}")
+        self._dof0, self._qpos0 = self._dofs.start, self._qpos_rows.start
+        self._act0, self._torque0 = self._act_rows.start, self._torque_rows.start
         self._arm_ix = (self._dofs, self._dofs) if isinstance(self._dofs, slice) else np.ix_(self.dof_adr, self.dof_adr)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
@@ -196,11 +206,12 @@ class SimArm:
         self.reset_to(start)
         # The momentum observer integrates the joint torques at every physics step (as the robot's controller
         # does at its own rate): per control tick the actuator torque changes too much within the tick.
-        world.add_step_hook("arm_sensing", self._sense)
         # Ground truth: the pad-plate normal force at every physics step (time s, force N).
         self.pad_contacts = PadContacts.of(world)
         self._true_pad_steps: deque = deque(maxlen=TRUE_FORCE_STEPS_KEPT)
-        world.add_step_hook("pad_truth", self._record_pad_force)
+        self._lowpass_alpha(model.opt.timestep)
+        self._step_views: tuple = (None,)  # (data, its qvel, sensordata, qacc, qfrc_bias), bound at the first step
+        world.add_step_hook("arm", self._after_step)
 
     # ------------------------------------------------------------------ set-up
     def _set_joint_impedance_gains(self) -> None:
@@ -216,11 +227,6 @@ class SimArm:
             model.actuator_ctrllimited[act] = 0
         self._keep_kv()
 
-    def _joint_kv_now(self) -> np.ndarray:
-        """The actuators' velocity gains as they are set now (0 in torque mode): kept when this arm sets them,
-        as only it does (the sensing asks every physics step)."""
-        return self._kv_now
-
     def _set_torque_mode(self) -> None:
         model = self.world.model
         for act in self.act_ids:
@@ -229,8 +235,10 @@ class SimArm:
         self._keep_kv()
 
     def _keep_kv(self) -> None:
-        """Keep the actuators' velocity gains as just set (the sensing reads them every physics step)."""
+        """Keep the actuators' velocity gains as just set (0 in torque mode) and the sensing's kv·dt (N·m·s/rad
+        times the timestep s; zeros for an explicit integrator), which it reads every physics step."""
         self._kv_now = -self.world.model.actuator_biasprm[self.act_ids, 2]
+        self._sense_kv_dt = self._kv_now * self.world.model.opt.timestep if self._implicit else np.zeros(7)
 
     def reset_to(self, qpos: np.ndarray) -> None:
         data = self.world.data
@@ -241,9 +249,9 @@ class SimArm:
         self._qd_set = np.zeros(7)
         mujoco.mj_forward(self.world.model, data)
         mujoco.mj_fullM(self.world.model, data, self._mass)
-        self._arm_mass = self._arm_block(self._mass)
-        self.observer.reset()
-        self.filter.reset()
+        self._sensing[:] = 0.0
+        self.tau_ext = np.zeros(7)
+        self._noise_block = (np.zeros((0, 7)), 0)  # the tick's sensor noise, drawn at its first step (none yet)
 
     def solve_ik(self, world_T_tcp: np.ndarray, tcp: str = "flange", q_init: np.ndarray | None = None) -> np.ndarray:
         """Joint angles that put `tcp` truly at `world_T_tcp` (the twin's frame, not the arm's reported one)."""
@@ -295,12 +303,10 @@ class SimArm:
         """One control tick toward the joint set-point `q_set` (rad)."""
         q_prev = self.q_set
         self.q_set = q_set
-        qd_set = (self.q_set - q_prev) / dt
-        qdd_set = (qd_set - self._qd_set) / dt
-        self._qd_set = qd_set
-        # Feed-forward through the position input, so that τ = kp(q_d - q) + kv(q̇_d - q̇) + M q̈_d.
-        feed_forward = self.joint_kv * qd_set + self._arm_mass @ qdd_set
-        self.world.data.ctrl[self._act_rows] = self.q_set + feed_forward / self.joint_kp
+        # Feed-forward through the position input, so that τ = kp(q_d - q) + kv(q̇_d - q̇) + M q̈_d (M of the last
+        # sensed step), compiled: sim/step_kernels.joint_command_into.
+        self._qd_set = joint_command_into(self.world.data.ctrl, self._act0, q_set, q_prev, self._qd_set,
+                                          dt, self.joint_kv, self.joint_kp, self._mass, self._dof0)
         self.world.tick()
 
     def set_control_mode(self, mode: ControlMode, stiffness: CartesianStiffness | None = None) -> None:
@@ -344,41 +350,42 @@ class SimArm:
         jac[3:] = self._jacr[:, self.dof_adr]
         return jac
 
-    def measured_torques(self) -> np.ndarray:
-        """Joint torque sensor readings (N·m) with the sensors' noise.
+    def _after_step(self, world: SimWorld, dt: float) -> None:
+        """After every physics step: the arm's torque sensing (the robot's), then the pad's true normal force (the
+        twin's, for scoring). One hook for both: it runs 500 times a simulated second.
 
-        MuJoCo's implicit integrator applies the velocity-dependent part of the actuator force at the step's new
-        velocity, while the sensor is evaluated at the old one; the torque a joint really transmitted over the
-        step is the sensor's value less kv·dt·q̈. Without this, fast motions read tens of N of phantom force."""
-        data = self.world.data
-        if self.world.step_torque_law is None and self._implicit:
-            tau = data.sensordata[self._torque_rows] - self._kv_dt() * data.qacc[self._dofs]
-        else:
-            tau = data.sensordata[self._torque_rows].copy()
+        A torque sensor reads data.sensordata's joint torque plus its noise (N·m), less kv·dt·q̈ in joint
+        impedance: MuJoCo's implicit integrator applies the velocity-dependent part of the actuator force at the
+        step's new velocity, while the sensor is evaluated at the old one, so the torque a joint really transmitted
+        over the step is the sensor's value less kv·dt·q̈. Without this, fast motions read tens of N of phantom
+        force. (In Cartesian impedance the actuators are torque sources, kv = 0: the sensor's value.) The momentum
+        observer and the low-pass follow in one compiled call (sim/step_kernels.observe_step)."""
+        data = world.data
+        views = self._step_views
+        if views[0] is not data:  # MjData hands out a new array object per attribute read: the views kept
+            views = self._step_views = (data, data.qvel, data.sensordata, data.qacc, data.qfrc_bias)
+        mujoco.mj_fullM(world.model, data, self._mass)
+        noise = _ZERO7
         if self.torque_noise > 0.0:
-            tau += self.world.rng.normal(0.0, self.torque_noise, 7)
-        return tau
-
-    def _kv_dt(self) -> np.ndarray:
-        """kv·dt (N·m·s/rad times the timestep s) of the velocity gains set now, kept while gains and step stay."""
-        timestep = self.world.model.opt.timestep
-        kv = self._kv_now
-        cached = getattr(self, "_kv_dt_key", None)
-        if cached is None or cached[0] is not kv or cached[1] != timestep:
-            self._kv_dt_key = (kv, timestep, kv * timestep)
-            cached = self._kv_dt_key
-        return cached[2]
-
-    def _sense(self, world: SimWorld, dt: float) -> None:
-        model, data = world.model, world.data
-        mujoco.mj_fullM(model, data, self._mass)
-        mass = self._arm_block(self._mass)
-        self._arm_mass = mass
-        qvel = data.qvel[self._dofs].copy()
+            # A tick's noise is drawn at its first step, in one call: the values seven at a time would give, at
+            # the same place in the world generator's stream (no other draw falls between a tick's steps).
+            block, used = self._noise_block
+            if used == len(block):
+                block, used = world.rng.normal(0.0, self.torque_noise, (world.steps_per_tick, 7)), 0
+            self._noise_block = (block, used + 1)
+            noise = block[used]
+        alpha = self._lowpass_alpha_at[1] if dt == self._lowpass_alpha_at[0] else self._lowpass_alpha(dt)
         # qvel is the step's new velocity: the joint damping acted at it under the implicit integrator.
-        residual = self.observer.update(mass, qvel, self.measured_torques(), data.qfrc_bias[self._dofs].copy(),
-                                        self._neg_damping * qvel, dt)
-        self.tau_ext = self.filter.update(residual, dt)
+        self.tau_ext = observe_step(self._sensing, self._sensed_mass_prev, self._mass, self._dof0, views[1], views[2],
+                                    self._torque0, views[3], self._sense_kv_dt, noise, views[4], self._neg_damping, dt,
+                                    self.observer_gain_per_s, alpha)
+        self._true_pad_steps.append((data.time, self.true_pad_force() if data.ncon else 0.0))
+
+    def _lowpass_alpha(self, dt: float) -> float:
+        """The low-pass's step gain for a step of dt s (WrenchFilter's), kept for the last dt."""
+        alpha = 1.0 - np.exp(-2.0 * np.pi * self.lowpass_hz * dt)
+        self._lowpass_alpha_at = (dt, alpha)
+        return alpha
 
     def _arm_block(self, mass: np.ndarray) -> np.ndarray:
         """The arm's block of an nv x nv mass matrix, as a fresh C-ordered array (a slice's block is a view: copied;
@@ -386,24 +393,15 @@ class SimArm:
         return np.ascontiguousarray(mass[self._arm_ix])
 
     def _cartesian_impedance_torque(self) -> None:
-        """τ = Jᵀ (K e − D ẋ) + null-space posture; gravity compensation comes through the actuators."""
+        """τ = Jᵀ (K e − D ẋ) + null-space posture; gravity compensation comes through the actuators. MuJoCo's
+        Jacobian, the law compiled (sim/step_kernels.impedance_torque_into), into the arm's actuator rows."""
         target, site = self._cart_target
-        data = self.world.data
-        current = self.tool_pose_site(site)
-        error = pose_error(current, target)
-        jac = self._site_jacobian(site)
-        jac_t = jac.T
-        qvel = data.qvel[self._dofs]
-        # ndarray.dot, not @: the same BLAS call (the same bits) without the matmul ufunc's dispatch, every step.
-        twist = jac.dot(qvel)
+        model, data = self.world.model, self.world.data
+        mujoco.mj_jacSite(model, data, self._jacp, self._jacr, site)
         k, d, lower, upper = self._impedance_gains()
-        force = k * error - d * twist
-        tau = jac_t.dot(force)
-        q = data.qpos[self._qpos_rows]
-        # J⁺J through a 6x6 solve (an SVD-based pinv every physics step costs more than the rest of the law).
-        null = _EYE7 - jac_t.dot(solve(jac.dot(jac_t) + _SOLVE_DAMPING6, jac))
-        tau += null.dot(20.0 * (READY_QPOS - q) - 2.0 * qvel)
-        data.ctrl[self._act_rows] = np.minimum(np.maximum(tau, lower), upper)  # np.clip's values, without its wrapper
+        impedance_torque_into(data.ctrl, self._act0, data.site_xpos[site], data.site_xmat[site], target, self._jacp,
+                              self._jacr, self._dof0, data.qvel, data.qpos, self._qpos0, k, d, lower, upper,
+                              READY_QPOS, SOLVE_DAMPING)
 
     def _impedance_gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The law's stiffness k, damping d (6,) and the actuators' torque limits, lower and upper (7,), kept while
@@ -468,9 +466,6 @@ class SimArm:
         """The pad-plate normal force now (N): the sum over MuJoCo's contacts of the pad's tufts with the plate."""
         force = self.pad_contacts.read()[2]
         return float(force.sum()) if force.size else 0.0  # (an empty sum is 0.0 too, at a few µs every step)
-
-    def _record_pad_force(self, world: SimWorld, dt: float) -> None:
-        self._true_pad_steps.append((world.data.time, self.true_pad_force()))
 
     def drain_true_pad_forces(self) -> np.ndarray:
         """(N, 2): (time s, pad-plate normal force N) at each physics step since the last call, oldest first."""

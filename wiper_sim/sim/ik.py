@@ -11,8 +11,8 @@ import mujoco
 import numpy as np
 
 from wiper_sim.geometry import pose_error
-from wiper_sim.linalg import solve
 from wiper_sim.sim.indexing import as_slice
+from wiper_sim.sim.step_kernels import ik_iteration, limited_step
 
 
 class DifferentialIK:
@@ -30,6 +30,10 @@ class DifferentialIK:
         self.rest = np.zeros(len(joint_ids)) if rest_qpos is None else np.asarray(rest_qpos, dtype=float)
         # The arm's qpos rows as a slice where they are contiguous (they are in the cell): no fancy-index copy.
         self._qpos_rows = as_slice(self.qpos_adr)
+        if not isinstance(as_slice(self.dof_adr), slice):
+            raise ValueError(f"DifferentialIK: the arm's dofs {self.dof_adr.tolist()} are not consecutive in the model "
+                             "(the compiled step reads them as one block)")
+        self._dof0 = int(self.dof_adr[0])
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         # Keep a safety margin from the hard limits, as the iiwa's software limits do.
@@ -37,11 +41,8 @@ class DifferentialIK:
         # The bounds a set-point keeps (the margin inside the hard limits), for the servo step and the full solve.
         self._q_min = self.lower + self.margin
         self._q_max = self.upper - self.margin
-        # The elbow-angle task row (joint A3) and its weight (rad of A3 per metre of tool error, roughly).
+        # The weight of the elbow-angle task row (joint A3): rad of A3 per metre of tool error, roughly.
         self.e1_weight = 0.3
-        self._e1_row = np.zeros((1, len(joint_ids)))
-        self._e1_row[0, 2] = self.e1_weight
-        self._damping7 = self.damping**2 * np.eye(7)  # the augmented solve's damping, made once
 
     def site_pose(self, qpos_arm: np.ndarray, site_id: int) -> np.ndarray:
         self.data.qpos[self._qpos_rows] = qpos_arm
@@ -71,29 +72,22 @@ class DifferentialIK:
         """The joint set-point after one control tick of length dt toward the target site pose.
 
         The redundancy is held as KUKA's controller holds it on Cartesian motions: the elbow angle E1 (the
-        position of joint A3) is a seventh task, kept at `rest[2]`, so a long arc does not swivel the elbow."""
-        q = np.array(qpos_arm, dtype=float)
-        start = q.copy()
-        # The augmented Jacobian (the site's 6 rows, then the elbow row), column-major as np.vstack of the
-        # column-major Jacobian laid it out (BLAS's sums follow the layout: the same layout, the same bits).
-        jac_aug = np.empty((7, 7), order="F")
-        jac_aug[6] = self._e1_row[0]
-        err_aug = np.empty(7)
+        position of joint A3) is a seventh task, kept at `rest[2]`, so a long arc does not swivel the elbow.
+        MuJoCo's kinematics and Jacobian here, each iteration's damped least squares compiled (sim/step_kernels.py)."""
+        start = np.array(qpos_arm, dtype=float)
+        q = start
+        model, data = self.model, self.data
+        target = np.ascontiguousarray(world_T_target, dtype=float)
         for _ in range(iterations):
-            err_aug[:6] = pose_error(self.site_pose(q, site_id), world_T_target)
-            err_aug[6] = self.e1_weight * (self.rest[2] - q[2])
-            self._fill_site_jacobian(site_id, jac_aug)
-            # ndarray.dot rather than @ and the linalg gufunc: the same BLAS and LAPACK calls, less Python.
-            jac_aug_t = jac_aug.T
-            dq = jac_aug_t.dot(solve(jac_aug.dot(jac_aug_t) + self._damping7, err_aug))
-            q = q + dq
-        # Scale the whole step (keeping its direction) so that no joint exceeds its speed limit.
-        step = q - start
-        ratio = (np.abs(step) / (self.velocity_limits * dt)).max()
-        if ratio > 1.0:
-            step /= ratio
-        # np.clip's values, without its wrapper's cost (this runs every control tick)
-        return np.minimum(np.maximum(start + step, self._q_min), self._q_max)
+            data.qpos[self._qpos_rows] = q
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_comPos(model, data)
+            mujoco.mj_jacSite(model, data, self._jacp, self._jacr, site_id)
+            q = ik_iteration(q, data.site_xpos[site_id], data.site_xmat[site_id], target, self._jacp, self._jacr,
+                             self._dof0, self.e1_weight, self.rest[2], self.damping**2)
+        # The whole step scaled (keeping its direction) so that no joint exceeds its speed limit, then held inside
+        # the software limits.
+        return limited_step(start, q, self.velocity_limits, dt, self._q_min, self._q_max)
 
     def solve(self, qpos_init: np.ndarray, world_T_target: np.ndarray, site_id: int,
               tolerance_m: float = 1e-5, max_iterations: int = 300) -> tuple[np.ndarray, float]:

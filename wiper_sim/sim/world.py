@@ -64,15 +64,17 @@ class SimWorld:
     def tick(self) -> None:
         """One control tick of physics (the torque law and the step hooks at every physics step), then every
         tick hook."""
-        if self.step_torque_law is None and not self._step_hooks:
-            mujoco.mj_step(self.model, self.data, nstep=self.steps_per_tick)
+        model, data, law, step_hooks = self.model, self.data, self.step_torque_law, self._step_hooks
+        if law is None and not step_hooks:
+            mujoco.mj_step(model, data, nstep=self.steps_per_tick)
         else:
-            dt = self.model.opt.timestep
+            dt = model.opt.timestep
+            step = mujoco.mj_step
             for _ in range(self.steps_per_tick):
-                if self.step_torque_law is not None:
-                    self.step_torque_law()
-                mujoco.mj_step(self.model, self.data)
-                for _, hook in self._step_hooks:
+                if law is not None:
+                    law()
+                step(model, data)
+                for _, hook in step_hooks:
                     hook(self, dt)
         for _, hook in self._hooks:
             hook(self, self.control_dt)
