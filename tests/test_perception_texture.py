@@ -256,3 +256,54 @@ def test_bilinear_sampling_takes_any_number_of_points():
     far = (x < -1.0) | (x > 401.0) | (y < -1.0) | (y > 301.0)
     assert np.all(got[far] == 0.0)
     assert np.array_equal(sample_bilinear(values, x[:100], y[:100]), got[:100])
+
+
+def _plain_sources_with_shrink(res, x):
+    """PairResiduals.pair_sources's drying branch as numpy (the form the compiled transfer replaced)."""
+    from wiper_sim.geometry import invert
+
+    n_w, point_w, poses, shears = res._views(x, range(len(res.pairs)))
+    rate_terms = res.drying(x)
+    k_inv = np.linalg.inv(res.k)
+    y_s, z_s, x_s = res.stage_r[:, 1], res.stage_r[:, 2], res.stage_r[:, 0]
+    out = []
+    for i, j in res.pairs:
+        fi, fj = res.frames[i], res.frames[j]
+        q = shears[j] @ fj.image_pixels
+        rays = poses[j][:3, :3] @ (k_inv @ q)
+        origin = poses[j][:3, 3]
+        on_plane = origin[:, None] + rays * (((point_w - origin) @ n_w) / (n_w @ rays))
+        rel = on_plane - point_w[:, None]
+        a, b = y_s @ rel, z_s @ rel
+        dt, tau = fj.t_s - fi.t_s, 0.5 * (fi.t_s + fj.t_s) - res.t_mid_s
+        half = len(rate_terms) // 2
+        grow_v = 1.0 + sum(c * tau ** n for n, c in enumerate(rate_terms[:half])) * dt
+        grow_h = 1.0 + sum(c * tau ** n for n, c in enumerate(rate_terms[half:])) * dt
+        vertical = np.abs(a) < np.abs(b)
+        a, b = np.where(vertical, a * grow_v, a), np.where(vertical, b, b * grow_h)
+        w = -(a * (n_w @ y_s) + b * (n_w @ z_s)) / (n_w @ x_s)
+        earlier = point_w[:, None] + y_s[:, None] * a + z_s[:, None] * b + x_s[:, None] * w
+        cam_T_world = invert(poses[i])
+        src = res.k @ (cam_T_world[:3, :3] @ earlier + cam_T_world[:3, 3][:, None])
+        out.append((fi.from_image @ np.linalg.inv(shears[i]) @ (src / src[2]))[:2])
+    return out
+
+
+def test_the_compiled_transfer_through_the_drying_plane_gives_the_numpy_forms_pixels():
+    """pair_sources with a drying shrink (compiled, perception/plane_transfer.py) against the numpy form it replaced,
+    on the synthetic scan's pairs, for shrinks of either sign, a tilted plane and an offset: the same source pixels
+    to 1e-9 px (and a shrink moves them by far more than that)."""
+    from wiper_sim.perception.parallax import PairResiduals, select_pairs
+
+    obs = arc_scan(15.0)
+    pairs = select_pairs(obs)
+    res = PairResiduals(obs, pairs, INTR, WORLD_T_STAGE, fit_offset=True, fit_pose_latency=False, fit_drying=True)
+    assert len(pairs) >= 4 and res.drying_terms == 4
+    for x in ([0.2, 0.05, 0.4, 0.3, -0.1, -0.2, 0.05], [-0.4, -0.1, -1.0, -0.5, 0.2, 0.6, -0.3]):
+        x = np.array(x)
+        fast, plain = res.pair_sources(x), _plain_sources_with_shrink(res, x)
+        still = res.pair_sources(np.concatenate([x[:3], np.zeros(4)]))
+        for f, p, s in zip(fast, plain, still):
+            assert f.shape == p.shape
+            assert np.max(np.abs(f - p)) < 1e-9
+            assert np.max(np.abs(f - s)) > 1e-3  # the shrink moved them

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from wiper_sim.geometry import CameraIntrinsics, invert, normal_from_angles
+from wiper_sim.perception.plane_transfer import transfer_with_shrink
 
 LATENCY_UNIT_MS = 10.0  # the latency is fitted in units of 10 ms: finite-difference steps that move the poses
 DRYING_STEP_PER_S = 0.01  # central-difference step of the drying shrink's rate (1/s) and its change (1/s^2)
@@ -301,34 +302,31 @@ class PairResiduals:
         n_w, point_w, poses, shears = self._views(x, index)
         rate_terms = self.drying(x)
         k_inv = np.linalg.inv(self.k)
-        y_s, z_s, x_s = self.stage_r[:, 1], self.stage_r[:, 2], self.stage_r[:, 0]
+        y_s, z_s, x_s = (np.ascontiguousarray(self.stage_r[:, c]) for c in (1, 2, 0))
         out = []
         for p in index:
             i, j = self.pairs[p]
             fi, fj = self.frames[i], self.frames[j]
-            q = shears[j] @ fj.image_pixels  # frame j's pixels as a global shutter shows them
+            to_crop = fi.from_image @ np.linalg.inv(shears[i])  # frame i's global-shutter pixels -> its crop
             if not any(rate_terms):
+                q = shears[j] @ fj.image_pixels  # frame j's pixels as a global shutter shows them
                 src = plane_homography(self.k, poses[j], poses[i], point_w, n_w) @ q
-            else:
-                rays = poses[j][:3, :3] @ (k_inv @ q)
-                origin = poses[j][:3, 3]
-                on_plane = origin[:, None] + rays * (((point_w - origin) @ n_w) / (n_w @ rays))
-                rel = on_plane - point_w[:, None]
-                a, b = y_s @ rel, z_s @ rel
-                dt = fj.t_s - fi.t_s
-                tau = 0.5 * (fi.t_s + fj.t_s) - self.t_mid_s
-                half = len(rate_terms) // 2 if self.drying_per_arm else len(rate_terms)
-                v_terms, h_terms = rate_terms[:half], (rate_terms[half:] if self.drying_per_arm else rate_terms)
-                grow_v = 1.0 + sum(c * tau ** n for n, c in enumerate(v_terms)) * dt
-                grow_h = 1.0 + sum(c * tau ** n for n, c in enumerate(h_terms)) * dt
-                vertical = np.abs(a) < np.abs(b)
-                a, b = np.where(vertical, a * grow_v, a), np.where(vertical, b, b * grow_h)
-                w = -(a * (n_w @ y_s) + b * (n_w @ z_s)) / (n_w @ x_s)  # back onto the plane along the stage's x
-                earlier = point_w[:, None] + y_s[:, None] * a + z_s[:, None] * b + x_s[:, None] * w
-                cam_T_world = invert(poses[i])
-                src = self.k @ (cam_T_world[:3, :3] @ earlier + cam_T_world[:3, 3][:, None])
-            src = fi.from_image @ np.linalg.inv(shears[i]) @ (src / src[2])
-            out.append(src[:2])
+                out.append((to_crop @ (src / src[2]))[:2])
+                continue
+            dt = fj.t_s - fi.t_s
+            tau = 0.5 * (fi.t_s + fj.t_s) - self.t_mid_s
+            half = len(rate_terms) // 2 if self.drying_per_arm else len(rate_terms)
+            v_terms, h_terms = rate_terms[:half], (rate_terms[half:] if self.drying_per_arm else rate_terms)
+            grow_v = 1.0 + sum(c * tau ** n for n, c in enumerate(v_terms)) * dt
+            grow_h = 1.0 + sum(c * tau ** n for n, c in enumerate(h_terms)) * dt
+            # Each pixel: its ray onto the plane, the arms' shrink on the plane (a point at (a, b) on the stage's
+            # y and z sat at a·grow_v on the vertical arm, |a| < |b|, else at b·grow_h; back onto the plane along
+            # the stage's x), then into frame i: compiled, one pass over the pixels (perception/plane_transfer.py).
+            cam_T_world = invert(poses[i])
+            out.append(transfer_with_shrink(fj.image_pixels, poses[j][:3, :3] @ k_inv @ shears[j],
+                                            np.ascontiguousarray(poses[j][:3, 3]), point_w, n_w, y_s, z_s, x_s,
+                                            grow_v, grow_h, self.k @ cam_T_world[:3, :3],
+                                            self.k @ cam_T_world[:3, 3], to_crop))
         return out
 
     def pair_residuals(self, x, subset=None) -> list[np.ndarray]:

@@ -6,6 +6,8 @@ f = pinv_damped(Jᵀ) · τ_ext. This module holds that chain as plain numpy:
 
 - `MomentumObserver`: external joint torques from measured torques and a rigid-body model (M, bias forces),
   without joint accelerations (De Luca's generalised-momentum observer). Its gain is a first-order low-pass.
+  The twin's arm runs it, with the low-pass below, compiled into one call a physics step
+  (sim/step_kernels.observe_step); this is the readable form that one is tested against.
 - `wrench_from_joint_torques`: the damped pseudo-inverse of Jᵀ.
 - `WrenchFilter`: the deadband and low-pass the robot applies before publishing.
 - `BandRegulator`: the paper's regulation of F_n = −f_z into [3, 8] N by moving the tool along its axis.
