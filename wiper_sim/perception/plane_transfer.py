@@ -63,3 +63,15 @@ def transfer_with_shrink(pixels, ray_map, origin, point, normal, y_axis, z_axis,
         out[0, p] = to_crop[0, 0] * u + to_crop[0, 1] * v + to_crop[0, 2]
         out[1, p] = to_crop[1, 0] * u + to_crop[1, 1] * v + to_crop[1, 2]
     return out
+
+
+def warm_up() -> float:
+    """Load the transfer for the argument types pair_sources passes (compiling it on a machine's first run, a few
+    seconds; from numba's cache after that). Returns wall s."""
+    import time
+
+    start = time.perf_counter()
+    axis = np.array([1.0, 0.0, 0.0])
+    transfer_with_shrink(np.ones((3, 2)), np.eye(3), np.zeros(3), axis, axis, np.array([0.0, 1.0, 0.0]),
+                         np.array([0.0, 0.0, 1.0]), axis, 1.0, 1.0, np.eye(3), np.ones(3), np.eye(3))
+    return time.perf_counter() - start
