@@ -307,3 +307,34 @@ def test_the_compiled_transfer_through_the_drying_plane_gives_the_numpy_forms_pi
             assert f.shape == p.shape
             assert np.max(np.abs(f - p)) < 1e-9
             assert np.max(np.abs(f - s)) > 1e-3  # the shrink moved them
+
+
+def test_the_rolling_shutter_maps_kept_per_frame_follow_the_poses_that_with_changes_moves():
+    """The two poses about each frame's time that its rolling-shutter map reads are kept per (frame, latency); the
+    maps equal fresh ones for every plane tried, and a copy with a frame's pose read later (the error budget's
+    `with_changes`) gets that frame's new map, not the kept one."""
+    from wiper_sim.perception.parallax import PairResiduals, select_pairs
+    from wiper_sim.perception.pose_track import PoseTrack
+
+    obs = arc_scan(15.0)
+    pairs = select_pairs(obs)
+    track = PoseTrack([o.t_s for o in obs], [o.world_T_cam for o in obs])
+    res = PairResiduals(obs, pairs, INTR, WORLD_T_STAGE, fit_offset=True, fit_pose_latency=False, track=track,
+                        readout_s=0.03, fit_drying=True)
+    index = range(len(pairs))
+
+    def shears(r, x):
+        return r._views(np.array(x), index)[3]
+
+    first = shears(res, [0.1, 0.02])
+    kept = shears(res, [-0.2, 0.05])  # another plane, poses from the cache
+    res._cams_cache.clear()
+    fresh = shears(res, [-0.2, 0.05])
+    assert all(np.array_equal(kept[k], fresh[k]) for k in fresh)
+    assert any(not np.array_equal(first[k], kept[k]) for k in kept)  # the map depends on the plane
+    frame = pairs[len(pairs) // 2][1]
+    later = res.with_changes(time_offsets_s={frame: 0.05})
+    moved = shears(later, [-0.2, 0.05])
+    later._cams_cache.clear()
+    assert all(np.array_equal(moved[k], shears(later, [-0.2, 0.05])[k]) for k in moved)
+    assert not np.array_equal(moved[frame], kept[frame])  # the copy did not keep the original's poses

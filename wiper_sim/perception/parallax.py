@@ -209,6 +209,9 @@ class PairResiduals:
                                        + [DRYING_STEP_PER_S] * self.drying_terms)
         self.time_offsets_s: dict[int, float] = {}  # frame -> s: its pose read this much later (error budget)
         self.pose_map = None  # world_T_cam -> world_T_cam applied to every frame's pose (error budget)
+        to_scaled = np.array([[scale, 0.0, 0.5 * scale - 0.5], [0.0, scale, 0.5 * scale - 0.5], [0.0, 0.0, 1.0]])
+        self._scaling = (to_scaled, np.linalg.inv(to_scaled))  # full-size pixels <-> the scaled image's
+        self._cams_cache: dict = {}  # (frame, latency s) -> the two cam_T_world of its rolling-shutter velocity
 
     def with_changes(self, pose_map=None, time_offsets_s: dict | None = None,
                      intrinsics: CameraIntrinsics | None = None, readout_s: float | None = None) -> "PairResiduals":
@@ -218,6 +221,7 @@ class PairResiduals:
         if time_offsets_s and self.track is None:
             raise ValueError("time offsets need the scan's pose track (frames with times)")
         other = copy.copy(self)
+        other._cams_cache = {}  # the poses may move
         other.pose_map = pose_map if pose_map is not None else self.pose_map
         other.time_offsets_s = dict(time_offsets_s) if time_offsets_s is not None else self.time_offsets_s
         if intrinsics is not None:
@@ -264,8 +268,7 @@ class PairResiduals:
         point = origin + (float(n_w @ (point_w - origin)) / denom) * cam_axis
         h = _RS_VELOCITY_HALF_STEP_S
         uv = []
-        for dt in (-h, h):
-            cam_T_world = invert(self._pose(k, latency_s, dt))
+        for cam_T_world in self._cams_around(k, latency_s):
             p = cam_T_world[:3, :3] @ point + cam_T_world[:3, 3]
             q = self.k_full @ (p / p[2])
             uv.append(q[:2])
@@ -274,9 +277,17 @@ class PairResiduals:
         line_s, yc = self.readout_s / height, (height - 1) / 2.0
         observed_to_global = np.array([[1.0, -vx * line_s, vx * line_s * yc],
                                        [0.0, 1.0 - vy * line_s, vy * line_s * yc], [0.0, 0.0, 1.0]])
-        s = self.scale
-        to_scaled = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
-        return to_scaled @ observed_to_global @ np.linalg.inv(to_scaled)
+        to_scaled, from_scaled = self._scaling
+        return to_scaled @ observed_to_global @ from_scaled
+
+    def _cams_around(self, k: int, latency_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """cam_T_world of frame k half a rolling-shutter velocity step before and after its time (+ latency): the
+        same for every plane the fit tries, so kept per (frame, latency) until `with_changes` moves the poses."""
+        cams = self._cams_cache.get((k, latency_s))
+        if cams is None:
+            h = _RS_VELOCITY_HALF_STEP_S
+            cams = self._cams_cache[(k, latency_s)] = tuple(invert(self._pose(k, latency_s, dt)) for dt in (-h, h))
+        return cams
 
     def _plane(self, x):
         theta_x, phi_x, offset_mm, latency_ms = self.unpack(x)
