@@ -49,6 +49,21 @@ def _spd_solve_inplace(a, b):
 
 
 @_jit
+def _damped_gram(jac, damping):
+    """J Jᵀ + damping · I for an (m, n) J: the damped least-squares systems' matrix, (m, m), new."""
+    m, n = jac.shape
+    gram = np.empty((m, m))
+    for i in range(m):
+        for r in range(m):
+            s = 0.0
+            for c in range(n):
+                s += jac[i, c] * jac[r, c]
+            gram[i, r] = s
+        gram[i, i] += damping
+    return gram
+
+
+@_jit
 def spd_solve(a, b):
     """x with a @ x = b for a symmetric positive definite (n, n) `a` and (n,) or (n, k) `b` (neither is changed)."""
     x = b.copy()
@@ -185,20 +200,13 @@ def impedance_torque_into(ctrl, act0, site_xpos, site_xmat, target, jacp, jacr, 
     for j in range(7):
         posture[j] = 20.0 * (rest_qpos[j] - qpos_full[qpos0 + j]) - 2.0 * qvel_full[dof0 + j]
     # The null-space term as posture − Jᵀ (J Jᵀ + λ I)⁻¹ J posture: the projector's product without forming it.
-    jjt = np.empty((6, 6))
     j_posture = np.empty(6)
     for i in range(6):
         s = 0.0
         for c in range(7):
             s += jac[i, c] * posture[c]
         j_posture[i] = s
-        for r in range(6):
-            s = 0.0
-            for c in range(7):
-                s += jac[i, c] * jac[r, c]
-            jjt[i, r] = s
-        jjt[i, i] += solve_damping
-    _spd_solve_inplace(jjt, j_posture)
+    _spd_solve_inplace(_damped_gram(jac, solve_damping), j_posture)
     for j in range(7):
         tau = posture[j]
         for i in range(6):
@@ -216,15 +224,7 @@ def ik_iteration(q, site_xpos, site_xmat, target, jacp, jacr, dof0, e1_weight, e
     err = np.empty(7)
     pose_error_into(err, site_xpos, site_xmat, target)
     err[6] = e1_weight * (e1_rest - q[2])
-    jjt = np.empty((7, 7))
-    for i in range(7):
-        for r in range(7):
-            s = 0.0
-            for c in range(7):
-                s += jac[i, c] * jac[r, c]
-            jjt[i, r] = s
-        jjt[i, i] += damping_sq
-    _spd_solve_inplace(jjt, err)
+    _spd_solve_inplace(_damped_gram(jac, damping_sq), err)
     out = q.copy()
     for j in range(7):
         s = 0.0
