@@ -31,7 +31,7 @@ def test_the_cells_arm_rows_are_slices():
         arm = backend.arm
         for rows in (arm._dofs, arm._qpos_rows, arm._act_rows, arm._torque_rows, arm.ik._qpos_rows):
             assert isinstance(rows, slice) and rows.stop - rows.start == 7
-        np.testing.assert_array_equal(arm._arm_block(np.arange(26.0 * 26).reshape(26, 26)),
-                                      np.arange(26.0 * 26).reshape(26, 26)[np.ix_(arm.dof_adr, arm.dof_adr)])
+        assert (arm._dof0, arm._qpos0, arm._act0, arm._torque0) == (arm._dofs.start, arm._qpos_rows.start,
+                                                                     arm._act_rows.start, arm._torque_rows.start)
     finally:
         backend.close()

@@ -4,7 +4,7 @@ the plate's plane, the drying arms' shrink applied on it, and projected into fra
 `parallax.PairResiduals.pair_sources` runs this for every pair at every evaluation of the fit (tens of thousands of
 pixels, a few hundred evaluations a scan). As numpy it was a dozen passes over (3, n) arrays; here it is one pass,
 each pixel's arithmetic in registers. The maps are composed once per pair by the caller, so the numbers are numpy's
-to rounding (tests/test_plane_transfer.py holds them to 1e-9 px).
+to rounding (tests/test_perception_texture.py holds them to 1e-9 px).
 """
 
 from __future__ import annotations

@@ -198,19 +198,18 @@ class SimArm:
                               f"dofs {self.dof_adr.tolist()}, actuators {self.act_ids.tolist()}")
         self._dof0, self._qpos0 = self._dofs.start, self._qpos_rows.start
         self._act0, self._torque0 = self._act_rows.start, self._torque_rows.start
-        self._arm_ix = (self._dofs, self._dofs) if isinstance(self._dofs, slice) else np.ix_(self.dof_adr, self.dof_adr)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         self._set_joint_impedance_gains()
         start = READY_QPOS if qpos is None else np.asarray(qpos, dtype=float)
         self.reset_to(start)
-        # The momentum observer integrates the joint torques at every physics step (as the robot's controller
-        # does at its own rate): per control tick the actuator torque changes too much within the tick.
         # Ground truth: the pad-plate normal force at every physics step (time s, force N).
         self.pad_contacts = PadContacts.of(world)
         self._true_pad_steps: deque = deque(maxlen=TRUE_FORCE_STEPS_KEPT)
         self._lowpass_alpha(model.opt.timestep)
         self._step_views: tuple = (None,)  # (data, its qvel, sensordata, qacc, qfrc_bias), bound at the first step
+        # The momentum observer integrates the joint torques at every physics step (as the robot's controller
+        # does at its own rate): per control tick the actuator torque changes too much within the tick.
         world.add_step_hook("arm", self._after_step)
 
     # ------------------------------------------------------------------ set-up
@@ -235,10 +234,10 @@ class SimArm:
         self._keep_kv()
 
     def _keep_kv(self) -> None:
-        """Keep the actuators' velocity gains as just set (0 in torque mode) and the sensing's kv·dt (N·m·s/rad
-        times the timestep s; zeros for an explicit integrator), which it reads every physics step."""
-        self._kv_now = -self.world.model.actuator_biasprm[self.act_ids, 2]
-        self._sense_kv_dt = self._kv_now * self.world.model.opt.timestep if self._implicit else np.zeros(7)
+        """Keep the sensing's kv·dt (the actuators' velocity gains as just set, 0 in torque mode, N·m·s/rad, times the
+        timestep s; zeros for an explicit integrator), which it reads every physics step."""
+        kv = -self.world.model.actuator_biasprm[self.act_ids, 2]
+        self._sense_kv_dt = kv * self.world.model.opt.timestep if self._implicit else np.zeros(7)
 
     def reset_to(self, qpos: np.ndarray) -> None:
         data = self.world.data
@@ -386,11 +385,6 @@ class SimArm:
         alpha = 1.0 - np.exp(-2.0 * np.pi * self.lowpass_hz * dt)
         self._lowpass_alpha_at = (dt, alpha)
         return alpha
-
-    def _arm_block(self, mass: np.ndarray) -> np.ndarray:
-        """The arm's block of an nv x nv mass matrix, as a fresh C-ordered array (a slice's block is a view: copied;
-        an np.ix_ block is already one)."""
-        return np.ascontiguousarray(mass[self._arm_ix])
 
     def _cartesian_impedance_torque(self) -> None:
         """τ = Jᵀ (K e − D ẋ) + null-space posture; gravity compensation comes through the actuators. MuJoCo's

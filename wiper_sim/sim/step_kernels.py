@@ -7,8 +7,10 @@ MuJoCo's own functions (mj_jacSite, mj_kinematics, mj_fullM) are still called fr
 
 The numbers are the plain numpy forms' (robot/force.py's MomentumObserver and WrenchFilter, geometry.pose_error,
 the damped least-squares solves) to rounding: the products are summed in loop order and the damped systems are
-solved by Cholesky, not by BLAS and LAPACK's gesv, so the last bits differ (tests/test_step_kernels.py holds them
-to 1e-12 of the plain forms). Every function takes and fills float64 arrays; shapes are in the docstrings.
+solved by Cholesky, not by BLAS and LAPACK's gesv, so the last bits differ (tests/test_step_kernels.py and
+tests/test_physics_fast_paths.py hold them to 1e-12-1e-9 of the plain forms). Every function takes and fills
+float64 arrays; shapes are in the docstrings. A trial amplifies such differences as it amplifies any rounding
+(docs/speed.md, 2026-12-24, afternoon): validate a change here on a seed sweep, not on one record.
 """
 
 from __future__ import annotations
