@@ -47,7 +47,6 @@ def physics_and_replay_rtf(sim_seconds: float = 5.0) -> dict:
     from wiper_sim.sim.world import SimWorld
     from wiper_sim.trial.poses import spray_start_pose
     from wiper_sim.robot.motion import Line, follow
-
     from wiper_sim.sim import step_kernels
 
     kernel_load_s = step_kernels.warm_up()  # once a process (a trial pays it too): reported, not timed below
