@@ -26,42 +26,54 @@ def transfer_with_shrink(pixels, ray_map, origin, point, normal, y_axis, z_axis,
     frame i's pixels (K R_iᵀ, K (−R_iᵀ t_i)); to_crop (3, 3): frame i's scaled image -> its crop (affine)."""
     n = pixels.shape[1]
     out = np.empty((2, n))
-    plane_d = 0.0
-    n_y, n_z, n_x = 0.0, 0.0, 0.0
-    for c in range(3):
-        plane_d += (point[c] - origin[c]) * normal[c]
-        n_y += normal[c] * y_axis[c]
-        n_z += normal[c] * z_axis[c]
-        n_x += normal[c] * x_axis[c]
-    ray = np.empty(3)
-    earlier = np.empty(3)
+    # Every map entry in a local: the compiler then keeps them in registers (it cannot tell that writes to `out`
+    # leave the maps unchanged). The arithmetic is written out in the order the loop form summed it.
+    m00, m01, m02 = ray_map[0, 0], ray_map[0, 1], ray_map[0, 2]
+    m10, m11, m12 = ray_map[1, 0], ray_map[1, 1], ray_map[1, 2]
+    m20, m21, m22 = ray_map[2, 0], ray_map[2, 1], ray_map[2, 2]
+    o0, o1, o2 = origin[0], origin[1], origin[2]
+    c0, c1, c2 = point[0], point[1], point[2]
+    n0, n1, n2 = normal[0], normal[1], normal[2]
+    y0, y1, y2 = y_axis[0], y_axis[1], y_axis[2]
+    z0, z1, z2 = z_axis[0], z_axis[1], z_axis[2]
+    x0, x1, x2 = x_axis[0], x_axis[1], x_axis[2]
+    p00, p01, p02 = project[0, 0], project[0, 1], project[0, 2]
+    p10, p11, p12 = project[1, 0], project[1, 1], project[1, 2]
+    p20, p21, p22 = project[2, 0], project[2, 1], project[2, 2]
+    q0, q1, q2 = project_offset[0], project_offset[1], project_offset[2]
+    t00, t01, t02 = to_crop[0, 0], to_crop[0, 1], to_crop[0, 2]
+    t10, t11, t12 = to_crop[1, 0], to_crop[1, 1], to_crop[1, 2]
+    plane_d = 0.0 + (c0 - o0) * n0
+    plane_d += (c1 - o1) * n1
+    plane_d += (c2 - o2) * n2
+    n_y = 0.0 + n0 * y0 + n1 * y1 + n2 * y2
+    n_z = 0.0 + n0 * z0 + n1 * z1 + n2 * z2
+    n_x = 0.0 + n0 * x0 + n1 * x1 + n2 * x2
     for p in range(n):
-        for r in range(3):
-            ray[r] = ray_map[r, 0] * pixels[0, p] + ray_map[r, 1] * pixels[1, p] + ray_map[r, 2] * pixels[2, p]
-        along = plane_d / (normal[0] * ray[0] + normal[1] * ray[1] + normal[2] * ray[2])
-        a = 0.0
-        b = 0.0
-        for c in range(3):
-            rel = origin[c] + ray[c] * along - point[c]
-            a += y_axis[c] * rel
-            b += z_axis[c] * rel
+        u0, u1, u2 = pixels[0, p], pixels[1, p], pixels[2, p]
+        r0 = m00 * u0 + m01 * u1 + m02 * u2
+        r1 = m10 * u0 + m11 * u1 + m12 * u2
+        r2 = m20 * u0 + m21 * u1 + m22 * u2
+        along = plane_d / (n0 * r0 + n1 * r1 + n2 * r2)
+        rel0 = o0 + r0 * along - c0
+        rel1 = o1 + r1 * along - c1
+        rel2 = o2 + r2 * along - c2
+        a = 0.0 + y0 * rel0 + y1 * rel1 + y2 * rel2
+        b = 0.0 + z0 * rel0 + z1 * rel1 + z2 * rel2
         if abs(a) < abs(b):
             a *= grow_vertical
         else:
             b *= grow_horizontal
         w = -(a * n_y + b * n_z) / n_x
-        for c in range(3):
-            earlier[c] = point[c] + y_axis[c] * a + z_axis[c] * b + x_axis[c] * w
-        h0 = project_offset[0]
-        h1 = project_offset[1]
-        h2 = project_offset[2]
-        for c in range(3):
-            h0 += project[0, c] * earlier[c]
-            h1 += project[1, c] * earlier[c]
-            h2 += project[2, c] * earlier[c]
+        e0 = c0 + y0 * a + z0 * b + x0 * w
+        e1 = c1 + y1 * a + z1 * b + x1 * w
+        e2 = c2 + y2 * a + z2 * b + x2 * w
+        h0 = q0 + p00 * e0 + p01 * e1 + p02 * e2
+        h1 = q1 + p10 * e0 + p11 * e1 + p12 * e2
+        h2 = q2 + p20 * e0 + p21 * e1 + p22 * e2
         u, v = h0 / h2, h1 / h2
-        out[0, p] = to_crop[0, 0] * u + to_crop[0, 1] * v + to_crop[0, 2]
-        out[1, p] = to_crop[1, 0] * u + to_crop[1, 1] * v + to_crop[1, 2]
+        out[0, p] = t00 * u + t01 * v + t02
+        out[1, p] = t10 * u + t11 * v + t12
     return out
 
 
