@@ -9,20 +9,28 @@ from wiper_sim.geometry import axis_angle, pose_error, rotation_log
 from wiper_sim.sim import step_kernels
 
 
-def test_spd_solve_gives_numpy_solve_for_damped_jacobian_systems_and_leaves_its_inputs():
+def _spd_solve(a, b):
+    x, factor = b.copy(), a.copy()
+    step_kernels._spd_solve_inplace(factor, x)
+    return x, factor
+
+
+def test_the_cholesky_solve_gives_numpy_solve_for_damped_jacobian_systems():
     rng = np.random.default_rng(11)
     for n, k in ((6, 7), (7, 7)):
         for damping in (1e-6, 4e-4, 0.04):
             jac = rng.standard_normal((n, k))
             a = jac @ jac.T + damping * np.eye(n)
             b = rng.standard_normal(n)
-            a_before, b_before = a.copy(), b.copy()
-            x = step_kernels.spd_solve(a, b)
+            x, factor = _spd_solve(a, b)
             np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9, atol=1e-12)
-            assert np.array_equal(a, a_before) and np.array_equal(b, b_before)
+            lower = np.tril(factor)  # the factor overwrites the lower triangle: L Lᵀ = a
+            np.testing.assert_allclose(lower @ lower.T, a, rtol=1e-12, atol=1e-12)
             many = rng.standard_normal((n, 3))
-            np.testing.assert_allclose(step_kernels.spd_solve(a, many), np.linalg.solve(a, many), rtol=1e-9,
-                                       atol=1e-12)
+            np.testing.assert_allclose(_spd_solve(a, many)[0], np.linalg.solve(a, many), rtol=1e-9, atol=1e-12)
+    # the damped Gram matrix the law and the IK solve
+    jac = rng.standard_normal((6, 7))
+    np.testing.assert_allclose(step_kernels._damped_gram(jac, 0.01), jac @ jac.T + 0.01 * np.eye(6), rtol=1e-13)
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-10, 1e-4, 0.3, 2.0, np.pi - 1e-3, np.pi - 1e-7, np.pi])

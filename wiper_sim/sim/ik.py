@@ -44,9 +44,19 @@ class DifferentialIK:
         # The weight of the elbow-angle task row (joint A3): rad of A3 per metre of tool error, roughly.
         self.e1_weight = 0.3
 
-    def site_pose(self, qpos_arm: np.ndarray, site_id: int) -> np.ndarray:
+    def _move_to(self, qpos_arm: np.ndarray) -> None:
+        """This IK's own MjData to the arm's joint angles `qpos_arm` (rad): its kinematics (site poses) computed."""
         self.data.qpos[self._qpos_rows] = qpos_arm
         mujoco.mj_kinematics(self.model, self.data)
+
+    def _jacobian_rows(self, site_id: int) -> None:
+        """MuJoCo's (3, nv) translational and rotational Jacobian rows of the site into _jacp, _jacr, at the
+        configuration of the last `_move_to`."""
+        mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, site_id)
+
+    def site_pose(self, qpos_arm: np.ndarray, site_id: int) -> np.ndarray:
+        self._move_to(qpos_arm)
         pose = np.eye(4)
         pose[:3, :3] = self.data.site_xmat[site_id].reshape(3, 3)
         pose[:3, 3] = self.data.site_xpos[site_id]
@@ -62,8 +72,7 @@ class DifferentialIK:
 
     def _fill_site_jacobian(self, site_id: int, out: np.ndarray) -> None:
         """The site's Jacobian (linear rows, then angular) into the first six rows of `out`."""
-        mujoco.mj_comPos(self.model, self.data)
-        mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, site_id)
+        self._jacobian_rows(site_id)
         out[:3] = self._jacp[:, self.dof_adr]
         out[3:6] = self._jacr[:, self.dof_adr]
 
@@ -76,13 +85,11 @@ class DifferentialIK:
         MuJoCo's kinematics and Jacobian here, each iteration's damped least squares compiled (sim/step_kernels.py)."""
         start = np.array(qpos_arm, dtype=float)
         q = start
-        model, data = self.model, self.data
+        data = self.data
         target = np.ascontiguousarray(world_T_target, dtype=float)
         for _ in range(iterations):
-            data.qpos[self._qpos_rows] = q
-            mujoco.mj_kinematics(model, data)
-            mujoco.mj_comPos(model, data)
-            mujoco.mj_jacSite(model, data, self._jacp, self._jacr, site_id)
+            self._move_to(q)
+            self._jacobian_rows(site_id)
             q = ik_iteration(q, data.site_xpos[site_id], data.site_xmat[site_id], target, self._jacp, self._jacr,
                              self._dof0, self.e1_weight, self.rest[2], self.damping**2)
         # The whole step scaled (keeping its direction) so that no joint exceeds its speed limit, then held inside

@@ -66,14 +66,6 @@ def _damped_gram(jac, damping):
 
 
 @_jit
-def spd_solve(a, b):
-    """x with a @ x = b for a symmetric positive definite (n, n) `a` and (n,) or (n, k) `b` (neither is changed)."""
-    x = b.copy()
-    _spd_solve_inplace(a.copy(), x)
-    return x
-
-
-@_jit
 def rotation_log(r):
     """The rotation vector (axis * angle, rad) of a 3x3 rotation; geometry.rotation_log's branches."""
     cos_angle = min(max((r[0, 0] + r[1, 1] + r[2, 2] - 1.0) / 2.0, -1.0), 1.0)
@@ -277,7 +269,6 @@ def warm_up() -> float:
     zeros7, nv_square = np.zeros(7), np.eye(9)
     pose, jac_rows = np.eye(4), np.zeros((3, 9))
     xpos, xmat = np.zeros(3), np.eye(3).ravel()
-    spd_solve(np.eye(6), np.ones(6))
     observe_step(np.zeros((5, 7)), np.zeros((7, 7)), nv_square, 0, np.zeros(9), np.zeros(9), 0, np.zeros(9), zeros7,
                  zeros7, np.zeros(9), zeros7, 0.002, 60.0, 0.1)
     impedance_torque_into(np.zeros(9), 0, xpos, xmat, pose, jac_rows, jac_rows, 0, np.zeros(9), np.zeros(9), 0,
