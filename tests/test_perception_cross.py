@@ -88,3 +88,29 @@ def test_disc_and_bar_are_not_crosses():
     bar[330:390, 300:1000] = True
     m = measure_cross(bar)
     assert not m.valid and "not a cross" in m.reason
+
+
+def _numpy_concentration(points, normal, bin_px):
+    """The angle search's concentration as numpy writes it: the offsets' histogram, its 3-bin moving average
+    ("same" size), its sum of squares."""
+    w = points @ normal
+    hist = np.bincount(((w - w.min()) / bin_px).astype(np.int64)).astype(np.float64)
+    smooth = np.convolve(hist, np.ones(3) / 3.0, mode="same")
+    return float(smooth @ smooth)
+
+
+@pytest.mark.parametrize("bin_px", [2.0, 3.0])
+def test_compiled_concentrations_are_nine_times_numpys(bin_px):
+    from wiper_sim.perception.offset_histogram import offset_concentrations
+
+    rng = np.random.default_rng(4)
+    arm_h = np.column_stack([rng.uniform(-150, 150, 3000), rng.normal(0, 8, 3000)])
+    arm_v = np.column_stack([rng.normal(0, 8, 3000), rng.uniform(-150, 150, 3000)])
+    points = np.vstack([arm_h, arm_v]) + [640.0, 360.0]
+    angles = np.deg2rad(np.arange(-40.0, 40.1, 2.0))
+    normals = np.array([[-np.sin(a), np.cos(a)] for a in angles])
+    compiled = offset_concentrations(points, normals, bin_px)
+    expected = np.array([_numpy_concentration(points, n, bin_px) for n in normals])
+    np.testing.assert_allclose(compiled, 9.0 * expected, rtol=1e-12)
+    assert np.all(compiled == np.round(compiled))  # integer counts: exact
+    assert int(np.argmax(compiled)) == int(np.argmax(expected)) == 20  # the horizontal arm's band, at 0 deg

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from wiper_sim.geometry import CameraIntrinsics
+from wiper_sim.perception.offset_histogram import offset_concentrations
 
 HALVES = ("left", "right", "up", "down")
 NAN = float("nan")
@@ -72,15 +73,14 @@ def _band(points: np.ndarray, angle: float, bin_px: float = 2.0):
 
 
 def _best_angle(points: np.ndarray, centre_deg: float, half_range_deg: float = 40.0) -> float:
-    """Direction (rad) along which the points' normal-offset histogram is most concentrated (sum of squares)."""
-    def energy(a):
-        h, _ = _band(points, a)
-        h = np.convolve(h, np.ones(3) / 3.0, mode="same")
-        return float(h @ h)
-    coarse = np.deg2rad(np.arange(centre_deg - half_range_deg, centre_deg + half_range_deg + 0.1, 2.0))
-    a0 = coarse[int(np.argmax([energy(a) for a in coarse]))]
-    fine = a0 + np.deg2rad(np.arange(-2.0, 2.01, 0.25))
-    return float(fine[int(np.argmax([energy(a) for a in fine]))])
+    """Direction (rad) along which the points' normal-offset histogram (`_band`'s, 3-bin smoothed) is most
+    concentrated (sum of squares): every direction of a grid in one compiled call (perception/offset_histogram.py)."""
+    def best(angles):
+        normals = np.array([[-np.sin(a), np.cos(a)] for a in angles])
+        return angles[int(np.argmax(offset_concentrations(points, normals, 2.0)))]
+
+    a0 = best(np.deg2rad(np.arange(centre_deg - half_range_deg, centre_deg + half_range_deg + 0.1, 2.0)))
+    return float(best(a0 + np.deg2rad(np.arange(-2.0, 2.01, 0.25))))
 
 
 def _arm_line(points: np.ndarray, angle: float):
