@@ -96,3 +96,26 @@ def test_a_view_across_the_wrist_singularity_stalls_a_straight_line_and_a_joint_
     arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, CartesianStiffness())
     with pytest.raises(SimArmError, match="servo_joints needs joint impedance"):
         arm.servo_joints(q_goal, 0.1)
+
+
+def test_leaving_cartesian_impedance_restarts_the_joint_set_point_at_rest():
+    """A joint move, then Cartesian impedance, then joint impedance again: the first joint tick's feed-forward
+    differentiates from the arm at rest where it is, not from the set-point velocity the move ended with (that
+    read as an acceleration of qd/dt, a kick through the mass matrix)."""
+    world = SimWorld(load_scenario(None, ["reality.profile=ideal"]))
+    arm = SimArm(world)
+    start = start_at(arm, world)
+    goal = start.copy()
+    goal[:3, 3] += world.cell.world_T_stage[:3, 1] * 0.05
+    path = Line(start, goal, 0.05, "nozzle")
+    dt = world.control_dt
+    for k in range(1, 30):  # mid-line, at speed: the set-point moves every tick
+        arm.servo(path.pose_at(k * dt), dt, "nozzle")
+    assert np.abs(arm._qd_set).max() > 0.05  # rad/s: the stream's velocity the switch must forget
+    arm.set_control_mode(ControlMode.CARTESIAN_IMPEDANCE, CartesianStiffness())
+    arm.servo(arm.tool_pose("flange"), 0.2, "flange")
+    arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
+    q_here = arm.joint_positions()
+    np.testing.assert_array_equal(arm.q_set, q_here)
+    arm.servo_joints(q_here, dt)  # hold where it is: no velocity, no acceleration, no feed-forward
+    np.testing.assert_allclose(world.data.ctrl[arm.act_ids], q_here, atol=1e-12)

@@ -322,18 +322,23 @@ class SimArm:
             self.world.step_torque_law = self._cartesian_impedance_torque
         else:
             if self.mode == ControlMode.CARTESIAN_IMPEDANCE:
-                self.q_set = self.joint_positions()
-                self.world.data.ctrl[self.act_ids] = self.q_set
+                self.restart_joint_set_point()
             self.world.step_torque_law = None
             self._set_joint_impedance_gains()
         self.mode = mode
+
+    def restart_joint_set_point(self) -> None:
+        """The joint set-point restarts where the arm is, at rest: the next joint tick's feed-forward differentiates
+        from here, not from a set-point stream that ended before (a Cartesian phase, a replay's mode switch)."""
+        self.q_set = self.joint_positions()
+        self._qd_set = np.zeros(7)
+        self.world.data.ctrl[self.act_ids] = self.q_set
 
     def stop(self) -> None:
         if self.mode == ControlMode.CARTESIAN_IMPEDANCE:
             self._cart_target = (self.tool_pose_site(self.site_ids["flange"]), self.site_ids["flange"])
         else:
-            self.q_set = self.joint_positions()
-            self.world.data.ctrl[self.act_ids] = self.q_set
+            self.restart_joint_set_point()
 
     def wrench(self, tcp: str = "wiper") -> np.ndarray:
         """External wrench on the tool from the joint torques, in the tcp frame: (f N, torque N·m about tcp)."""

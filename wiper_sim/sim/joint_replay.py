@@ -6,19 +6,19 @@ go through the twin's own Cartesian impedance law (SimArm.servo), so the contact
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 
 from wiper_sim.robot.interfaces import CartesianStiffness, ControlMode
 
 
 class JointReplayer:
-    """Drives a SimArm through recorded joint angles, through its public joint set-point (`q_set`, the position
-    actuators `act_ids`) with a velocity feed-forward, one control tick (`world.tick()`) at a time.
+    """Drives a SimArm through recorded joint angles with the arm's own joint command (`SimArm.servo_joints`: the
+    set-point through the position actuators with its velocity and acceleration feed-forward), one control tick at a
+    time.
 
     `set_control_mode` switches to the recorded mode: in Cartesian impedance, `servo` hands the recorded set-point
     to SimArm.servo (the arm's impedance law, every physics step) and `hold` lets the law hold its target; back in
-    joint impedance, the joint set-point restarts from where the arm is."""
+    joint impedance, the joint set-point restarts from where the arm is (`SimArm.restart_joint_set_point`)."""
 
     def __init__(self, arm, q_start: np.ndarray):
         self.arm = arm
@@ -26,24 +26,11 @@ class JointReplayer:
         arm.set_control_mode(ControlMode.JOINT_IMPEDANCE)
         arm.reset_to(np.asarray(q_start, float))
         self.q = np.asarray(q_start, float).copy()
-        self.qd = np.zeros_like(self.q)
         self.mode = ControlMode.JOINT_IMPEDANCE
-        self._mass = np.zeros((self.world.model.nv, self.world.model.nv))
-
-    def _arm_mass(self) -> np.ndarray:
-        mujoco.mj_fullM(self.world.model, self.world.data, self._mass)
-        dof = self.arm.dof_adr
-        return self._mass[np.ix_(dof, dof)]
 
     def _command(self, q_set: np.ndarray, dt: float) -> None:
         """One tick toward `q_set`: τ = kp (q_d − q) + kv (q̇_d − q̇) + M q̈_d through the position actuators."""
-        qd = (q_set - self.arm.q_set) / dt
-        qdd = (qd - self.qd) / dt
-        self.qd = qd
-        feed_forward = self.arm.joint_kv * qd + self._arm_mass() @ qdd
-        self.arm.q_set = q_set
-        self.world.data.ctrl[self.arm.act_ids] = q_set + feed_forward / self.arm.joint_kp
-        self.world.tick()
+        self.arm.servo_joints(q_set, dt)
 
     def go(self, q_target: np.ndarray, duration_s: float) -> None:
         """From the last set-point to `q_target` (rad), linearly over `duration_s` (at least one tick)."""
@@ -73,9 +60,8 @@ class JointReplayer:
         self.arm.set_control_mode(mode, None if stiffness is None else CartesianStiffness(
             **{k: tuple(v) if isinstance(v, (list, tuple, np.ndarray)) else v for k, v in stiffness.items()}))
         if mode != ControlMode.CARTESIAN_IMPEDANCE:  # the joint set-point restarts where the arm is
-            self.q = self.arm.joint_positions()
-            self.arm.q_set = self.q.copy()
-            self.qd = np.zeros_like(self.q)
+            self.arm.restart_joint_set_point()
+            self.q = self.arm.q_set.copy()
         self.mode = mode
 
     def servo(self, world_T_tcp: np.ndarray, duration_s: float, tcp: str) -> None:
