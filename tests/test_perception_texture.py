@@ -338,3 +338,31 @@ def test_the_rolling_shutter_maps_kept_per_frame_follow_the_poses_that_with_chan
     later._cams_cache.clear()
     assert all(np.array_equal(moved[k], shears(later, [-0.2, 0.05])[k]) for k in moved)
     assert not np.array_equal(moved[frame], kept[frame])  # the copy did not keep the original's poses
+
+
+def test_the_pair_maps_kept_per_plane_give_fresh_sources_and_follow_with_changes():
+    """The pairs' maps depend on the plane and the latency only, so the fit's steps in the drying coefficients reuse
+    them: the sources equal those of a copy that keeps nothing, bit for bit, for a drying step, a new plane and
+    back; and a copy with a frame's pose read later (the error budget's `with_changes`) does not get the kept ones."""
+    from wiper_sim.perception.parallax import PairResiduals, select_pairs
+    from wiper_sim.perception.pose_track import PoseTrack
+
+    obs = arc_scan(15.0)
+    pairs = select_pairs(obs)
+    track = PoseTrack([o.t_s for o in obs], [o.world_T_cam for o in obs])
+    res = PairResiduals(obs, pairs, INTR, WORLD_T_STAGE, fit_offset=True, fit_pose_latency=False, track=track,
+                        readout_s=0.03, fit_drying=True)
+    base = np.array([0.1, 0.02, 0.3, 0.2, -0.1, 0.1, 0.05])
+    steps = [base, base + [0, 0, 0, 0.01, 0, 0, 0], base + [0.001, 0, 0, 0, 0, 0, 0],
+             base + [0, 0, 0, 0, 0, 0, 0.01], np.concatenate([base[:3], np.zeros(4)])]
+    for x in steps:
+        fresh = res.with_changes()  # a copy that keeps nothing yet
+        for kept, new in zip(res.pair_sources(x), fresh.pair_sources(x)):
+            assert np.array_equal(kept, new)
+    assert 0 < len(res._maps_cache) <= 4
+    frame = pairs[len(pairs) // 2][1]
+    later = res.with_changes(time_offsets_s={frame: 0.05})
+    assert not later._maps_cache
+    moved = later.pair_sources(base)
+    pair = next(p for p, (i, j) in enumerate(pairs) if frame in (i, j))
+    assert not np.array_equal(moved[pair], res.pair_sources(base)[pair])

@@ -126,6 +126,35 @@ class _FrameData:
     image_pixels: np.ndarray  # (3, n) the same in the scaled image: to_image @ pixels (every evaluation needs it)
 
 
+_PLANES_KEPT = 4  # planes whose pair maps PairResiduals keeps (a finite-difference Jacobian steps away and back)
+
+
+@dataclass
+class _PairMaps:
+    """A pair's maps for one plane and latency (what `pair_sources` needs besides the drying coefficients): the
+    camera matrix and the two frames' poses and frame j's rolling-shutter map (for the plain homography), the plane
+    (world, m), and for the compiled transfer: frame i's global-shutter pixels -> its crop, frame j's pixels ->
+    world rays, frame j's centre, world -> frame i's pixels (K R_iᵀ and K (−R_iᵀ t_i))."""
+
+    k: np.ndarray
+    world_T_i: np.ndarray
+    world_T_j: np.ndarray
+    shear_j: np.ndarray
+    point_w: np.ndarray
+    n_w: np.ndarray
+    to_crop: np.ndarray
+    ray_map: np.ndarray
+    origin_j: np.ndarray
+    project: np.ndarray
+    project_offset: np.ndarray
+
+    def without_shrink(self, image_pixels: np.ndarray) -> np.ndarray:
+        """(2, n) px in frame i's crop of frame j's pixels (3, n) through the plane alone (no drying shrink)."""
+        q = self.shear_j @ image_pixels  # frame j's pixels as a global shutter shows them
+        src = plane_homography(self.k, self.world_T_j, self.world_T_i, self.point_w, self.n_w) @ q
+        return (self.to_crop @ (src / src[2]))[:2]
+
+
 class PairResiduals:
     """The residuals of the frame pairs for a parameter vector x: (theta, phi) rad, then the plane offset (mm) if
     `fit_offset`, then the latency (units of LATENCY_UNIT_MS) if `fit_pose_latency` (then `track`, a
@@ -212,6 +241,9 @@ class PairResiduals:
         to_scaled = np.array([[scale, 0.0, 0.5 * scale - 0.5], [0.0, scale, 0.5 * scale - 0.5], [0.0, 0.0, 1.0]])
         self._scaling = (to_scaled, np.linalg.inv(to_scaled))  # full-size pixels <-> the scaled image's
         self._cams_cache: dict = {}  # (frame, latency s) -> the two cam_T_world of its rolling-shutter velocity
+        self._maps_cache: dict = {}  # (theta, phi, offset mm, latency ms) -> {pair index: _PairMaps}
+        self._k_inv = np.linalg.inv(self.k)
+        self._stage_axes = tuple(np.ascontiguousarray(self.stage_r[:, c]) for c in (1, 2, 0))  # y, z, x
 
     def with_changes(self, pose_map=None, time_offsets_s: dict | None = None,
                      intrinsics: CameraIntrinsics | None = None, readout_s: float | None = None) -> "PairResiduals":
@@ -221,12 +253,13 @@ class PairResiduals:
         if time_offsets_s and self.track is None:
             raise ValueError("time offsets need the scan's pose track (frames with times)")
         other = copy.copy(self)
-        other._cams_cache = {}  # the poses may move
+        other._cams_cache, other._maps_cache = {}, {}  # the poses may move
         other.pose_map = pose_map if pose_map is not None else self.pose_map
         other.time_offsets_s = dict(time_offsets_s) if time_offsets_s is not None else self.time_offsets_s
         if intrinsics is not None:
             other.intrinsics = intrinsics
             other.k, other.k_full = scaled_intrinsics(intrinsics, self.scale).matrix, intrinsics.matrix
+            other._k_inv = np.linalg.inv(other.k)
         if readout_s is not None:
             other.readout_s = float(readout_s)
         return other
@@ -310,19 +343,15 @@ class PairResiduals:
         """For each pair (or each of `subset`), where frame j's textured pixels were in frame i's crop: (2, n) px,
         through the plane of x and, with `fit_drying`, the arms' shrink between the two frames' times."""
         index = list(range(len(self.pairs)) if subset is None else subset)
-        n_w, point_w, poses, shears = self._views(x, index)
+        plane_maps = self._plane_maps(x, index)
         rate_terms = self.drying(x)
-        k_inv = np.linalg.inv(self.k)
-        y_s, z_s, x_s = (np.ascontiguousarray(self.stage_r[:, c]) for c in (1, 2, 0))
         out = []
         for p in index:
             i, j = self.pairs[p]
             fi, fj = self.frames[i], self.frames[j]
-            to_crop = fi.from_image @ np.linalg.inv(shears[i])  # frame i's global-shutter pixels -> its crop
+            maps = plane_maps[p]
             if not any(rate_terms):
-                q = shears[j] @ fj.image_pixels  # frame j's pixels as a global shutter shows them
-                src = plane_homography(self.k, poses[j], poses[i], point_w, n_w) @ q
-                out.append((to_crop @ (src / src[2]))[:2])
+                out.append(maps.without_shrink(fj.image_pixels))
                 continue
             dt = fj.t_s - fi.t_s
             tau = 0.5 * (fi.t_s + fj.t_s) - self.t_mid_s
@@ -333,12 +362,34 @@ class PairResiduals:
             # Each pixel: its ray onto the plane, the arms' shrink on the plane (a point at (a, b) on the stage's
             # y and z sat at a·grow_v on the vertical arm, |a| < |b|, else at b·grow_h; back onto the plane along
             # the stage's x), then into frame i: compiled, one pass over the pixels (perception/plane_transfer.py).
-            cam_T_world = invert(poses[i])
-            out.append(transfer_with_shrink(fj.image_pixels, poses[j][:3, :3] @ k_inv @ shears[j],
-                                            np.ascontiguousarray(poses[j][:3, 3]), point_w, n_w, y_s, z_s, x_s,
-                                            grow_v, grow_h, self.k @ cam_T_world[:3, :3],
-                                            self.k @ cam_T_world[:3, 3], to_crop))
+            out.append(transfer_with_shrink(fj.image_pixels, maps.ray_map, maps.origin_j, maps.point_w, maps.n_w,
+                                            self._stage_axes[0], self._stage_axes[1], self._stage_axes[2],
+                                            grow_v, grow_h, maps.project, maps.project_offset, maps.to_crop))
         return out
+
+    def _plane_maps(self, x, index) -> dict:
+        """Each pair's maps (`_PairMaps`) for the plane and latency of x, by pair index. They do not depend on the
+        drying coefficients, so the fit's finite-difference steps in those reuse the maps of the step's plane: kept
+        for the last few planes (`with_changes` starts afresh)."""
+        key = tuple(float(v) for v in self.unpack(x))
+        cached = self._maps_cache.get(key)
+        if cached is None:
+            cached = self._maps_cache[key] = {}
+            while len(self._maps_cache) > _PLANES_KEPT:
+                self._maps_cache.pop(next(iter(self._maps_cache)))
+        missing = [p for p in index if p not in cached]
+        if missing:
+            n_w, point_w, poses, shears = self._views(x, missing)
+            for p in missing:
+                i, j = self.pairs[p]
+                cam_T_world = invert(poses[i])
+                cached[p] = _PairMaps(
+                    self.k, poses[i], poses[j], shears[j], point_w, n_w,
+                    to_crop=self.frames[i].from_image @ np.linalg.inv(shears[i]),  # i's global-shutter px -> crop
+                    ray_map=poses[j][:3, :3] @ self._k_inv @ shears[j],
+                    origin_j=np.ascontiguousarray(poses[j][:3, 3]),
+                    project=self.k @ cam_T_world[:3, :3], project_offset=self.k @ cam_T_world[:3, 3])
+        return cached
 
     def pair_residuals(self, x, subset=None) -> list[np.ndarray]:
         """Each pair's residual vector (over frame j's textured pixels): frame i's grain sampled where those pixels
