@@ -29,7 +29,8 @@ def offset_concentrations(points, normals, bin_px):
     offsets = np.empty(n)
     out = np.empty(k)
     # Dividing by a power of two is multiplying by its inverse, exactly; the multiply is several times cheaper.
-    per_px = 1.0 / bin_px if math.frexp(bin_px)[0] == 0.5 else np.nan
+    exact_inverse = math.frexp(bin_px)[0] == 0.5
+    per_px = 1.0 / bin_px
     for a in range(k):
         nx, ny = normals[a, 0], normals[a, 1]
         lo = np.inf
@@ -42,7 +43,7 @@ def offset_concentrations(points, normals, bin_px):
         top = 0
         for i in range(n):
             shifted = offsets[i] - lo
-            b = int(shifted * per_px if per_px == per_px else shifted / bin_px) + 1  # counts[0]: the zero before
+            b = int(shifted * per_px if exact_inverse else shifted / bin_px) + 1  # counts[0]: the zero before
             counts[b] += 1
             if b > top:
                 top = b

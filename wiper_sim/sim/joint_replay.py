@@ -28,17 +28,13 @@ class JointReplayer:
         self.q = np.asarray(q_start, float).copy()
         self.mode = ControlMode.JOINT_IMPEDANCE
 
-    def _command(self, q_set: np.ndarray, dt: float) -> None:
-        """One tick toward `q_set`: τ = kp (q_d − q) + kv (q̇_d − q̇) + M q̈_d through the position actuators."""
-        self.arm.servo_joints(q_set, dt)
-
     def go(self, q_target: np.ndarray, duration_s: float) -> None:
         """From the last set-point to `q_target` (rad), linearly over `duration_s` (at least one tick)."""
         dt = self.world.control_dt
         ticks = max(1, int(round(duration_s / dt)))
         start = self.q
         for k in range(1, ticks + 1):
-            self._command(start + (q_target - start) * (k / ticks), dt)
+            self.arm.servo_joints(start + (q_target - start) * (k / ticks), dt)
         self.q = np.asarray(q_target, float).copy()
 
     def hold(self, duration_s: float) -> None:
@@ -48,7 +44,7 @@ class JointReplayer:
             if self.impedance:
                 self.world.tick()
             else:
-                self._command(self.q.copy(), self.world.control_dt)
+                self.arm.servo_joints(self.q, self.world.control_dt)
 
     @property
     def impedance(self) -> bool:
