@@ -6,7 +6,9 @@ over the points (the projection, its minimum, the shift and scale, the integer c
 array calls on its histogram; here it is two passes, for all the directions in one call. The histograms are integer
 counts and the concentration is an exact integer of them, so the chosen direction is the numpy form's unless a
 point's offset falls within a few ulps of a bin edge (a continuous dither puts one there about once in 10^13) or two
-directions tie exactly.
+directions tie exactly: `np.argmax` then takes the first, where the numpy form's float sums broke the tie by their
+rounding (ties came in 2 of the default trial's 864 searches, both broken alike; in the paper's 18-trial sweep one
+tie went the other way and moved one frame's arm length by 0.2 px).
 """
 
 from __future__ import annotations
