@@ -114,3 +114,14 @@ def test_compiled_concentrations_are_nine_times_numpys(bin_px):
     np.testing.assert_allclose(compiled, 9.0 * expected, rtol=1e-12)
     assert np.all(compiled == np.round(compiled))  # integer counts: exact
     assert int(np.argmax(compiled)) == int(np.argmax(expected)) == 20  # the horizontal arm's band, at 0 deg
+
+
+def test_compiled_concentrations_take_normals_of_any_length():
+    """The histogram is sized from the longest normal: a normal twice unit length spreads the offsets over twice the
+    bins (as numpy's bincount does), within bounds."""
+    from wiper_sim.perception.offset_histogram import offset_concentrations
+
+    points = np.random.default_rng(5).uniform(0.0, 400.0, (2000, 2))
+    normals = np.array([[0.0, 2.0], [1.2, 1.6]])
+    expected = np.array([_numpy_concentration(points, n, 2.0) for n in normals])
+    np.testing.assert_allclose(offset_concentrations(points, normals, 2.0), 9.0 * expected, rtol=1e-12)

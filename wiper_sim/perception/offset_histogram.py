@@ -21,13 +21,18 @@ import numpy as np
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def offset_concentrations(points, normals, bin_px):
-    """(k,) float64, one per direction normals[a] (2,): the sum of squares of the 3-bin moving sum of the points'
+    """(k,) float64, one per direction normals[a] (2,; unit length in the angle search): the sum of squares of the 3-bin moving sum of the points'
     (n, 2) px histogram of offsets w = points @ normals[a], binned by bin_px from the smallest offset (the bins
     np.bincount(((w - w.min()) / bin_px).astype(int64)) gives; 9x the sum of squares of the histogram's 3-bin
-    moving average, "same" size, zero beyond its ends). Exact: integer counts, below 2^53."""
+    moving average, "same" size, zero beyond its ends). Exact: integer counts, below 2^53. bin_px > 0."""
     n, k = points.shape[0], normals.shape[0]
     extent = np.sqrt((points[:, 0].max() - points[:, 0].min()) ** 2 + (points[:, 1].max() - points[:, 1].min()) ** 2)
-    counts = np.zeros(int(extent / bin_px) + 4, np.int64)  # |w - w.min()| <= the points' diagonal; 1 zero each side
+    longest = 0.0
+    for a in range(k):
+        longest = max(longest, np.sqrt(normals[a, 0] ** 2 + normals[a, 1] ** 2))
+    # |w - w.min()| <= the points' diagonal times the longest normal (the loop below does not check its bounds); a
+    # zero bin on each side, and a margin for rounding.
+    counts = np.zeros(int(extent * longest / bin_px) + 4, np.int64)
     offsets = np.empty(n)
     out = np.empty(k)
     # Dividing by a power of two is multiplying by its inverse, exactly; the multiply is several times cheaper.
