@@ -7,8 +7,8 @@ physics_rtf: simulated seconds per wall second of the full cell (arm, gripper, s
   at 50 mm/s in front of the plate.
 replay_step_rtf: the same motion replayed with bare mj_step (its actuator commands, tick by tick, from the same
   start state; replay_matches: it ends in the same state bit for bit): physics_rtf with no Python around the step.
-kernel_load_s: loading the compiled per-step code (sim/step_kernels.py) in this process, before the clock starts
-  (~1 s from numba's cache; its first run on a machine compiles, a few seconds more); every trial's process pays it.
+kernel_load_s: loading the compiled per-step code (sim/step_kernels.py, sim/native_steps.py) in this process, before
+  the clock starts (~1 s from numba's cache; its first run on a machine compiles, a few seconds more); every trial's process pays it.
 render_ms_fast_720p / render_ms_quality_720p: median ms per 1280x720 gripper-camera frame, decals uploaded.
 """
 
@@ -47,9 +47,10 @@ def physics_and_replay_rtf(sim_seconds: float = 5.0) -> dict:
     from wiper_sim.sim.world import SimWorld
     from wiper_sim.trial.poses import spray_start_pose
     from wiper_sim.robot.motion import Line, follow
-    from wiper_sim.sim import step_kernels
+    from wiper_sim.sim import native_steps, step_kernels
 
-    kernel_load_s = step_kernels.warm_up()  # once a process (a trial pays it too): reported, not timed below
+    # Once a process (a trial pays it too): reported, not timed below.
+    kernel_load_s = step_kernels.warm_up() + native_steps.warm_up()
     scenario = load_scenario()
     world = SimWorld(scenario)
     arm = SimArm(world)

@@ -30,6 +30,7 @@ from wiper_sim.config.force_profiles import resolve_force
 from wiper_sim.robot.interfaces import TCP_NAMES, CartesianSpring, CartesianStiffness, ControlMode
 from wiper_sim.sim.force_estimate import StackWrench
 from wiper_sim.sim.ik import DifferentialIK
+from wiper_sim.sim import native_steps
 from wiper_sim.sim.indexing import as_slice
 from wiper_sim.sim.reality import reality_of
 from wiper_sim.sim.step_kernels import impedance_torque_into, joint_command_into, observe_step
@@ -210,7 +211,10 @@ class SimArm:
         self._step_views: tuple = (None,)  # (data, its qvel, sensordata, qacc, qfrc_bias), bound at the first step
         # The momentum observer integrates the joint torques at every physics step (as the robot's controller
         # does at its own rate): per control tick the actuator torque changes too much within the tick.
-        world.add_step_hook("arm", self._after_step)
+        # The same sensing from compiled code for the steps in which nothing touches (sim/native_steps.py).
+        self._native_fields = self._native_data_fields()
+        world.add_step_hook("arm", self._after_step, contact_free=self._contact_free_steps,
+                            native=self._native_sensed_steps if self._native_fields is not None else None)
 
     # ------------------------------------------------------------------ set-up
     def _set_joint_impedance_gains(self) -> None:
@@ -384,6 +388,54 @@ class SimArm:
                                     self._torque0, views[3], self._sense_kv_dt, noise, views[4], self._neg_damping, dt,
                                     self.observer_gain_per_s, alpha)
         self._true_pad_steps.append((data.time, self.true_pad_force() if data.ncon else 0.0))
+
+    def _native_data_fields(self) -> native_steps.DataFields | None:
+        """The world's mjData fields the native steps read, or None where that path cannot run here."""
+        if native_steps.callbacks_installed() or not native_steps.available()[0]:
+            return None
+        return native_steps.DataFields(self.world.data)
+
+    def _native_sensed_steps(self, n: int, times: np.ndarray) -> int:
+        """Up to n physics steps with this hook's sensing, natively (the world's NativeSteps): the same calls, in
+        the same order, with the same noise draws as _after_step's. Returns the steps run (0: none here)."""
+        world, data, fields = self.world, self.world.data, self._native_fields
+        if fields.data is not data:
+            return 0
+        views = self._step_views
+        if views[0] is not data:
+            views = self._step_views = (data, data.qvel, data.sensordata, data.qacc, data.qfrc_bias)
+        dt = world.model.opt.timestep
+        if self.torque_noise > 0.0:
+            block, used = self._noise_block
+            if used == len(block):  # drawn where _after_step would draw it: no other draw falls between
+                block, used = world.rng.normal(0.0, self.torque_noise, (world.steps_per_tick, 7)), 0
+                self._noise_block = (block, used)
+            rows = block[used:]
+            if len(rows) < n:  # a tick begun by steps taken elsewhere: the per-step path keeps the stream's order
+                return 0
+        else:
+            rows = self._zero_noise_rows(n)
+        alpha = self._lowpass_alpha_at[1] if dt == self._lowpass_alpha_at[0] else self._lowpass_alpha(dt)
+        done = native_steps.sensed_steps(world.model._address, data._address, n, fields.ncon, fields.time, times,
+                                         self._mass, self._sensing, self._sensed_mass_prev, self._dof0, views[1],
+                                         views[2], self._torque0, views[3], self._sense_kv_dt, rows, views[4],
+                                         self._neg_damping, dt, self.observer_gain_per_s, alpha)
+        sensed = done - 1 if fields.ncon[0] > 0 else done
+        if self.torque_noise > 0.0:
+            self._noise_block = (block, used + sensed)
+        if sensed:
+            self.tau_ext = self._sensing[3].copy()
+        return done
+
+    def _zero_noise_rows(self, n: int) -> np.ndarray:
+        rows = getattr(self, "_zeros_n7", None)
+        if rows is None or len(rows) < n:
+            rows = self._zeros_n7 = np.zeros((n, 7))
+        return rows
+
+    def _contact_free_steps(self, world: SimWorld, times: np.ndarray) -> None:
+        """_after_step's record for steps without contacts (the sensing itself ran natively): no pad force."""
+        self._true_pad_steps.extend((t, 0.0) for t in times.tolist())
 
     def _lowpass_alpha(self, dt: float) -> float:
         """The low-pass's step gain for a step of dt s (WrenchFilter's), kept for the last dt."""

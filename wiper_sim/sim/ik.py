@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 
 from wiper_sim.geometry import pose_error
+from wiper_sim.sim import native_steps
 from wiper_sim.sim.indexing import as_slice
 from wiper_sim.sim.step_kernels import ik_iteration, limited_step
 
@@ -43,6 +44,8 @@ class DifferentialIK:
         self._q_max = self.upper - self.margin
         # The weight of the elbow-angle task row (joint A3): rad of A3 per metre of tool error, roughly.
         self.e1_weight = 0.3
+        # The servo step's MuJoCo calls and arithmetic in one compiled call where MuJoCo can be called from there.
+        self._native = native_steps.library_loaded() and isinstance(self._qpos_rows, slice)
 
     def _move_to(self, qpos_arm: np.ndarray) -> None:
         """This IK's own MjData to the arm's joint angles `qpos_arm` (rad): its kinematics (site poses) computed."""
@@ -87,6 +90,11 @@ class DifferentialIK:
         q = start
         data = self.data
         target = np.ascontiguousarray(world_T_target, dtype=float)
+        if self._native:  # the same calls in the same order (sim/native_steps.py), without the Python between
+            return native_steps.ik_servo_step(self.model._address, data._address, data.qpos, self._qpos_rows.start,
+                                              start, data.site_xpos, data.site_xmat, site_id, target, self._jacp,
+                                              self._jacr, self._dof0, self.e1_weight, self.rest[2], self.damping**2,
+                                              iterations, self.velocity_limits, dt, self._q_min, self._q_max)
         for _ in range(iterations):
             self._move_to(q)
             self._jacobian_rows(site_id)

@@ -83,7 +83,7 @@ class InkLayer:
         self._touched_steps = 0  # of the stored steps, those with a tuft on the plate (none: nothing to remove)
         self._xy = np.full((world.steps_per_tick, n, 2), np.nan)
         self._force = np.zeros((world.steps_per_tick, n))
-        world.add_step_hook("ink", self._step)
+        world.add_step_hook("ink", self._step, contact_free=self._contact_free_steps)
         world.add_hook("ink", self._tick)
 
     # ------------------------------------------------------------------ per physics step
@@ -128,6 +128,17 @@ class InkLayer:
         else:
             self.step_force_n = 0.0
         self._steps += 1
+
+    def _contact_free_steps(self, world: SimWorld, times: np.ndarray) -> None:
+        """_step for steps without contacts (mjData.ncon == 0): no tuft touches in any of them."""
+        for _ in range(len(times)):
+            if self._steps == len(self._force):
+                self.flush()
+            k = self._steps
+            self._xy[k] = np.nan
+            self._force[k] = 0.0
+            self._steps += 1
+        self.step_force_n = 0.0
 
     # ------------------------------------------------------------------ per control tick
     def flush(self) -> float:
