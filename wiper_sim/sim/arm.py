@@ -21,6 +21,7 @@ assets/ezgripper/ezgripper.xml, every colliding geom under `wiper_pad_body`) and
 from __future__ import annotations
 
 from collections import deque
+from itertools import repeat
 
 import mujoco
 import numpy as np
@@ -213,6 +214,7 @@ class SimArm:
         # does at its own rate): per control tick the actuator torque changes too much within the tick.
         # The same sensing from compiled code for the steps in which nothing touches (sim/native_steps.py).
         self._native_fields = self._native_data_fields()
+        self._native_bound: tuple = (None,)  # (data, the runner's arguments that stay while data does)
         world.add_step_hook("arm", self._after_step, contact_free=self._contact_free_steps,
                             native=self._native_sensed_steps if self._native_fields is not None else None)
 
@@ -398,14 +400,19 @@ class SimArm:
     def _native_sensed_steps(self, n: int, times: np.ndarray) -> int:
         """Up to n physics steps with this hook's sensing, natively (the world's NativeSteps): the same calls, in
         the same order, with the same noise draws as _after_step's. Returns the steps run (0: none here)."""
-        world, data, fields = self.world, self.world.data, self._native_fields
-        if fields.data is not data:
-            return 0
-        views = self._step_views
-        if views[0] is not data:
-            views = self._step_views = (data, data.qvel, data.sensordata, data.qacc, data.qfrc_bias)
+        world, data = self.world, self.world.data
+        bound = self._native_bound
+        if bound[0] is not data:
+            fields = self._native_fields
+            if fields.data is not data:
+                return 0
+            bound = self._native_bound = (data, (world.model._address, data._address, fields.ncon, fields.time,
+                                                 self._mass, self._sensing, self._sensed_mass_prev, self._dof0,
+                                                 data.qvel, data.sensordata, self._torque0, data.qacc,
+                                                 data.qfrc_bias, self._neg_damping))
         dt = world.model.opt.timestep
-        if self.torque_noise > 0.0:
+        noisy = self.torque_noise > 0.0
+        if noisy:
             block, used = self._noise_block
             if used == len(block):  # drawn where _after_step would draw it: no other draw falls between
                 block, used = world.rng.normal(0.0, self.torque_noise, (world.steps_per_tick, 7)), 0
@@ -416,12 +423,10 @@ class SimArm:
         else:
             rows = self._zero_noise_rows(n)
         alpha = self._lowpass_alpha_at[1] if dt == self._lowpass_alpha_at[0] else self._lowpass_alpha(dt)
-        done = native_steps.sensed_steps(world.model._address, data._address, n, fields.ncon, fields.time, times,
-                                         self._mass, self._sensing, self._sensed_mass_prev, self._dof0, views[1],
-                                         views[2], self._torque0, views[3], self._sense_kv_dt, rows, views[4],
-                                         self._neg_damping, dt, self.observer_gain_per_s, alpha)
-        sensed = done - 1 if fields.ncon[0] > 0 else done
-        if self.torque_noise > 0.0:
+        done = native_steps.sensed_steps(*bound[1], n, times, self._sense_kv_dt, rows, dt, self.observer_gain_per_s,
+                                         alpha)
+        sensed = done - 1 if data.ncon else done
+        if noisy:
             self._noise_block = (block, used + sensed)
         if sensed:
             self.tau_ext = self._sensing[3].copy()
@@ -435,7 +440,7 @@ class SimArm:
 
     def _contact_free_steps(self, world: SimWorld, times: np.ndarray) -> None:
         """_after_step's record for steps without contacts (the sensing itself ran natively): no pad force."""
-        self._true_pad_steps.extend((t, 0.0) for t in times.tolist())
+        self._true_pad_steps.extend(zip(times.tolist(), repeat(0.0)))
 
     def _lowpass_alpha(self, dt: float) -> float:
         """The low-pass's step gain for a step of dt s (WrenchFilter's), kept for the last dt."""

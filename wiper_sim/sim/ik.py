@@ -91,10 +91,7 @@ class DifferentialIK:
         data = self.data
         target = np.ascontiguousarray(world_T_target, dtype=float)
         if self._native:  # the same calls in the same order (sim/native_steps.py), without the Python between
-            return native_steps.ik_servo_step(self.model._address, data._address, data.qpos, self._qpos_rows.start,
-                                              start, data.site_xpos, data.site_xmat, site_id, target, self._jacp,
-                                              self._jacr, self._dof0, self.e1_weight, self.rest[2], self.damping**2,
-                                              iterations, self.velocity_limits, dt, self._q_min, self._q_max)
+            return native_steps.ik_servo_step(*self._native_arguments(), start, site_id, target, iterations, dt)
         for _ in range(iterations):
             self._move_to(q)
             self._jacobian_rows(site_id)
@@ -103,6 +100,18 @@ class DifferentialIK:
         # The whole step scaled (keeping its direction) so that no joint exceeds its speed limit, then held inside
         # the software limits.
         return limited_step(start, q, self.velocity_limits, dt, self._q_min, self._q_max)
+
+    def _native_arguments(self) -> tuple:
+        """ik_servo_step's arguments that stay while the settings do (made again when one of them changes)."""
+        key = (self.e1_weight, self.rest[2], self.damping)
+        cached = getattr(self, "_native_args", None)
+        if cached is None or cached[0] != key:
+            data = self.data
+            cached = self._native_args = (key, (
+                self.model._address, data._address, data.qpos, self._qpos_rows.start, data.site_xpos, data.site_xmat,
+                self._jacp, self._jacr, self._dof0, self.e1_weight, self.rest[2], self.damping**2,
+                self.velocity_limits, self._q_min, self._q_max))
+        return cached[1]
 
     def solve(self, qpos_init: np.ndarray, world_T_target: np.ndarray, site_id: int,
               tolerance_m: float = 1e-5, max_iterations: int = 300) -> tuple[np.ndarray, float]:

@@ -143,8 +143,8 @@ class DataFields:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def sensed_steps(model_address, data_address, n, ncon, time, times, mass, state, mass_prev, dof0, qvel, sensordata,
-                 torque0, qacc, kv_dt, noise_rows, qfrc_bias, neg_damping, dt, gain, alpha):
+def sensed_steps(model_address, data_address, ncon, time, mass, state, mass_prev, dof0, qvel, sensordata, torque0,
+                 qacc, qfrc_bias, neg_damping, n, times, kv_dt, noise_rows, dt, gain, alpha):
     """Up to `n` physics steps, each followed by the arm's torque sensing (observe_step with noise_rows[k]);
     times[k] gets step k's new sim time. Stops after the first step that leaves ncon[0] > 0, without sensing it.
     Returns the steps run; the sensed ones are that less one where ncon[0] > 0 on return."""
@@ -161,8 +161,8 @@ def sensed_steps(model_address, data_address, n, ncon, time, times, mass, state,
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def ik_servo_step(model_address, data_address, qpos_full, qpos0, start, site_xpos, site_xmat, site, target, jacp,
-                  jacr, dof0, e1_weight, e1_rest, damping_sq, iterations, velocity_limits, dt, q_min, q_max):
+def ik_servo_step(model_address, data_address, qpos_full, qpos0, site_xpos, site_xmat, jacp, jacr, dof0, e1_weight,
+                  e1_rest, damping_sq, velocity_limits, q_min, q_max, start, site, target, iterations, dt):
     """sim/ik.DifferentialIK.step in one call, on the IK's own MjData: per iteration the arm's joints (7,) set in
     qpos_full from qpos0, mj_kinematics, mj_comPos, mj_jacSite into jacp, jacr (3, nv), then ik_iteration; the
     step limited as limited_step limits it. Returns the new (7,) set-point."""
@@ -191,10 +191,9 @@ def warm_up() -> float:
     fields = DataFields(data)
     nv, z7 = model.nv, np.zeros(7)
     qvel_like = np.zeros(max(nv, 7))
-    sensed_steps(model._address, data._address, 0, fields.ncon, fields.time, np.zeros(1), np.zeros((nv, nv)),
-                 np.zeros((5, 7)), np.zeros((7, 7)), 0, qvel_like, qvel_like, 0, qvel_like, z7, np.zeros((1, 7)),
-                 qvel_like, z7, 0.002, 60.0, 0.1)
-    ik_servo_step(model._address, data._address, data.qpos, 0, z7, data.site_xpos, data.site_xmat, 0, np.eye(4),
-                  np.zeros((3, nv)), np.zeros((3, nv)), 0, 0.3, 0.0, 4e-4, 0, np.ones(7), 0.01, -np.ones(7),
-                  np.ones(7))
+    sensed_steps(model._address, data._address, fields.ncon, fields.time, np.zeros((nv, nv)), np.zeros((5, 7)),
+                 np.zeros((7, 7)), 0, qvel_like, qvel_like, 0, qvel_like, qvel_like, z7, 0, np.zeros(1), z7,
+                 np.zeros((1, 7)), 0.002, 60.0, 0.1)
+    ik_servo_step(model._address, data._address, data.qpos, 0, data.site_xpos, data.site_xmat, np.zeros((3, nv)),
+                  np.zeros((3, nv)), 0, 0.3, 0.0, 4e-4, np.ones(7), -np.ones(7), np.ones(7), z7, 0, np.eye(4), 0, 0.01)
     return time.perf_counter() - start

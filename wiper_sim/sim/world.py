@@ -46,6 +46,7 @@ class SimWorld:
         self._native: tuple[str, NativeSteps] | None = None  # (the step hook it does the work of, the runner)
         self._step_times = np.zeros(self.steps_per_tick)
         self._ticked = False  # the first tick runs through the bindings (sim/native_steps.py says why)
+        self._batchable: tuple = (None, False)  # (the step-hook list checked, whether each hook has a batch)
         self.step_torque_law: Callable[[], None] | None = None
         self._plate_body = self.model.body("plate").id  # world_T_plate runs every control tick: no name lookup
         self._set_stage()
@@ -110,7 +111,11 @@ class SimWorld:
         """The tick's steps run natively while none leaves a contact; returns how many ran (their step hooks done:
         the runner's own, the others' batches, and every hook for a last step that left a contact)."""
         native, step_hooks = self._native, self._step_hooks
-        if native is None or not self._ticked or any(name not in self._contact_free for name, _ in step_hooks):
+        if native is None or not self._ticked:
+            return 0
+        if self._batchable[0] is not step_hooks:  # every step hook has a contact-free batch (checked once a list)
+            self._batchable = (step_hooks, all(name in self._contact_free for name, _ in step_hooks))
+        if not self._batchable[1]:
             return 0
         times = self._step_times
         done = native[1](self.steps_per_tick, times)
