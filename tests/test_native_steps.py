@@ -121,3 +121,19 @@ def test_the_native_ik_servo_step_equals_the_python_one():
         plain = arm.ik.step(q, target, site, world.control_dt)
         assert np.array_equal(fast, plain)
         q = fast
+
+
+def test_without_the_native_library_the_arm_steps_through_the_bindings(monkeypatch):
+    monkeypatch.setattr(native_steps, "_UNAVAILABLE", "no libmujoco here (test)")
+    native_steps.field_offsets.cache_clear()
+    try:
+        assert native_steps.available() == (False, "no libmujoco here (test)")
+        world = SimWorld(load_scenario())
+        arm = SimArm(world)
+        assert world._native is None and arm._native_fields is None
+        world.run_for(0.05)
+        assert world.time == pytest.approx(0.05)
+    finally:
+        monkeypatch.undo()
+        native_steps.field_offsets.cache_clear()
+    assert native_steps.available()[0]

@@ -46,13 +46,22 @@ class NativeUnavailable(RuntimeError):
     """The native step path cannot be used here (the reason in the message); the bindings' path runs instead."""
 
 
-_UNAVAILABLE: str | None = None
-try:
-    # Loaded into the process once; the dynamic loader hands back the library the bindings already hold, so the
-    # symbols below are the bindings' own functions, with MuJoCo's global state (callbacks, log handler) shared.
-    llvm_binding.load_library_permanently(_library_path())
-except (NativeUnavailable, RuntimeError, OSError) as error:
-    _UNAVAILABLE = str(error)
+def _load() -> str | None:
+    """Load the library for compiled code; returns why not, or None. The dynamic loader hands back the library the
+    bindings already hold, so the symbols below are the bindings' own functions, with MuJoCo's global state
+    (callbacks, log handler) shared; its version must be the bindings' (the struct layouts are)."""
+    try:
+        path = _library_path()
+        version = ctypes.CDLL(path).mj_version()
+        if version != mujoco.mj_version():
+            return f"{path} is MuJoCo {version}, the bindings are {mujoco.mj_version()}"
+        llvm_binding.load_library_permanently(path)
+    except (NativeUnavailable, RuntimeError, OSError, AttributeError) as error:
+        return str(error)
+    return None
+
+
+_UNAVAILABLE: str | None = _load()
 
 # Pointers pass as 64-bit integers (the MjModel's and MjData's `_address`, an array's .ctypes.data).
 _mj_step = types.ExternalFunction("mj_step", types.void(types.uint64, types.uint64))
