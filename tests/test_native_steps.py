@@ -137,3 +137,13 @@ def test_without_the_native_library_the_arm_steps_through_the_bindings(monkeypat
         monkeypatch.undo()
         native_steps.field_offsets.cache_clear()
     assert native_steps.available()[0]
+
+
+def test_the_runner_stays_off_while_its_hook_is_not_among_the_step_hooks():
+    world = SimWorld(load_scenario())
+    SimArm(world)
+    world.tick()
+    world._step_hooks = [(name, hook) for name, hook in world._step_hooks if name != "arm"]
+    assert world._native_steps() == 0
+    world._step_hooks = world._step_hooks + [("check", lambda w, dt: None)]  # a hook without a batch
+    assert world._native_steps() == 0

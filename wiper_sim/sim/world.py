@@ -113,8 +113,9 @@ class SimWorld:
         native, step_hooks = self._native, self._step_hooks
         if native is None or not self._ticked:
             return 0
-        if self._batchable[0] is not step_hooks:  # every step hook has a contact-free batch (checked once a list)
-            self._batchable = (step_hooks, all(name in self._contact_free for name, _ in step_hooks))
+        if self._batchable[0] is not step_hooks:  # checked once a list: the runner's own hook is one of them, and
+            names = [name for name, _ in step_hooks]  # every hook has a contact-free batch
+            self._batchable = (step_hooks, native[0] in names and all(n in self._contact_free for n in names))
         if not self._batchable[1]:
             return 0
         times = self._step_times
