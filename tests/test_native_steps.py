@@ -147,3 +147,16 @@ def test_the_runner_stays_off_while_its_hook_is_not_among_the_step_hooks():
     assert world._native_steps() == 0
     world._step_hooks = world._step_hooks + [("check", lambda w, dt: None)]  # a hook without a batch
     assert world._native_steps() == 0
+
+
+def test_a_tick_begun_in_contact_or_short_of_memory_runs_through_the_bindings(monkeypatch):
+    world, arm, ink, runs = _cell(True)
+    world.tick()
+    assert arm._native_sensed_steps(5, np.zeros(5)) == 5
+    monkeypatch.setattr(native_steps, "MEMORY_SHARE", world.data.maxuse_arena / world.data.narena)
+    assert arm._native_sensed_steps(5, np.zeros(5)) == 0
+    monkeypatch.undo()
+    world_T_stage = world.cell.world_T_stage
+    arm.reset_to(arm.solve_ik(facing_stage_pose(world_T_stage, (0.0, -0.06, 0.0), -0.004), "wiper"))
+    world.tick()
+    assert world.data.ncon > 0 and arm._native_sensed_steps(5, np.zeros(5)) == 0

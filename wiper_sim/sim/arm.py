@@ -401,6 +401,8 @@ class SimArm:
         """Up to n physics steps with this hook's sensing, natively (the world's NativeSteps): the same calls, in
         the same order, with the same noise draws as _after_step's. Returns the steps run (0: none here)."""
         world, data = self.world, self.world.data
+        if data.ncon or not native_steps.memory_headroom(data):  # sim/native_steps.py: when it may run
+            return 0
         bound = self._native_bound
         if bound[0] is not data:
             fields = self._native_fields

@@ -13,9 +13,12 @@ an offset found once a process by probing a small model (`field_offsets`); where
 unambiguously, the native path is off and every step runs through the bindings.
 
 One thing the bindings do that this path does not: they turn a MuJoCo error (mju_error) into a Python exception.
-Called from here, MuJoCo's default handler prints the error and ends the process. The world therefore runs its
-first tick through the bindings, and the native path runs only contact-free steps, whose memory use is the same
-step after step; and it is never used while a MuJoCo callback (mjcb_*) is installed.
+Called from here, MuJoCo's default handler prints the error and ends the process. In a step the error that can
+arise is running out of the arena's memory, so the world runs its first tick through the bindings, a tick runs
+natively only from a state without contacts and stops at the first step that makes one, and only while the most
+memory any step has used (mjData.maxuse_arena + maxuse_stack) is under a quarter of the arena (`MEMORY_SHARE`;
+the default cell uses ~7 kB of 14 MB without contacts). It is never used while a MuJoCo callback (mjcb_*) is
+installed (checked when the arm is made).
 """
 
 from __future__ import annotations
@@ -82,6 +85,12 @@ _PROBE_XML = """
 </mujoco>
 """
 _CHUNK = 1024  # bytes read at a time while looking for the end of mjData's scalar header
+MEMORY_SHARE = 0.25  # of the arena: a state whose steps have used more than this is stepped through the bindings
+
+
+def memory_headroom(data: mujoco.MjData) -> bool:
+    """Whether every step so far used under MEMORY_SHARE of the arena (stack and arena allocations together)."""
+    return data.maxuse_arena + data.maxuse_stack < MEMORY_SHARE * data.narena
 
 
 @functools.lru_cache(maxsize=1)
