@@ -215,6 +215,7 @@ class SimArm:
         # The same sensing from compiled code for the steps in which nothing touches (sim/native_steps.py).
         self._native_fields = self._native_data_fields()
         self._native_bound: tuple = (None,)  # (data, the runner's arguments that stay while data does)
+        self._no_noise = np.zeros((world.steps_per_tick, 7))  # the runner's noise rows when the sensors have none
         world.add_step_hook("arm", self._after_step, contact_free=self._contact_free_steps,
                             native=self._native_sensed_steps if self._native_fields is not None else None)
 
@@ -377,11 +378,7 @@ class SimArm:
         mujoco.mj_fullM(world.model, data, self._mass)
         noise = _ZERO7
         if self.torque_noise > 0.0:
-            # A tick's noise is drawn at its first step, in one call: the values seven at a time would give, at
-            # the same place in the world generator's stream (no other draw falls between a tick's steps).
-            block, used = self._noise_block
-            if used == len(block):
-                block, used = world.rng.normal(0.0, self.torque_noise, (world.steps_per_tick, 7)), 0
+            block, used = self._tick_noise(world)
             self._noise_block = (block, used + 1)
             noise = block[used]
         alpha = self._lowpass_alpha_at[1] if dt == self._lowpass_alpha_at[0] else self._lowpass_alpha(dt)
@@ -415,15 +412,12 @@ class SimArm:
         dt = world.model.opt.timestep
         noisy = self.torque_noise > 0.0
         if noisy:
-            block, used = self._noise_block
-            if used == len(block):  # drawn where _after_step would draw it: no other draw falls between
-                block, used = world.rng.normal(0.0, self.torque_noise, (world.steps_per_tick, 7)), 0
-                self._noise_block = (block, used)
+            block, used = self._tick_noise(world)  # drawn before the first step: no other draw falls between
             rows = block[used:]
-            if len(rows) < n:  # a tick begun by steps taken elsewhere: the per-step path keeps the stream's order
-                return 0
         else:
-            rows = self._zero_noise_rows(n)
+            rows = self._no_noise
+        if len(rows) < n:  # a tick begun by steps taken elsewhere: the per-step path keeps the stream's order
+            return 0
         alpha = self._lowpass_alpha_at[1] if dt == self._lowpass_alpha_at[0] else self._lowpass_alpha(dt)
         done = native_steps.sensed_steps(*bound[1], n, times, self._sense_kv_dt, rows, dt, self.observer_gain_per_s,
                                          alpha)
@@ -434,11 +428,15 @@ class SimArm:
             self.tau_ext = self._sensing[3].copy()
         return done
 
-    def _zero_noise_rows(self, n: int) -> np.ndarray:
-        rows = getattr(self, "_zeros_n7", None)
-        if rows is None or len(rows) < n:
-            rows = self._zeros_n7 = np.zeros((n, 7))
-        return rows
+    def _tick_noise(self, world: SimWorld) -> tuple[np.ndarray, int]:
+        """The tick's sensor noise (steps_per_tick, 7) N·m and the rows of it used. A tick's noise is drawn at its
+        first step, in one call: the values seven at a time would give, at the same place in the world generator's
+        stream (no other draw falls between a tick's steps)."""
+        block, used = self._noise_block
+        if used == len(block):
+            block, used = world.rng.normal(0.0, self.torque_noise, (world.steps_per_tick, 7)), 0
+            self._noise_block = (block, used)
+        return block, used
 
     def _contact_free_steps(self, world: SimWorld, times: np.ndarray) -> None:
         """_after_step's record for steps without contacts (the sensing itself ran natively): no pad force."""
