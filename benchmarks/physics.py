@@ -8,7 +8,8 @@ physics_rtf: simulated seconds per wall second of the full cell (arm, gripper, s
 replay_step_rtf: the same motion replayed with bare mj_step (its actuator commands, tick by tick, from the same
   start state; replay_matches: it ends in the same state bit for bit): physics_rtf with no Python around the step.
 kernel_load_s: loading the compiled per-step code (sim/step_kernels.py, sim/native_steps.py) in this process, before
-  the clock starts (~1 s from numba's cache; its first run on a machine compiles, a few seconds more); every trial's process pays it.
+  the clock starts (~1 s from numba's cache; its first run on a machine compiles, a few seconds more); every trial's
+  process pays it.
 render_ms_fast_720p / render_ms_quality_720p: median ms per 1280x720 gripper-camera frame, decals uploaded.
 """
 

@@ -21,10 +21,11 @@ import numpy as np
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def offset_concentrations(points, normals, bin_px):
-    """(k,) float64, one per direction normals[a] (2,; unit length in the angle search): the sum of squares of the 3-bin moving sum of the points'
-    (n, 2) px histogram of offsets w = points @ normals[a], binned by bin_px from the smallest offset (the bins
-    np.bincount(((w - w.min()) / bin_px).astype(int64)) gives; 9x the sum of squares of the histogram's 3-bin
-    moving average, "same" size, zero beyond its ends). Exact: integer counts, below 2^53. bin_px > 0."""
+    """(k,) float64, one per direction normals[a] (2,; unit length in the angle search): the sum of squares of the
+    3-bin moving sum of the points' (n, 2) px histogram of offsets w = points @ normals[a], binned by bin_px from the
+    smallest offset (the bins np.bincount(((w - w.min()) / bin_px).astype(int64)) gives; 9x the sum of squares of
+    the histogram's 3-bin moving average, "same" size, zero beyond its ends). Exact: integer counts, below 2^53.
+    bin_px > 0."""
     n, k = points.shape[0], normals.shape[0]
     extent = np.sqrt((points[:, 0].max() - points[:, 0].min()) ** 2 + (points[:, 1].max() - points[:, 1].min()) ** 2)
     longest = 0.0

@@ -392,7 +392,10 @@ class SimArm:
         """The world's mjData fields the native steps read, or None where that path cannot run here."""
         if native_steps.callbacks_installed() or not native_steps.available()[0]:
             return None
-        return native_steps.DataFields(self.world.data)
+        try:
+            return native_steps.DataFields(self.world.data)
+        except native_steps.NativeUnavailable:  # the probed offsets do not read this data's fields: the bindings
+            return None
 
     def _native_sensed_steps(self, n: int, times: np.ndarray) -> int:
         """Up to n physics steps with this hook's sensing, natively (the world's NativeSteps): the same calls, in

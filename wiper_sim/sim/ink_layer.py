@@ -114,7 +114,15 @@ class InkLayer:
         return idx, xy, force
 
     def _step(self, world: SimWorld, dt: float) -> None:
-        idx, xy, force = self.pad_contacts()
+        self._store_step(*self.pad_contacts())
+
+    def _contact_free_steps(self, world: SimWorld, times: np.ndarray) -> None:
+        """_step for steps without contacts (mjData.ncon == 0): no tuft touches in any of them."""
+        for _ in range(len(times)):
+            self._store_step(*_NO_TUFTS)
+
+    def _store_step(self, idx: np.ndarray, xy: np.ndarray, force: np.ndarray) -> None:
+        """Keep one physics step's touching tufts (pad_contacts' arrays) for the tick's flush."""
         if self._steps == len(self._force):  # more steps than a tick's (a caller stepping on its own): apply now
             self.flush()
         k = self._steps
@@ -128,17 +136,6 @@ class InkLayer:
         else:
             self.step_force_n = 0.0
         self._steps += 1
-
-    def _contact_free_steps(self, world: SimWorld, times: np.ndarray) -> None:
-        """_step for steps without contacts (mjData.ncon == 0): no tuft touches in any of them."""
-        for _ in range(len(times)):
-            if self._steps == len(self._force):
-                self.flush()
-            k = self._steps
-            self._xy[k] = np.nan
-            self._force[k] = 0.0
-            self._steps += 1
-        self.step_force_n = 0.0
 
     # ------------------------------------------------------------------ per control tick
     def flush(self) -> float:
