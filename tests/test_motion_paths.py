@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from wiper_sim.geometry import look_at_rotation, make_pose
+from wiper_sim.geometry import axis_angle, look_at_rotation, make_pose, turn_fraction
 from wiper_sim.robot.motion import (Arc, Chain, JointLine, Line, MotionError, cross_spray_path, follow_joints,
                                    trapezoid_duration)
 
@@ -33,6 +33,25 @@ def test_arc_keeps_distance_and_pointing():
         assert np.linalg.norm(to_centre) == pytest.approx(0.1)
         assert np.dot(pose[:3, 2], to_centre / 0.1) == pytest.approx(1.0)
     assert np.rad2deg(arc.angle_at(arc.duration_s)) == pytest.approx(50.0)
+
+
+def test_lines_and_arcs_give_the_geodesic_poses_bit_for_bit():
+    """The paths work their per-tick constants out once; the poses must stay the plain formulas' (a trial's record
+    depends on the last bit of every set-point)."""
+    rng = np.random.default_rng(7)
+    for k in range(60):
+        r0 = axis_angle(rng.normal(size=3), rng.uniform(0.0, 3.0))
+        r1 = r0 if k % 3 == 0 else axis_angle(rng.normal(size=3), rng.uniform(0.0, 2.0)) @ r0
+        start, goal = make_pose(r0, rng.normal(size=3)), make_pose(r1, rng.normal(size=3))
+        line = Line(start, goal, rng.uniform(0.01, 0.2))
+        arc = Arc(start, rng.normal(size=3), rng.normal(size=3), rng.uniform(-2.0, 2.0), rng.uniform(0.01, 0.2))
+        for t in np.linspace(-0.1, max(line.duration_s, arc.duration_s) + 0.1, 23):
+            s = line.fraction_at(t)
+            expected = make_pose(turn_fraction(r0, line._turn, s), (1.0 - s) * start[:3, 3] + s * goal[:3, 3])
+            assert np.array_equal(line.pose_at(t), expected)
+            rotation = axis_angle(arc.axis, arc.angle_at(t))
+            expected = make_pose(rotation @ r0, arc.centre + rotation @ (start[:3, 3] - arc.centre))
+            assert np.array_equal(arc.pose_at(t), expected)
 
 
 def test_cross_spray_is_three_and_three_reciprocations_of_length_2l():

@@ -51,9 +51,18 @@ def rot_z(angle: float) -> np.ndarray:
 
 def axis_angle(axis, angle: float) -> np.ndarray:
     """Rotation matrix for a rotation of `angle` rad about the unit vector `axis` (Rodrigues)."""
+    return rotation_about(axis_skew(axis), angle)
+
+
+def axis_skew(axis) -> np.ndarray:
+    """The cross-product matrix [a]x of `axis` made unit: what a rotation about it needs, for `rotation_about`."""
     axis = np.asarray(axis, dtype=float)
     axis = axis / np.linalg.norm(axis)
-    skew = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+
+
+def rotation_about(skew: np.ndarray, angle: float) -> np.ndarray:
+    """The rotation of `angle` rad about the axis whose `axis_skew` is `skew` (Rodrigues' formula)."""
     return np.eye(3) + np.sin(angle) * skew + (1.0 - np.cos(angle)) * skew @ skew
 
 

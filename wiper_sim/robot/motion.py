@@ -15,7 +15,7 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from wiper_sim.geometry import axis_angle, make_pose, rotation_log, turn_fraction
+from wiper_sim.geometry import axis_skew, make_pose, rotation_about, rotation_log
 
 DEFAULT_ACCEL_M_S2 = 0.5  # tool acceleration limit for path timing; the iiwa does far more, the mist prefers less
 # A free joint-space move's speed and acceleration (rad/s, rad/s²): about a fifth of the iiwa 14's slowest axis
@@ -111,6 +111,13 @@ class Line:
         else:
             self._scale = (self._angle, self.angular_speed_rad_s, self.angular_speed_rad_s * 2.0)
         self.duration_s = max(t_lin, t_rot)
+        # pose_at's constants, worked out once: a path is asked for a pose every control tick (turn_fraction's
+        # arithmetic, in its order, so the poses are its own bit for bit).
+        self._p0 = tuple(float(v) for v in self.start[:3, 3])
+        self._p1 = tuple(float(v) for v in self.goal[:3, 3])
+        turn_angle = np.linalg.norm(self._turn)
+        self._turn_about = (axis_skew(self._turn / turn_angle), turn_angle) if turn_angle >= 1e-12 else None
+        self._unturned = make_pose(self.start[:3, :3])  # start's orientation, for a line that does not turn
 
     def fraction_at(self, t: float) -> float:
         total, speed, accel = self._scale
@@ -120,8 +127,16 @@ class Line:
 
     def pose_at(self, t: float) -> np.ndarray:
         s = self.fraction_at(t)
-        position = (1.0 - s) * self.start[:3, 3] + s * self.goal[:3, 3]
-        return make_pose(turn_fraction(self.start[:3, :3], self._turn, s), position)
+        if self._turn_about is None:
+            pose = self._unturned.copy()
+        else:
+            skew, angle = self._turn_about
+            pose = np.eye(4)
+            pose[:3, :3] = rotation_about(skew, s * angle) @ self.start[:3, :3]
+        r = 1.0 - s
+        (x0, y0, z0), (x1, y1, z1) = self._p0, self._p1
+        pose[0, 3], pose[1, 3], pose[2, 3] = r * x0 + s * x1, r * y0 + s * y1, r * z0 + s * z1
+        return pose
 
 
 @dataclass
@@ -151,6 +166,10 @@ class Arc:
             raise MotionError(f"arc radius = {self.radius_m:.2e} m: the tcp must not sit on the rotation axis")
         self.arc_length_m = abs(self.angle_rad) * self.radius_m
         self.duration_s = trapezoid_duration(self.arc_length_m, self.speed_m_s, self.accel_m_s2)
+        # pose_at's constants, worked out once (axis_angle's arithmetic, in its order): the axis as a skew matrix
+        # and the start position relative to the centre.
+        self._axis_skew = axis_skew(self.axis)
+        self._offset = self.start[:3, 3] - self.centre
 
     def angle_at(self, t: float) -> float:
         if self.arc_length_m <= 0.0:
@@ -159,10 +178,10 @@ class Arc:
         return s * self.angle_rad
 
     def pose_at(self, t: float) -> np.ndarray:
-        rotation = axis_angle(self.axis, self.angle_at(t))
+        rotation = rotation_about(self._axis_skew, self.angle_at(t))
         pose = np.eye(4)
         pose[:3, :3] = rotation @ self.start[:3, :3]
-        pose[:3, 3] = self.centre + rotation @ (self.start[:3, 3] - self.centre)
+        pose[:3, 3] = self.centre + rotation @ self._offset
         return pose
 
 
