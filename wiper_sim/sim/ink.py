@@ -1,4 +1,5 @@
-"""The ink stain on the plate face and its removal under the wiping pad (pure numpy/scipy, no MuJoCo).
+"""The ink stain on the plate face and its removal under the wiping pad (numpy, scipy and the compiled removal of
+sim/ink_kernels.py; no MuJoCo).
 
 Frames and layout (docs/CONTRACTS.md): every grid is an (n, n) array over the whole front face of the plate,
 n = plate_size_mm / cell_mm, laid out like an image of the plate seen from the robot. Cell (row i, col j) has its
@@ -53,11 +54,12 @@ import numpy as np
 from scipy import ndimage
 
 from wiper_sim.config import InkConfig
+from wiper_sim.sim import ink_kernels
 
 INK_RGB = (30, 60, 170)
 """Colour of the water-based blue ink as rendered (8-bit sRGB)."""
 
-_KPA_PER_N_PER_MM2 = 1000.0  # 1 N/mm² = 1 MPa = 1000 kPa
+KPA_PER_N_PER_MM2 = 1000.0  # 1 N/mm² = 1 MPa = 1000 kPa
 
 
 class InkField:
@@ -191,9 +193,10 @@ class InkField:
             return 0.0
         points, forces, vel, speed = points[keep], forces[keep], vel[keep], speed[keep]
         r0, r1, c0, c1, cells = r0[keep], r1[keep], c0[keep], c1[keep], cells[keep]
-        pressure_kpa = forces / (cells * self.cell_mm ** 2) * _KPA_PER_N_PER_MM2
+        pressure_kpa = forces / (cells * self.cell_mm ** 2) * KPA_PER_N_PER_MM2
         direction = vel / speed[:, None]
-        strip = self._smear_rects(points, half, direction)
+        strip = ink_kernels.smear_strips(points, np.ascontiguousarray(np.broadcast_to(half, points.shape)), direction,
+                                         self.n, self.cell_mm, self.plate_size_mm, self.config.smear_width_mm)
         live = (strip[0] <= strip[1]) & (strip[2] <= strip[3])
         wr0, wr1 = min(r0.min(), strip[0][live].min(initial=r0.min())), max(r1.max(), strip[1][live].max(initial=0))
         wc0, wc1 = min(c0.min(), strip[2][live].min(initial=c0.min())), max(c1.max(), strip[3][live].max(initial=0))
@@ -221,19 +224,9 @@ class InkField:
             centres_plate_mm: (K, 2) tile centres, plate x, y (mm).
             patch_half_size_mm: (2,) or (K, 2) half-sizes along plate x and y (mm, > 0).
         """
-        points = np.asarray(centres_plate_mm, dtype=float).reshape(-1, 2)
-        half = np.broadcast_to(np.asarray(patch_half_size_mm, dtype=float), points.shape)
-        # As _index_bounds and _clip, in few array operations: this runs at every physics step.
-        size, cell, n = self.plate_size_mm / 2, self.cell_mm, self.n
-        lo = np.ceil((np.column_stack([points[:, 0] - half[:, 0] + size, size - points[:, 1] - half[:, 1]])) / cell
-                     - 0.5 - 1e-9).astype(int)                     # (c0, r0)
-        hi = np.floor((np.column_stack([points[:, 0] + half[:, 0] + size, size - points[:, 1] + half[:, 1]])) / cell
-                      - 0.5 + 1e-9).astype(int)                    # (c1, r1)
-        hi = np.maximum(hi, lo)
-        cells = np.prod(hi - lo + 1, axis=1).astype(float)
-        lo, hi = np.minimum(np.maximum(lo, 0), n), np.maximum(np.minimum(hi, n - 1), -1)
-        on = (lo <= hi).all(axis=1)
-        return lo[:, 1], hi[:, 1], lo[:, 0], hi[:, 0], cells, on
+        points = np.ascontiguousarray(np.asarray(centres_plate_mm, dtype=float).reshape(-1, 2))
+        half = np.ascontiguousarray(np.broadcast_to(np.asarray(patch_half_size_mm, dtype=float), points.shape))
+        return ink_kernels.tile_bounds(points, half, self.n, self.cell_mm, self.plate_size_mm)  # compiled
 
     def preston_depth_um(self, normal_forces_n, cells, sliding_mm) -> np.ndarray:
         """Preston's removal depth (µm of loose film) of tiles over one step: k (p - p_pickup)+ · s.
@@ -244,10 +237,9 @@ class InkField:
             sliding_mm: (K,) sliding distance of each tile on the plate during the step (mm, >= 0).
         """
         cfg = self.config
-        area_mm2 = np.asarray(cells, dtype=float) * self.cell_mm ** 2
-        pressure_kpa = np.asarray(normal_forces_n, dtype=float) / area_mm2 * _KPA_PER_N_PER_MM2
-        return cfg.preston_k_um_per_kpa_mm * np.maximum(pressure_kpa - cfg.pickup_pressure_kpa, 0.0) * \
-            np.asarray(sliding_mm, dtype=float)
+        return ink_kernels.preston_depth(np.asarray(normal_forces_n, dtype=float), np.asarray(cells, dtype=float),
+                                         np.asarray(sliding_mm, dtype=float), self.cell_mm ** 2,
+                                         cfg.preston_k_um_per_kpa_mm, cfg.pickup_pressure_kpa, KPA_PER_N_PER_MM2)
 
     def remove_tiles(self, r0, r1, c0, c1, depth_um, directions) -> float:
         """Lift a Preston budget `depth_um` (µm, per tile, summed over any number of steps) under each tile, loose
@@ -257,31 +249,23 @@ class InkField:
         Budgets add: removing b1 then b2 under a cell lifts exactly what b1 + b2 at once does, so a caller may sum a
         tile's per-physics-step depths while it covers the same cells and slides the same way, and apply them once.
         """
-        r0, r1, c0, c1 = (np.asarray(v, dtype=int).reshape(-1) for v in (r0, r1, c0, c1))
+        r0, r1, c0, c1 = (np.asarray(v, dtype=np.int64).reshape(-1) for v in (r0, r1, c0, c1))
         depth = np.asarray(depth_um, dtype=float).reshape(-1)
         direction = np.asarray(directions, dtype=float).reshape(-1, 2)
-        keep = (depth > 0) & (r0 <= r1) & (c0 <= c1)
-        if not keep.any():
+        cfg = self.config
+        # Compiled (sim/ink_kernels.py): every control tick in contact, the numpy form's values bit for bit.
+        kept, window, local, depth_k, strip, budget, lifted_um = ink_kernels.lift_tiles(
+            r0, r1, c0, c1, depth, direction, self.loose_um, self.dried_um, self.n, self.cell_mm, self.plate_size_mm,
+            cfg.smear_width_mm, cfg.dried_removal_ratio)
+        if kept == 0:
             return 0.0
-        r0, r1, c0, c1, depth, direction = r0[keep], r1[keep], c0[keep], c1[keep], depth[keep], direction[keep]
-        centres = np.column_stack([(c0 + c1 + 1) / 2.0 * self.cell_mm - self.plate_size_mm / 2,
-                                   self.plate_size_mm / 2 - (r0 + r1 + 1) / 2.0 * self.cell_mm])
-        half = np.column_stack([(c1 - c0 + 1), (r1 - r0 + 1)]) * self.cell_mm / 2.0
-        strip = self._smear_rects(centres, half, direction)
-        live = (strip[0] <= strip[1]) & (strip[2] <= strip[3])
-        wr0, wr1 = min(r0.min(), strip[0][live].min(initial=r0.min())), max(r1.max(), strip[1][live].max(initial=0))
-        wc0, wc1 = min(c0.min(), strip[2][live].min(initial=c0.min())), max(c1.max(), strip[3][live].max(initial=0))
-        shape = (wr1 - wr0 + 1, wc1 - wc0 + 1)
-        local = (r0 - wr0, r1 - wr0, c0 - wc0, c1 - wc0)
-        budget = _paint_rects(shape, *local, depth)
-        window = (slice(wr0, wr1 + 1), slice(wc0, wc1 + 1))
-        lifted_um = self._remove_budget(window, budget)
         lifted_mm3 = float(lifted_um.sum()) * 1e-3 * self.cell_mm ** 2
         self.lifted_volume_mm3 += lifted_mm3
-        if self.config.smear_fraction > 0 and lifted_mm3 > 0:
-            share = np.divide(lifted_um, budget, out=np.zeros(shape), where=budget > 0)
-            per_tile_um_cells = _rect_sums(share, *local) * depth
-            self._smear(strip, (wr0, wc0), window, shape, per_tile_um_cells)
+        if cfg.smear_fraction > 0 and lifted_mm3 > 0:
+            layer = ink_kernels.smear_tiles(self.loose_um, window, local, depth_k, strip, budget, lifted_um,
+                                            cfg.smear_fraction)
+            h, w = lifted_um.shape
+            self.smeared_volume_mm3 += float(layer[:h, :w].sum()) * 1e-3 * self.cell_mm ** 2
         return lifted_mm3
 
     def _remove(self, window, p_map, pv_map, dt_s) -> np.ndarray:
@@ -335,16 +319,6 @@ class InkField:
         on = (clipped[0] <= clipped[1]) & (clipped[2] <= clipped[3])
         return (*clipped, cells, on)
 
-    def _smear_rects(self, points, half, direction):
-        """Cell ranges of the smear strips behind each rectangle (clipped; an empty strip has lo > hi)."""
-        width = self.config.smear_width_mm
-        along = np.abs(direction)
-        centre = points - direction * (half + width / 2.0)
-        strip_half = (1.0 - along) * half + along * (width / 2.0)
-        bounds = self._index_bounds(centre[:, 0] - strip_half[:, 0], centre[:, 0] + strip_half[:, 0],
-                                    centre[:, 1] - strip_half[:, 1], centre[:, 1] + strip_half[:, 1])
-        return self._clip(*bounds)
-
     def _clip(self, r0, r1, c0, c1):
         """Clip inclusive ranges to the grid; a range wholly off it comes out empty (lo > hi)."""
         n = self.n
@@ -389,22 +363,17 @@ def _check_wipe_args(points, forces, vel, half, dt_s):
 
 
 def _paint_rects(shape, r0, r1, c0, c1, values) -> np.ndarray:
-    """Sum of constant `values` over inclusive cell rectangles, by a 2D difference array (vectorised)."""
+    """Sum of constant `values` over inclusive cell rectangles, by a 2D difference array (compiled)."""
     h, w = shape
-    ok = (r0 <= r1) & (c0 <= c1)
-    r0, r1, c0, c1, values = r0[ok], r1[ok], c0[ok], c1[ok], np.asarray(values, dtype=float)[ok]
-    idx = np.concatenate([r0 * (w + 1) + c0, r0 * (w + 1) + c1 + 1, (r1 + 1) * (w + 1) + c0,
-                          (r1 + 1) * (w + 1) + c1 + 1])
-    weights = np.concatenate([values, -values, -values, values])
-    diff = np.bincount(idx, weights=weights, minlength=(h + 1) * (w + 1)).reshape(h + 1, w + 1)
-    return diff.cumsum(0).cumsum(1)[:h, :w]
+    as_int = [np.asarray(v, dtype=np.int64).reshape(-1) for v in (r0, r1, c0, c1)]
+    values = np.broadcast_to(np.asarray(values, dtype=float), as_int[0].shape)
+    return ink_kernels.paint_rects_table(h, w, *as_int, np.ascontiguousarray(values))[:h, :w]
 
 
 def _rect_sums(a, r0, r1, c0, c1) -> np.ndarray:
-    """Sums of `a` over inclusive cell rectangles, by a summed-area table."""
-    table = np.zeros((a.shape[0] + 1, a.shape[1] + 1))
-    table[1:, 1:] = a.cumsum(0).cumsum(1)
-    return table[r1 + 1, c1 + 1] - table[r0, c1 + 1] - table[r1 + 1, c0] + table[r0, c0]
+    """Sums of `a` over inclusive cell rectangles, by a summed-area table (compiled)."""
+    return ink_kernels.rect_sums(np.ascontiguousarray(a, dtype=float),
+                                 *(np.asarray(v, dtype=np.int64).reshape(-1) for v in (r0, r1, c0, c1)))
 
 
 def _smooth_noise(rng: np.random.Generator, shape, sigma_cells) -> np.ndarray:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from wiper_sim.sim import ink_kernels
 from wiper_sim.sim.arm import PadContacts
 from wiper_sim.sim.camera import decal_board
 from wiper_sim.sim.world import SimWorld
@@ -44,13 +45,14 @@ def tuft_grid(positions_pad_mm: np.ndarray) -> tuple[int, int]:
 
 class InkLayer:
     def __init__(self, world: SimWorld, rng: np.random.Generator):
-        from wiper_sim.sim.ink import InkField
+        from wiper_sim.sim.ink import KPA_PER_N_PER_MM2, InkField
 
         import mujoco
 
         scenario = world.scenario
         self.world = world
         self.ink = InkField(scenario.plate.size_mm, scenario.mist.grid_mm, scenario.ink, rng)
+        self._kpa_per_n_mm2 = KPA_PER_N_PER_MM2
         model, data = world.model, world.data
         cell = world.cell
         self.pad_geom = cell.ids["geom:wiper_pad"]  # the sponge's box: its frame and face size
@@ -149,19 +151,16 @@ class InkLayer:
             return 0.0
         self._touched_steps = 0
         xy = self._xy[:steps]
-        previous = np.concatenate([self._prev_xy[None], xy[:-1]])
-        self._prev_xy = xy[-1].copy()
-        slide = xy - previous                       # NaN where the tuft was out of contact at either step
-        touching = (self._force[:steps] > 0) & np.isfinite(slide).all(axis=2)
-        if not touching.any():
+        previous, self._prev_xy = self._prev_xy, xy[-1].copy()
+        ink, cfg = self.ink, self.ink.config
+        # Compiled (sim/ink_kernels.py), in (step, tuft) order: each tuft that presses and slid from where it
+        # touched at the step before, its tile, its Preston depth and its sliding direction.
+        r0, r1, c0, c1, depth, direction = ink_kernels.step_tiles(
+            xy, self._force[:steps], previous, self._tile_half_mm, ink.n, ink.cell_mm, ink.plate_size_mm,
+            ink.cell_mm ** 2, cfg.preston_k_um_per_kpa_mm, cfg.pickup_pressure_kpa, self._kpa_per_n_mm2)
+        if depth.size == 0:
             return 0.0
-        slide, points, force = slide[touching], xy[touching], self._force[:steps][touching]
-        dist = np.hypot(slide[:, 0], slide[:, 1])
-        r0, r1, c0, c1, cells, on = self.ink.tile_bounds(points, self._tile_half_mm)
-        depth = np.where(on, self.ink.preston_depth_um(force, cells, dist), 0.0)
-        direction = np.divide(slide, dist[:, None], out=np.tile([1.0, 0.0], (len(dist), 1)),
-                              where=dist[:, None] > 0)
-        return self.ink.remove_tiles(r0, r1, c0, c1, depth, direction)
+        return ink.remove_tiles(r0, r1, c0, c1, depth, direction)
 
     def _tick(self, world: SimWorld, dt: float) -> None:
         self.contact_force_n = self.step_force_n
