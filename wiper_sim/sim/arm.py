@@ -32,6 +32,7 @@ from wiper_sim.robot.interfaces import TCP_NAMES, CartesianSpring, CartesianStif
 from wiper_sim.sim.force_estimate import StackWrench
 from wiper_sim.sim.ik import DifferentialIK
 from wiper_sim.sim import native_steps
+from wiper_sim.sim.contact_kernels import pad_plate_contacts
 from wiper_sim.sim.indexing import as_slice
 from wiper_sim.sim.reality import reality_of
 from wiper_sim.sim.step_kernels import impedance_torque_into, joint_command_into, observe_step
@@ -80,9 +81,9 @@ for _array in _NO_CONTACTS:
 class PadContacts:
     """The pad-plate contacts MuJoCo reports at the current step, read once per step for all who ask.
 
-    `read()` returns (pad geom id (K,), position world m (K, 3), normal force N (K,)), vectorised over
-    data.contact; the normal force is read from the constraint forces as mj_contactForce does (a pyramidal cone's
-    normal force is the sum of its 2(condim - 1) edge forces; an elliptic one's first row).
+    `read()` returns (pad geom id (K,), position world m (K, 3), normal force N (K,)), in one compiled call on
+    data.contact (sim/contact_kernels.py); the normal force is read from the constraint forces as mj_contactForce
+    does (a pyramidal cone's normal force is the sum of its 2(condim - 1) edge forces; an elliptic one's first row).
     """
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData):
@@ -95,7 +96,6 @@ class PadContacts:
         self._pad_side[self.pad_geoms, self.plate_geom] = 0
         self._pad_side[self.plate_geom, self.pad_geoms] = 1
         self._pyramidal = model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
-        self._edge_rows = {}  # a pyramidal cone's edge rows (2(condim - 1)) -> arange(rows), made once
         self._stamp: tuple | None = None
         self._last = (np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0))
 
@@ -114,38 +114,13 @@ class PadContacts:
         if stamp == self._stamp:
             return self._last
         self._stamp = stamp
-        ncon = data.ncon
-        empty = _NO_CONTACTS
-        if ncon == 0:
-            self._last = empty
-            return empty
-        con = data.contact
-        geom = con.geom[:ncon]
-        side = self._pad_side[geom[:, 0], geom[:, 1]]
-        sel = np.flatnonzero(side >= 0)  # in MuJoCo's order, as a boolean mask would pick them
-        if sel.size == 0:
-            self._last = empty
-            return empty
-        adr, dim = con.efc_address[sel], con.dim[sel]
-        if self._pyramidal:
-            dims = dim.tolist()
-            if adr.min() >= 0 and dims.count(dims[0]) == len(dims):  # the usual case: every tuft has condim 3
-                rows = max(2 * (dims[0] - 1), 1)
-                offsets = self._edge_rows.get(rows)
-                if offsets is None:
-                    offsets = self._edge_rows[rows] = np.arange(rows)
-                force = data.efc_force[adr[:, None] + offsets].sum(axis=1)
-            else:
-                force = np.zeros(adr.size)
-                rows = np.maximum(2 * (dim - 1), 1)
-                for k in np.flatnonzero(adr >= 0):
-                    force[k] = data.efc_force[adr[k]:adr[k] + rows[k]].sum()
-        else:
-            force = np.zeros(adr.size)
-            live = adr >= 0
-            force[live] = data.efc_force[adr[live]]
-        geoms = geom[sel, side[sel]]
-        self._last = (geoms, con.pos[sel], np.maximum(force, 0.0))
+        if data.ncon == 0:
+            self._last = _NO_CONTACTS
+            return _NO_CONTACTS
+        con = data.contact  # the bindings' views into the contact structs (compiled read: sim/contact_kernels.py)
+        found = pad_plate_contacts(con.geom, con.pos, con.efc_address, con.dim, data.efc_force, self._pad_side,
+                                   self._pyramidal)
+        self._last = found if found[0].size else _NO_CONTACTS
         return self._last
 
 

@@ -74,7 +74,8 @@ _mj_comPos = types.ExternalFunction("mj_comPos", types.void(types.uint64, types.
 _mj_jacSite = types.ExternalFunction("mj_jacSite", types.void(types.uint64, types.uint64, types.uint64, types.uint64,
                                                               types.int32))
 
-_PROBE_XML = """
+# Three spheres resting on a plane: a small model with contacts (pyramidal cones, condim 3 and 1).
+PROBE_XML = """
 <mujoco>
   <worldbody>
     <geom type="plane" size="1 1 0.1"/>
@@ -100,7 +101,7 @@ def field_offsets() -> tuple[int, int]:
     once before the first array pointer (qpos). Raises NativeUnavailable otherwise."""
     if _UNAVAILABLE is not None:
         raise NativeUnavailable(_UNAVAILABLE)
-    model = mujoco.MjModel.from_xml_string(_PROBE_XML)
+    model = mujoco.MjModel.from_xml_string(PROBE_XML)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     data.time = 1234.5678901234567
@@ -204,7 +205,7 @@ def warm_up() -> float:
     start = time.perf_counter()
     if not available()[0]:
         return 0.0
-    model = mujoco.MjModel.from_xml_string(_PROBE_XML)
+    model = mujoco.MjModel.from_xml_string(PROBE_XML)
     data = mujoco.MjData(model)
     fields = DataFields(data)
     nv, z7 = model.nv, np.zeros(7)

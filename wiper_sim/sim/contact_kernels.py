@@ -1,0 +1,93 @@
+"""The pad's contacts read from MuJoCo's contact array, compiled (numba, cached beside this file).
+
+While the pad touches, PadContacts (sim/arm.py) reads the pad-plate contacts at every physics step: as numpy, a
+dozen small calls (~25 µs a step, twice that in the loop, where mj_step leaves the caches cold). Here it is one
+call on the bindings' own views of mjData.contact (strided into the struct array: nothing is copied to pass them)
+and of efc_force. The values are numpy's bit for bit: a contact's normal force sums its pyramid's edge forces in
+the order np.sum does (its pairwise scheme; tests/test_contact_kernels.py checks it against numpy).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def numpy_sum(values, start, n):
+    """np.sum of the contiguous values[start:start + n], in its order (pairwise: sequential below 8 values, eight
+    running sums up to 128); n <= 128."""
+    if n < 8:
+        total = 0.0
+        for i in range(n):
+            total += values[start + i]
+        return total
+    r0, r1, r2, r3 = values[start], values[start + 1], values[start + 2], values[start + 3]
+    r4, r5, r6, r7 = values[start + 4], values[start + 5], values[start + 6], values[start + 7]
+    i = 8
+    while i < n - n % 8:
+        b = start + i
+        r0, r1, r2, r3 = r0 + values[b], r1 + values[b + 1], r2 + values[b + 2], r3 + values[b + 3]
+        r4, r5, r6, r7 = r4 + values[b + 4], r5 + values[b + 5], r6 + values[b + 6], r7 + values[b + 7]
+        i += 8
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        total += values[start + i]
+        i += 1
+    return total
+
+
+@_jit
+def pad_plate_contacts(geom, pos, efc_address, dim, efc_force, pad_side, pyramidal):
+    """The pad-plate contacts among MuJoCo's (K,): their pad geom ids (int64), positions (K, 3) world m and normal
+    forces (K,) N (>= 0), in MuJoCo's order. `geom` (ncon, 2), `pos` (ncon, 3), `efc_address` and `dim` (ncon,)
+    are mjData.contact's fields, `pad_side` (ngeom, ngeom) int8 which of a pair's geoms is the pad's (-1: not a
+    pad-plate pair). A pyramidal cone's normal force is the sum of its 2 (condim - 1) edge forces, an elliptic
+    one's its first row (mj_contactForce's); a contact without constraint rows carries none."""
+    ncon = geom.shape[0]
+    picked = np.empty(ncon, dtype=np.int64)
+    k_n = 0
+    for i in range(ncon):
+        if pad_side[geom[i, 0], geom[i, 1]] >= 0:
+            picked[k_n] = i
+            k_n += 1
+    geoms = np.empty(k_n, dtype=np.int64)
+    positions = np.empty((k_n, 3))
+    force = np.empty(k_n)
+    for k in range(k_n):
+        i = picked[k]
+        geoms[k] = geom[i, pad_side[geom[i, 0], geom[i, 1]]]
+        for axis in range(3):
+            positions[k, axis] = pos[i, axis]
+        adr = efc_address[i]
+        if adr < 0:
+            f = 0.0
+        elif pyramidal:
+            f = numpy_sum(efc_force, adr, max(2 * (dim[i] - 1), 1))
+        else:
+            f = efc_force[adr]
+        force[k] = f if f > 0.0 or f != f else 0.0  # np.maximum(f, 0.0)
+    return geoms, positions, force
+
+
+def warm_up() -> float:
+    """Load (on a machine's first run: compile) the reader for the views the bindings hand out: strided ones, and
+    the contiguous ones of a single contact. Returns wall s."""
+    import time
+
+    import mujoco
+
+    from wiper_sim.sim.native_steps import PROBE_XML
+
+    start = time.perf_counter()
+    model = mujoco.MjModel.from_xml_string(PROBE_XML)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    side = np.zeros((model.ngeom, model.ngeom), dtype=np.int8)
+    con = data.contact
+    for rows in (slice(None), slice(0, 1)):
+        pad_plate_contacts(con.geom[rows], con.pos[rows], con.efc_address[rows], con.dim[rows], data.efc_force, side,
+                           True)
+    return time.perf_counter() - start
