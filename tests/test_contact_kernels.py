@@ -11,8 +11,8 @@ import pytest
 from wiper_sim.config import load_scenario
 from wiper_sim.robot.motion import Line, follow
 from wiper_sim.sim.arm import PadContacts, SimArm
-from wiper_sim.sim.contact_kernels import numpy_sum, pad_plate_contacts
-from wiper_sim.sim.native_steps import PROBE_XML
+from wiper_sim.sim import native_steps
+from wiper_sim.sim.contact_kernels import numpy_sum, pad_plate_contacts, tool_contact_wrench
 from wiper_sim.sim.world import SimWorld
 from wiper_sim.trial.poses import facing_stage_pose
 
@@ -55,7 +55,8 @@ def test_numpy_sum_takes_np_sums_order():
 @pytest.mark.parametrize("cone", ["pyramidal", "elliptic"])
 @pytest.mark.parametrize("condim", [1, 3, 4, 6])
 def test_contacts_of_every_cone_equal_the_numpy_read(cone, condim):
-    model = mujoco.MjModel.from_xml_string(PROBE_XML.replace("<mujoco>", f'<mujoco><option cone="{cone}"/>'))
+    xml = native_steps.PROBE_XML.replace("<mujoco>", f'<mujoco><option cone="{cone}"/>')
+    model = mujoco.MjModel.from_xml_string(xml)
     model.geom_condim[:] = condim
     data = mujoco.MjData(model)
     for _ in range(20):
@@ -70,21 +71,47 @@ def test_contacts_of_every_cone_equal_the_numpy_read(cone, condim):
     assert con.geom[:1].flags.c_contiguous and all(np.array_equal(a, b[:1]) for a, b in zip(first, got))
 
 
-def test_a_pressed_pad_reads_the_numpy_contacts_at_every_step():
+def _pressed_pad(on_step=None):
+    """The wiper from 10 mm in front of the plate to 4 mm into it, in joint impedance; `on_step(world, dt)` after
+    every physics step."""
     world = SimWorld(load_scenario())
     arm = SimArm(world)
     world_T_stage = world.cell.world_T_stage
     away = facing_stage_pose(world_T_stage, (0.0, -0.06, 0.0), 0.01)
     into = facing_stage_pose(world_T_stage, (0.0, -0.06, 0.0), -0.004)
     arm.reset_to(arm.solve_ik(away, "wiper"))
-    reader = PadContacts.of(world)
+    if on_step is not None:
+        world.add_step_hook("check", on_step)
+    follow(arm, Line(away, into, 0.02, "wiper"), 100.0)
+    return world, arm
+
+
+def test_a_pressed_pad_reads_the_numpy_contacts_at_every_step():
     counts = []
 
     def check(world, dt):
         if world.data.ncon:
+            reader = PadContacts.of(world)
             counts.append(_assert_equal(world.data, reader._pad_side, reader._pyramidal)[0].size)
 
-    world.add_step_hook("check", check)
-    follow(arm, Line(away, into, 0.02, "wiper"), 100.0)
+    world, _ = _pressed_pad(check)
+    reader = PadContacts.of(world)
     assert counts and max(counts) >= 6  # several tufts pressed
     assert np.array_equal(reader.read()[2], _read_numpy(world.data, reader._pad_side, reader._pyramidal)[2])
+
+
+@pytest.mark.skipif(not native_steps.library_loaded(), reason="MuJoCo's library is not callable from compiled code here")
+def test_the_tools_true_wrench_from_compiled_code_sums_as_the_loop_through_the_bindings():
+    """Bit for bit where BLAS's 3 x 3 product sums in order, as on the machines this was measured on; held to
+    rounding here, as BLAS builds may differ."""
+    world, arm = _pressed_pad()
+    contacts = world.data.contact
+    on_tool = arm._tool_geoms()
+    first = on_tool[contacts.geom[:, 0]]
+    picked = np.flatnonzero(first != on_tool[contacts.geom[:, 1]])
+    origin = world.data.site_xpos[arm.site_ids["wiper"]]
+    compiled = tool_contact_wrench(world.model._address, world.data._address, picked, first[picked], contacts.frame,
+                                   contacts.pos, origin)
+    through_bindings = arm._tool_contact_sum(picked, first, origin)
+    assert picked.size >= 6 and through_bindings[2] != 0.0
+    np.testing.assert_allclose(compiled, through_bindings, rtol=1e-13, atol=1e-15)

@@ -32,7 +32,7 @@ from wiper_sim.robot.interfaces import TCP_NAMES, CartesianSpring, CartesianStif
 from wiper_sim.sim.force_estimate import StackWrench
 from wiper_sim.sim.ik import DifferentialIK
 from wiper_sim.sim import native_steps
-from wiper_sim.sim.contact_kernels import pad_plate_contacts
+from wiper_sim.sim.contact_kernels import pad_plate_contacts, tool_contact_wrench
 from wiper_sim.sim.indexing import as_slice
 from wiper_sim.sim.reality import reality_of
 from wiper_sim.sim.step_kernels import impedance_torque_into, joint_command_into, observe_step
@@ -467,15 +467,28 @@ class SimArm:
         site = self._site(tcp)
         origin = data.site_xpos[site]
         rotation = data.site_xmat[site].reshape(3, 3)
-        total = np.zeros(6)
-        buf = np.zeros(6)
         ncon = data.ncon
         on_tool = self._tool_geoms()
         contacts = data.contact
         geoms = contacts.geom[:ncon]
         first_on_tool = on_tool[geoms[:, 0]]
         # Contacts between the tool and the rest, in MuJoCo's order (the sums as a loop over all of them adds).
-        for i in np.flatnonzero(first_on_tool != on_tool[geoms[:, 1]]):
+        picked = np.flatnonzero(first_on_tool != on_tool[geoms[:, 1]])
+        if native_steps.library_loaded():  # the loop below from compiled code (sim/contact_kernels.py)
+            total = tool_contact_wrench(model._address, data._address, picked, first_on_tool[picked], contacts.frame,
+                                        contacts.pos, origin)
+        else:
+            total = self._tool_contact_sum(picked, first_on_tool, origin)
+        return np.concatenate([rotation.T @ total[:3], rotation.T @ total[3:]])
+
+    def _tool_contact_sum(self, picked: np.ndarray, first_on_tool: np.ndarray, origin: np.ndarray) -> np.ndarray:
+        """The force on the tool (world, N) and its moment about `origin` (N·m), (6,), summed over the contacts
+        `picked` through the bindings' mj_contactForce."""
+        model, data = self.world.model, self.world.data
+        contacts = data.contact
+        total = np.zeros(6)
+        buf = np.zeros(6)
+        for i in picked:
             mujoco.mj_contactForce(model, data, int(i), buf)
             frame = contacts.frame[i].reshape(3, 3)
             # mj_contactForce gives the force geom1 exerts on geom2, in the contact frame.
@@ -485,7 +498,7 @@ class SimArm:
             arm = contacts.pos[i] - origin
             total[:3] += force_world
             total[3:] += cross3(arm, force_world)
-        return np.concatenate([rotation.T @ total[:3], rotation.T @ total[3:]])
+        return total
 
     def _tool_geoms(self) -> np.ndarray:
         """Per geom: whether it belongs to the gripper's subtree (made once)."""

@@ -1,18 +1,28 @@
-"""The pad's contacts read from MuJoCo's contact array, compiled (numba, cached beside this file).
+"""The pad's contacts and the tool's true contact wrench read from MuJoCo's contact array, compiled (numba, cached
+beside this file).
 
 While the pad touches, PadContacts (sim/arm.py) reads the pad-plate contacts at every physics step: as numpy, a
 dozen small calls (~25 µs a step, twice that in the loop, where mj_step leaves the caches cold). Here it is one
 call on the bindings' own views of mjData.contact (strided into the struct array: nothing is copied to pass them)
 and of efc_force. The values are numpy's bit for bit: a contact's normal force sums its pyramid's edge forces in
 the order np.sum does (its pairwise scheme; tests/test_contact_kernels.py checks it against numpy).
+
+The tool's true contact wrench (ground truth, every control tick of a wipe) calls MuJoCo's own mj_contactForce
+for each contact, from the libmujoco the bindings loaded (sim/native_steps.py), and sums in the Python loop's
+order; where that library is not loaded, SimArm keeps the loop.
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+from numba import types
+
+from wiper_sim.sim import native_steps  # loads libmujoco for compiled code (when it can)
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+_mj_contactForce = types.ExternalFunction("mj_contactForce", types.void(types.uint64, types.uint64, types.int32,
+                                                                        types.uint64))
 
 
 @_jit
@@ -72,6 +82,32 @@ def pad_plate_contacts(geom, pos, efc_address, dim, efc_force, pad_side, pyramid
     return geoms, positions, force
 
 
+@_jit
+def tool_contact_wrench(model_address, data_address, picked, tool_is_first, frame, pos, origin):
+    """The sum over the contacts `picked` (K,) of the force on the tool (world frame, N) and its moment about
+    `origin` (3,) world m (N·m), (6,). mj_contactForce gives the force geom1 exerts on geom2 in the contact frame
+    (`frame` (ncon, 9), rows the contact axes); `tool_is_first` (K,) flips it where the tool is geom1. `pos`
+    (ncon, 3) world m. Summed contact by contact, as SimArm's loop over the bindings sums."""
+    buf = np.zeros(6)
+    total = np.zeros(6)
+    for k in range(picked.size):
+        i = picked[k]
+        _mj_contactForce(model_address, data_address, i, buf.ctypes.data)
+        f0 = frame[i, 0] * buf[0] + frame[i, 3] * buf[1] + frame[i, 6] * buf[2]  # frame.T @ buf[:3]
+        f1 = frame[i, 1] * buf[0] + frame[i, 4] * buf[1] + frame[i, 7] * buf[2]
+        f2 = frame[i, 2] * buf[0] + frame[i, 5] * buf[1] + frame[i, 8] * buf[2]
+        if tool_is_first[k]:
+            f0, f1, f2 = -f0, -f1, -f2
+        a0, a1, a2 = pos[i, 0] - origin[0], pos[i, 1] - origin[1], pos[i, 2] - origin[2]
+        total[0] += f0
+        total[1] += f1
+        total[2] += f2
+        total[3] += a1 * f2 - a2 * f1
+        total[4] += a2 * f0 - a0 * f2
+        total[5] += a0 * f1 - a1 * f0
+    return total
+
+
 def warm_up() -> float:
     """Load (on a machine's first run: compile) the reader for the views the bindings hand out: strided ones, and
     the contiguous ones of a single contact. Returns wall s."""
@@ -79,10 +115,8 @@ def warm_up() -> float:
 
     import mujoco
 
-    from wiper_sim.sim.native_steps import PROBE_XML
-
     start = time.perf_counter()
-    model = mujoco.MjModel.from_xml_string(PROBE_XML)
+    model = mujoco.MjModel.from_xml_string(native_steps.PROBE_XML)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     side = np.zeros((model.ngeom, model.ngeom), dtype=np.int8)
@@ -90,4 +124,8 @@ def warm_up() -> float:
     for rows in (slice(None), slice(0, 1)):
         pad_plate_contacts(con.geom[rows], con.pos[rows], con.efc_address[rows], con.dim[rows], data.efc_force, side,
                            True)
+        if native_steps.library_loaded():
+            picked = np.arange(data.ncon)[rows]
+            tool_contact_wrench(model._address, data._address, picked, np.zeros(picked.size, dtype=bool),
+                                con.frame[rows], con.pos[rows], np.zeros(3))
     return time.perf_counter() - start
