@@ -12,7 +12,8 @@ from wiper_sim.config import load_scenario
 from wiper_sim.robot.motion import Line, follow
 from wiper_sim.sim.arm import PadContacts, SimArm
 from wiper_sim.sim import native_steps
-from wiper_sim.sim.contact_kernels import numpy_sum, pad_plate_contacts, tool_contact_wrench
+from wiper_sim.sim.contact_kernels import pad_plate_contacts, tool_contact_wrench
+from wiper_sim.sim.numpy_sums import numpy_sum
 from wiper_sim.sim.world import SimWorld
 from wiper_sim.trial.poses import facing_stage_pose
 

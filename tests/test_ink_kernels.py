@@ -185,3 +185,19 @@ def test_the_tiles_of_a_ticks_steps_equal_numpy_bit_for_bit(scenario):
         direction = np.divide(slide, dist[:, None], out=np.tile([1.0, 0.0], (len(dist), 1)), where=dist[:, None] > 0)
         for a, b in zip(got, (r0, r1, c0, c1, depth, direction)):
             assert np.array_equal(a, b)
+
+
+def test_a_steps_tufts_are_stored_as_numpy_stores_them():
+    rng = np.random.default_rng(5)
+    steps, tufts = 5, 12
+    compiled_xy, compiled_force = rng.normal(size=(steps, tufts, 2)), rng.normal(size=(steps, tufts))
+    plain_xy, plain_force = compiled_xy.copy(), compiled_force.copy()
+    for call in range(200):
+        k, touching = call % steps, rng.integers(0, tufts + 1)
+        idx = rng.permutation(tufts)[:touching]
+        xy, force = rng.normal(0.0, 50.0, (touching, 2)), rng.uniform(0.0, 2.0, touching)
+        total = ink_kernels.store_step(compiled_xy, compiled_force, k, idx, xy, force)
+        plain_xy[k], plain_force[k] = np.nan, 0.0
+        plain_xy[k, idx], plain_force[k, idx] = xy, force
+        assert total == (float(force.sum()) if touching else 0.0)
+        assert np.array_equal(compiled_xy, plain_xy, equal_nan=True) and np.array_equal(compiled_force, plain_force)

@@ -5,7 +5,7 @@ While the pad touches, PadContacts (sim/arm.py) reads the pad-plate contacts at 
 dozen small calls (~25 µs a step, twice that in the loop, where mj_step leaves the caches cold). Here it is one
 call on the bindings' own views of mjData.contact (strided into the struct array: nothing is copied to pass them)
 and of efc_force. The values are numpy's bit for bit: a contact's normal force sums its pyramid's edge forces in
-the order np.sum does (its pairwise scheme; tests/test_contact_kernels.py checks it against numpy).
+the order np.sum does (sim/numpy_sums.py).
 
 The tool's true contact wrench (ground truth, every control tick of a wipe) calls MuJoCo's own mj_contactForce
 for each contact, from the libmujoco the bindings loaded (sim/native_steps.py), and sums in the Python loop's
@@ -19,34 +19,11 @@ import numpy as np
 from numba import types
 
 from wiper_sim.sim import native_steps  # loads libmujoco for compiled code (when it can)
+from wiper_sim.sim.numpy_sums import numpy_sum
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 _mj_contactForce = types.ExternalFunction("mj_contactForce", types.void(types.uint64, types.uint64, types.int32,
                                                                         types.uint64))
-
-
-@_jit
-def numpy_sum(values, start, n):
-    """np.sum of the contiguous values[start:start + n], in its order (pairwise: sequential below 8 values, eight
-    running sums up to 128); n <= 128."""
-    if n < 8:
-        total = 0.0
-        for i in range(n):
-            total += values[start + i]
-        return total
-    r0, r1, r2, r3 = values[start], values[start + 1], values[start + 2], values[start + 3]
-    r4, r5, r6, r7 = values[start + 4], values[start + 5], values[start + 6], values[start + 7]
-    i = 8
-    while i < n - n % 8:
-        b = start + i
-        r0, r1, r2, r3 = r0 + values[b], r1 + values[b + 1], r2 + values[b + 2], r3 + values[b + 3]
-        r4, r5, r6, r7 = r4 + values[b + 4], r5 + values[b + 5], r6 + values[b + 6], r7 + values[b + 7]
-        i += 8
-    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        total += values[start + i]
-        i += 1
-    return total
 
 
 @_jit

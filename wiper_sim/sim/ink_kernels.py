@@ -18,6 +18,8 @@ import math
 import numba
 import numpy as np
 
+from wiper_sim.sim.numpy_sums import numpy_sum
+
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
@@ -260,6 +262,22 @@ def smear_tiles(loose, window, local, depth_k, strip, table, lifted, smear_fract
     return layer
 
 
+@_jit
+def store_step(xy_steps, force_steps, k, idx, xy, force):
+    """InkLayer._store_step's bookkeeping: step k's row of the tick's tuft points (S, T, 2) plate mm and forces
+    (S, T) N set to NaN and 0, then to the touching tufts' (their indices `idx` (K,), distinct) points `xy` (K, 2)
+    and forces (K,). Returns the step's total force (N, np.sum's order; 0.0 when none touches)."""
+    for t in range(force_steps.shape[1]):
+        xy_steps[k, t, 0] = np.nan
+        xy_steps[k, t, 1] = np.nan
+        force_steps[k, t] = 0.0
+    for j in range(idx.size):
+        xy_steps[k, idx[j], 0] = xy[j, 0]
+        xy_steps[k, idx[j], 1] = xy[j, 1]
+        force_steps[k, idx[j]] = force[j]
+    return numpy_sum(force, 0, force.size) if idx.size else 0.0
+
+
 def warm_up() -> float:
     """Load (on a machine's first run: compile) the kernels for the types the ink field passes. Returns wall s."""
     import time
@@ -273,5 +291,6 @@ def warm_up() -> float:
     rect_sums(grid, *ranges, *ranges)
     tile_bounds(np.zeros((2, 2)), np.ones((2, 2)), 8, 1.0, 8.0)
     smear_strips(np.zeros((2, 2)), np.ones((2, 2)), np.array([[1.0, 0.0], [0.0, 1.0]]), 8, 1.0, 8.0, 2.0)
+    store_step(np.zeros((2, 3, 2)), np.zeros((2, 3)), 1, np.array([0, 2]), np.ones((2, 2)), np.ones(2))
     step_tiles(np.zeros((2, 3, 2)), np.ones((2, 3)), np.zeros((3, 2)), np.ones(2), 8, 1.0, 8.0, 1.0, 0.1, 1.0, 1e3)
     return time.perf_counter() - start

@@ -127,16 +127,8 @@ class InkLayer:
         """Keep one physics step's touching tufts (pad_contacts' arrays) for the tick's flush."""
         if self._steps == len(self._force):  # more steps than a tick's (a caller stepping on its own): apply now
             self.flush()
-        k = self._steps
-        self._xy[k] = np.nan
-        self._force[k] = 0.0
-        if idx.size:
-            self.step_force_n = float(force.sum())
-            self._xy[k, idx] = xy
-            self._force[k, idx] = force
-            self._touched_steps += 1
-        else:
-            self.step_force_n = 0.0
+        self.step_force_n = ink_kernels.store_step(self._xy, self._force, self._steps, idx, xy, force)  # compiled
+        self._touched_steps += 1 if idx.size else 0
         self._steps += 1
 
     # ------------------------------------------------------------------ per control tick
