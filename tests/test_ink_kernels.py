@@ -201,3 +201,15 @@ def test_a_steps_tufts_are_stored_as_numpy_stores_them():
         plain_xy[k, idx], plain_force[k, idx] = xy, force
         assert total == (float(force.sum()) if touching else 0.0)
         assert np.array_equal(compiled_xy, plain_xy, equal_nan=True) and np.array_equal(compiled_force, plain_force)
+
+
+def test_tiles_off_the_grid_or_of_unequal_counts_are_refused_with_a_clear_error(scenario):
+    field = _field(scenario)
+    one = [np.array([v], dtype=np.int64) for v in (10, 12, 10, 12)]
+    with pytest.raises(ValueError, match="off the plate's grid"):
+        field.remove_tiles(one[0], np.array([field.n]), one[2], one[3], [0.5], [[1.0, 0.0]])
+    with pytest.raises(ValueError, match="must hold K tiles each"):
+        field.remove_tiles(*one, [0.5, 0.5], [[1.0, 0.0]])
+    with pytest.raises(ValueError, match="tuft index"):
+        ink_kernels.store_step(np.zeros((5, 12, 2)), np.zeros((5, 12)), 0, np.array([12]), np.ones((1, 2)),
+                               np.ones(1))

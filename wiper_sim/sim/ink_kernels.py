@@ -29,6 +29,9 @@ def paint_rects_table(h, w, r0, r1, c0, c1, values):
     summed difference array: the grid is its [:h, :w] (a view, as numpy's form returns, which sums alike)."""
     stride = w + 1
     diff = np.zeros((h + 1) * stride)
+    for k in range(r0.size):
+        if r0[k] <= r1[k] and c0[k] <= c1[k] and (r0[k] < 0 or c0[k] < 0 or r1[k] >= h or c1[k] >= w):
+            raise ValueError("paint_rects_table: a rectangle lies off the grid")
     # np.bincount's order: the four corner sets one after another, each in rectangle order.
     for k in range(r0.size):
         if r0[k] <= r1[k] and c0[k] <= c1[k]:
@@ -117,6 +120,8 @@ def step_tiles(xy, force, prev_xy, half, n, cell, plate_size, cell_area, preston
     step before, in (step, tuft) order: its tile's cell ranges r0, r1, c0, c1 (K,), Preston depth (K,) µm (0 off
     the plate) and unit sliding direction (K, 2) ((1, 0) where it did not move)."""
     steps, tufts = force.shape
+    if xy.shape[0] != steps or xy.shape[1] != tufts or prev_xy.shape[0] != tufts:
+        raise ValueError("step_tiles: xy (S, T, 2), force (S, T) and prev_xy (T, 2) disagree on S or T")
     slide = np.empty((steps * tufts, 2))
     picked = np.empty(steps * tufts, dtype=np.int64)
     k_n = 0
@@ -189,8 +194,14 @@ def lift_tiles(r0, r1, c0, c1, depth, direction, loose, dried, n, cell, plate_si
     (n, n) `loose` and `dried` grids (in place, loose first). Returns (the tiles kept, their window (wr0, wr1, wc0,
     wc1), their cell ranges in it (4, K), their depths (K,) and smear strips (4, K) in plate cells, the window's
     budget table (paint_rects_table), the lifted µm (h, w))."""
+    if not (r1.size == c0.size == c1.size == depth.size == direction.shape[0] == r0.size) or direction.shape[1] != 2:
+        raise ValueError("remove_tiles: r0, r1, c0, c1, depth_um (K,) and directions (K, 2) must hold K tiles each")
     kept = np.flatnonzero((depth > 0) & (r0 <= r1) & (c0 <= c1))
     k_n = kept.size
+    for i in range(k_n):
+        k = kept[i]
+        if r0[k] < 0 or c0[k] < 0 or r1[k] >= n or c1[k] >= n:
+            raise ValueError("remove_tiles: a tile's cell range lies off the plate's grid (clip it: tile_bounds)")
     local = np.empty((4, k_n), dtype=np.int64)
     strip = np.empty((4, k_n), dtype=np.int64)
     depth_k = np.empty(k_n)
@@ -267,7 +278,13 @@ def store_step(xy_steps, force_steps, k, idx, xy, force):
     """InkLayer._store_step's bookkeeping: step k's row of the tick's tuft points (S, T, 2) plate mm and forces
     (S, T) N set to NaN and 0, then to the touching tufts' (their indices `idx` (K,), distinct) points `xy` (K, 2)
     and forces (K,). Returns the step's total force (N, np.sum's order; 0.0 when none touches)."""
-    for t in range(force_steps.shape[1]):
+    tufts = force_steps.shape[1]
+    if not 0 <= k < force_steps.shape[0] or xy.shape[0] != idx.size or force.size != idx.size:
+        raise ValueError("store_step: step k outside the tick's rows, or idx, xy and force of different lengths")
+    for j in range(idx.size):
+        if not 0 <= idx[j] < tufts:
+            raise ValueError("store_step: a tuft index outside the pad's tufts")
+    for t in range(tufts):
         xy_steps[k, t, 0] = np.nan
         xy_steps[k, t, 1] = np.nan
         force_steps[k, t] = 0.0
