@@ -28,7 +28,7 @@ _mj_contactForce = types.ExternalFunction("mj_contactForce", types.void(types.ui
 
 @_jit
 def pad_plate_contacts(geom, pos, efc_address, dim, efc_force, pad_side, pyramidal):
-    """The pad-plate contacts among MuJoCo's (K,): their pad geom ids (int64), positions (K, 3) world m and normal
+    """The pad-plate contacts among MuJoCo's (K,): their pad geom ids (int32), positions (K, 3) world m and normal
     forces (K,) N (>= 0), in MuJoCo's order. `geom` (ncon, 2), `pos` (ncon, 3), `efc_address` and `dim` (ncon,)
     are mjData.contact's fields, `pad_side` (ngeom, ngeom) int8 which of a pair's geoms is the pad's (-1: not a
     pad-plate pair). A pyramidal cone's normal force is the sum of its 2 (condim - 1) edge forces, an elliptic
@@ -40,7 +40,7 @@ def pad_plate_contacts(geom, pos, efc_address, dim, efc_force, pad_side, pyramid
         if pad_side[geom[i, 0], geom[i, 1]] >= 0:
             picked[k_n] = i
             k_n += 1
-    geoms = np.empty(k_n, dtype=np.int64)
+    geoms = np.empty(k_n, dtype=np.int32)  # MuJoCo's own geom ids' type, as the bindings' views give them
     positions = np.empty((k_n, 3))
     force = np.empty(k_n)
     for k in range(k_n):
