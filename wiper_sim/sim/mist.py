@@ -383,7 +383,9 @@ class MistField:
         loss = self._thickness_factor(film)  # (h / 1 µm)^m
         loss *= np.float32(rate * dt_s)
         if self._psi.max() > 0.0:
-            loss *= 1.0 - self._psi[np.ix_(self._psi_index[i0:i1], self._psi_index[j0:j1])]
+            # The plume-air field's coarse cells spread over the window (two takes: the np.ix_ gather's values, at
+            # a quarter of its cost; this runs every tick while the film is wet).
+            loss *= 1.0 - self._psi.take(self._psi_index[i0:i1], axis=0).take(self._psi_index[j0:j1], axis=1)
         film -= loss
         np.maximum(film, 0.0, out=film)
 
