@@ -172,9 +172,7 @@ def test_the_tiles_of_a_ticks_steps_equal_numpy_bit_for_bit(scenario):
         force[rng.uniform(size=(steps, tufts)) < 0.1] = 0.0
         xy[1, 0] = xy[0, 0]  # a tuft that did not slide
         previous = rng.normal(0.0, 60.0, (tufts, 2))
-        got = ink_kernels.step_tiles(xy, force, previous, half, field.n, field.cell_mm, field.plate_size_mm,
-                                     field.cell_mm ** 2, cfg.preston_k_um_per_kpa_mm, cfg.pickup_pressure_kpa,
-                                     KPA_PER_N_PER_MM2)
+        got = field.step_tiles(xy, force, previous, half)
         slide = xy - np.concatenate([previous[None], xy[:-1]])
         touching = (force > 0) & np.isfinite(slide).all(axis=2)
         slide, points, f = slide[touching], xy[touching], force[touching]

@@ -241,6 +241,23 @@ class InkField:
                                          np.asarray(sliding_mm, dtype=float), self.cell_mm ** 2,
                                          cfg.preston_k_um_per_kpa_mm, cfg.pickup_pressure_kpa, KPA_PER_N_PER_MM2)
 
+    def step_tiles(self, xy_steps_mm, forces_n, previous_xy_mm, tile_half_mm):
+        """The tiles a tick's physics steps remove under (InkLayer's store): every tuft that presses and slid from
+        where it touched at the step before, in (step, tuft) order: their cell ranges r0, r1, c0, c1 (K,), Preston
+        depths (K,) µm (0 off the plate) and unit sliding directions (K, 2), for `remove_tiles`. Compiled
+        (sim/ink_kernels.step_tiles): tile_bounds' and preston_depth_um's values bit for bit.
+
+        Args:
+            xy_steps_mm: (S, T, 2) each step's tuft contact points, plate x, y (mm; NaN out of contact).
+            forces_n: (S, T) their normal forces (N; 0 out of contact).
+            previous_xy_mm: (T, 2) the points at the step before the first (NaN out of contact).
+            tile_half_mm: (2,) a tuft's tile half-sizes along plate x and y (mm).
+        """
+        cfg = self.config
+        return ink_kernels.step_tiles(xy_steps_mm, forces_n, previous_xy_mm, tile_half_mm, self.n, self.cell_mm,
+                                      self.plate_size_mm, self.cell_mm ** 2, cfg.preston_k_um_per_kpa_mm,
+                                      cfg.pickup_pressure_kpa, KPA_PER_N_PER_MM2)
+
     def remove_tiles(self, r0, r1, c0, c1, depth_um, directions) -> float:
         """Lift a Preston budget `depth_um` (µm, per tile, summed over any number of steps) under each tile, loose
         film first, the dried layer `dried_removal_ratio` times slower; lay `smear_fraction` of what each tile lifts

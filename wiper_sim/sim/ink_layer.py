@@ -45,14 +45,13 @@ def tuft_grid(positions_pad_mm: np.ndarray) -> tuple[int, int]:
 
 class InkLayer:
     def __init__(self, world: SimWorld, rng: np.random.Generator):
-        from wiper_sim.sim.ink import KPA_PER_N_PER_MM2, InkField
+        from wiper_sim.sim.ink import InkField
 
         import mujoco
 
         scenario = world.scenario
         self.world = world
         self.ink = InkField(scenario.plate.size_mm, scenario.mist.grid_mm, scenario.ink, rng)
-        self._kpa_per_n_mm2 = KPA_PER_N_PER_MM2
         model, data = world.model, world.data
         cell = world.cell
         self.pad_geom = cell.ids["geom:wiper_pad"]  # the sponge's box: its frame and face size
@@ -144,15 +143,8 @@ class InkLayer:
         self._touched_steps = 0
         xy = self._xy[:steps]
         previous, self._prev_xy = self._prev_xy, xy[-1].copy()
-        ink, cfg = self.ink, self.ink.config
-        # Compiled (sim/ink_kernels.py), in (step, tuft) order: each tuft that presses and slid from where it
-        # touched at the step before, its tile, its Preston depth and its sliding direction.
-        r0, r1, c0, c1, depth, direction = ink_kernels.step_tiles(
-            xy, self._force[:steps], previous, self._tile_half_mm, ink.n, ink.cell_mm, ink.plate_size_mm,
-            ink.cell_mm ** 2, cfg.preston_k_um_per_kpa_mm, cfg.pickup_pressure_kpa, self._kpa_per_n_mm2)
-        if depth.size == 0:
-            return 0.0
-        return ink.remove_tiles(r0, r1, c0, c1, depth, direction)
+        r0, r1, c0, c1, depth, direction = self.ink.step_tiles(xy, self._force[:steps], previous, self._tile_half_mm)
+        return self.ink.remove_tiles(r0, r1, c0, c1, depth, direction) if depth.size else 0.0
 
     def _tick(self, world: SimWorld, dt: float) -> None:
         self.contact_force_n = self.step_force_n
