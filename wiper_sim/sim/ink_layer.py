@@ -71,7 +71,9 @@ class InkLayer:
         self.footprint_mm = 2.0 * face_half_mm
         self.tile_half_pad_mm = face_half_mm / np.array([nx, ny])
         self._plate_body = model.body("plate").id
-        self._tile_half_mm = self.tile_half_plate_mm()  # refreshed every control tick (the pad turns slowly)
+        # The tile's size in the plate frame, as the pad stood at the end of the last tick (it turns slowly): its
+        # frames kept every tick, the size worked out from them only for a tick that removes.
+        self._tile_at = self._tile_frames()
         self.board = decal_board(world)
         self.board.register("ink_decal", self.ink.rgba_texture)
         self.step_force_n = 0.0
@@ -90,10 +92,17 @@ class InkLayer:
     # ------------------------------------------------------------------ per physics step
     def tile_half_plate_mm(self) -> np.ndarray:
         """Half-sizes (mm) along plate x and y of a tuft's tile, its pad-frame tile turned into the plate frame."""
+        return self._tile_half_from(*self._tile_frames())
+
+    def _tile_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the tile's size is turned by, now: the plate's and the pad's rotations, (9,) copies of MuJoCo's."""
         data = self.world.data
-        r_plate = self.world.world_T_plate()[:3, :3]
-        r_pad = data.geom_xmat[self.pad_geom].reshape(3, 3)
-        plate_R_pad = np.abs((r_plate.T @ r_pad)[:2, :2])
+        return data.xmat[self._plate_body].copy(), data.geom_xmat[self.pad_geom].copy()
+
+    def _tile_half_from(self, plate_xmat: np.ndarray, pad_xmat: np.ndarray) -> np.ndarray:
+        world_T_plate = np.eye(4)  # laid out as SimWorld.world_T_plate lays it out (the product's BLAS call alike)
+        world_T_plate[:3, :3] = plate_xmat.reshape(3, 3)
+        plate_R_pad = np.abs((world_T_plate[:3, :3].T @ pad_xmat.reshape(3, 3))[:2, :2])
         return plate_R_pad @ self.tile_half_pad_mm
 
     def pad_contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -143,7 +152,8 @@ class InkLayer:
         self._touched_steps = 0
         xy = self._xy[:steps]
         previous, self._prev_xy = self._prev_xy, xy[-1].copy()
-        r0, r1, c0, c1, depth, direction = self.ink.step_tiles(xy, self._force[:steps], previous, self._tile_half_mm)
+        r0, r1, c0, c1, depth, direction = self.ink.step_tiles(xy, self._force[:steps], previous,
+                                                               self._tile_half_from(*self._tile_at))
         return self.ink.remove_tiles(r0, r1, c0, c1, depth, direction) if depth.size else 0.0
 
     def _tick(self, world: SimWorld, dt: float) -> None:
@@ -152,4 +162,4 @@ class InkLayer:
         if self.flush() > 0.0:
             self.lifted_steps += 1
             self.board.touch("ink_decal")
-        self._tile_half_mm = self.tile_half_plate_mm()
+        self._tile_at = self._tile_frames()
