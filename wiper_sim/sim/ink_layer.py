@@ -90,16 +90,14 @@ class InkLayer:
         world.add_hook("ink", self._tick)
 
     # ------------------------------------------------------------------ per physics step
-    def tile_half_plate_mm(self) -> np.ndarray:
-        """Half-sizes (mm) along plate x and y of a tuft's tile, its pad-frame tile turned into the plate frame."""
-        return self._tile_half_from(*self._tile_frames())
-
     def _tile_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """What the tile's size is turned by, now: the plate's and the pad's rotations, (9,) copies of MuJoCo's."""
         data = self.world.data
         return data.xmat[self._plate_body].copy(), data.geom_xmat[self.pad_geom].copy()
 
     def _tile_half_from(self, plate_xmat: np.ndarray, pad_xmat: np.ndarray) -> np.ndarray:
+        """Half-sizes (mm) along plate x and y of a tuft's tile, its pad-frame tile turned into the plate frame by
+        the rotations `_tile_frames` kept."""
         world_T_plate = np.eye(4)  # laid out as SimWorld.world_T_plate lays it out (the product's BLAS call alike)
         world_T_plate[:3, :3] = plate_xmat.reshape(3, 3)
         plate_R_pad = np.abs((world_T_plate[:3, :3].T @ pad_xmat.reshape(3, 3))[:2, :2])
