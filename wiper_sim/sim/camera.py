@@ -21,6 +21,7 @@ from wiper_sim.robot.interfaces import Frame
 from wiper_sim.sim.decal_culling import DecalCuller, DecalQuad, Footprint, texel_footprint
 from wiper_sim.sim.optics import add_sensor_noise, image_motion_px, motion_blur
 from wiper_sim.sim.reality import TrialReality, reality_of
+from wiper_sim.sim.segmentation_pass import SegmentationPass
 from wiper_sim.sim.webcam import WebcamParams, WebcamPipeline, apply_rolling_shutter, rolling_shutter_matrix
 from wiper_sim.sim.world import SimWorld
 
@@ -138,14 +139,11 @@ class SimRenderer:
 
     With `cull_decals` (the default) a frame leaves out each decal whose texture shows nothing inside the view
     (sim/decal_culling.py): the same pixels, bit for bit, at about half a 1280x720 frame's cost on a CPU rasteriser
-    while the mist is dry or the ink out of view. A segmentation renderer or one with shadows draws them all."""
+    while the mist is dry or the ink out of view. A renderer with shadows draws them all."""
 
-    def __init__(self, world: SimWorld, width: int, height: int, segmentation: bool = False):
+    def __init__(self, world: SimWorld, width: int, height: int):
         self.world = world
         self.renderer = mujoco.Renderer(world.model, height, width)
-        self.segmentation = segmentation
-        if segmentation:
-            self.renderer.enable_segmentation_rendering()
         self.cull_decals = True
         # The camera whose position shades a view-dependent decal (the mist's forward scattering) in this renderer's
         # frames; None: the camera being rendered. A video's overview may borrow the gripper camera's shading.
@@ -157,8 +155,6 @@ class SimRenderer:
         self._culler = DecalCuller(self.board.quads, self.board.quad_geoms)
 
     def _upload_decals(self, camera: str | int) -> None:
-        if self.segmentation:
-            return
         shading = camera if self.decal_view_camera is None else self.decal_view_camera
         for name, stamp, tex in self.board.written(self._uploaded, shading):
             self.renderer._gl_context.make_current()
@@ -169,7 +165,7 @@ class SimRenderer:
     def _cull_decals(self) -> None:
         """Leave out of the updated scene every decal whose showing texels lie outside the view (drawn as nothing,
         so that the other transparent geoms keep their order)."""
-        if not self.cull_decals or self.segmentation:
+        if not self.cull_decals:
             self.culled = []
             return
         self.culled = self._culler.cull(self.renderer.scene, self._footprints, self.renderer.width,
@@ -223,7 +219,7 @@ class SimCamera:
         self.site_id = world.model.site(site_name).id
         self.truth_mask_fn = truth_mask_fn
         self.truth_needed = truth_needed or (lambda: True)
-        self._occlusion_renderer: SimRenderer | None = None
+        self._occlusion_pass: SegmentationPass | None = None  # drawn in self.renderer's GL context
         self.truth_masks: dict[int, np.ndarray] = {}
         self._index = 0
         self._stream: list[Frame] | None = None
@@ -360,11 +356,11 @@ class SimCamera:
     def _occlusion(self) -> np.ndarray:
         """Pixels where something other than the plate and its decals is in front (1/4-resolution pass)."""
         cfg = self.config
-        if self._occlusion_renderer is None:
+        if self._occlusion_pass is None:
             # A quarter of the image each way, rounded up (at least 16 x 12), scaled back to the image's size.
-            self._occlusion_renderer = SimRenderer(self.world, max(-(-cfg.width // 4), 16),
-                                                   max(-(-cfg.height // 4), 12), segmentation=True)
-        seg = self._occlusion_renderer.render(self.camera_id)
+            self._occlusion_pass = SegmentationPass(self.renderer.renderer, self.world.model,
+                                                    max(-(-cfg.width // 4), 16), max(-(-cfg.height // 4), 12))
+        seg = self._occlusion_pass.render(self.world.data, self.camera_id)
         ids = seg[..., 0]
         types = seg[..., 1]
         cell = self.world.cell
@@ -482,6 +478,5 @@ class SimCamera:
         if self._develop_pool is not None:
             self._develop_pool.shutdown(wait=True, cancel_futures=True)
             self._develop_pool = None
+        self._occlusion_pass = None  # it borrows the renderer's contexts
         self.renderer.close()
-        if self._occlusion_renderer is not None:
-            self._occlusion_renderer.close()
