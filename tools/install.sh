@@ -43,12 +43,12 @@ fi
 say "installing wiper_sim with its dev, hardware and cluster extras into ${venv}"
 "${venv}/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
 "${venv}/bin/python" -m pip install --quiet --disable-pip-version-check -e "${here}[dev,hardware,cluster]"
-# The per-step physics (and its native steps), the pad's contact read, the ink's removal, the grain fit's inner loop
-# and the cross's angle search are compiled by numba into its cache beside the modules: done here once, so that the
-# first trial does not spend its first seconds on it.
+# The per-step physics (and its native steps), the pad's contact read, the ink's removal, the webcam's photometric
+# pass, the grain fit's inner loop and the cross's angle search are compiled by numba into its cache beside the
+# modules: done here once, so that the first trial does not spend its first seconds on it.
 say "compiling the per-step code (numba, once)"
-"${venv}/bin/python" -c "from wiper_sim.sim import contact_kernels, ink_kernels, native_steps, step_kernels
+"${venv}/bin/python" -c "from wiper_sim.sim import contact_kernels, ink_kernels, native_steps, step_kernels, webcam_kernels
 from wiper_sim.perception import offset_histogram, plane_transfer
 step_kernels.warm_up(); native_steps.warm_up(); contact_kernels.warm_up(); ink_kernels.warm_up()
-plane_transfer.warm_up(); offset_histogram.warm_up()"
+webcam_kernels.warm_up(); plane_transfer.warm_up(); offset_histogram.warm_up()"
 say "done: ${venv}/bin/wiper-sim run scenarios/paper_mirror.yaml --out runs/first"

@@ -19,12 +19,13 @@ What the render is taken to be: MuJoCo's frame is display-referred; it is read a
 stage off the pipeline is the identity, and the webcam's tone curve is sRGB (its contrast and saturation tweaks,
 sharpening and denoising are not modelled).
 
-Cost (the hot path is seven OpenCV calls on the 720p frame): vignetting is one 8-bit multiply by a fixed map of
-v^(1/2.2) in the encoded domain (sRGB is close to a 2.2 power law: 0.5 DN off on average, 2.4 DN at worst, at a
-0.6 corner); gains, clipping and tone are one per-channel 256-entry table; the noise's standard deviation in output
-DN is a second table of the same index (first-order propagation of the electron variance through the tone curve),
-multiplied into a bank of unit normal deviates that is regenerated a sixteenth at a time each frame and read at a
-random offset (pixels of two frames take independent deviates unless the offsets coincide, 1 in 4096).
+Cost (the hot path is one compiled pass over the 720p frame, sim/webcam_kernels.py): vignetting is one 8-bit
+multiply by a fixed map of v^(1/2.2) in the encoded domain (sRGB is close to a 2.2 power law: 0.5 DN off on average,
+2.4 DN at worst, at a 0.6 corner); gains, clipping and tone are one per-channel 256-entry table; the noise's
+standard deviation in output DN is a second table of the same index (first-order propagation of the electron
+variance through the tone curve), multiplied into a bank of unit normal deviates that is regenerated a sixteenth at
+a time each frame and read at a random offset (pixels of two frames take independent deviates unless the offsets
+coincide, 1 in 4096).
 
 The AE/AWB loops are stepped once per processed frame, before it is exposed, on statistics of that frame's scene
 (every 16th pixel of the render in each direction): the scene is taken to have been what it is now over the whole
@@ -41,6 +42,9 @@ from dataclasses import dataclass, field, fields
 import cv2
 import numpy as np
 
+from wiper_sim.sim.webcam_kernels import (NO_PLANE_F32, NO_PLANE_U8, opencv_fuses_multiply_add, photometric,
+                                         product_table)
+
 LUMA_709 = np.array([0.2126, 0.7152, 0.0722])  # relative luminance of linear sRGB primaries (ITU-R BT.709)
 STATS_STRIDE = 16  # AE/AWB statistics on every 16th pixel in each direction (an 80x45 grid at 720p)
 NOISE_PAD = 64  # the noise bank is this much larger than the frame in each direction (64^2 offsets)
@@ -48,6 +52,7 @@ NOISE_STRIPES = 16  # one stripe of the bank is redrawn per frame
 # cv2.randn takes a mean and std per channel: scalars would fill the first channel only and leave the others 0.
 UNIT_MEAN, UNIT_STD = (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)
 VIGNETTE_GAMMA = 2.2  # vignetting is applied in the encoded domain as v ** (1 / 2.2)
+VIGNETTE_SCALE = 1.0 / 255.0  # the 8-bit multiply by the map (255 = no fall-off)
 JPEG_SAMPLING = {"444": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444, "422": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422,
                  "420": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420}
 
@@ -240,7 +245,6 @@ class WebcamPipeline:
         self._stats_vignette: np.ndarray | None = None
         self._bank: np.ndarray | None = None
         self._stripe = 0
-        self._buffers: dict[str, np.ndarray] = {}
 
     # ------------------------------------------------------------------ state
     @property
@@ -279,10 +283,6 @@ class WebcamPipeline:
             / ((width / 2.0) ** 2 + (height / 2.0) ** 2)
         w = np.exp(-r2 / (2.0 * p.ae_centre_sigma ** 2))
         self._stats_weights = w / w.sum()
-        self._buffers = {"lit": np.empty((height, width, 3), np.uint8),
-                         "exposed": np.empty((height, width, 3), np.float32),
-                         "sigma": np.empty((height, width, 3), np.float32),
-                         "zero": np.zeros((height, width, 3), np.float32)}
         self._bank = None
 
     def _noise(self, height: int, width: int) -> np.ndarray:
@@ -361,18 +361,15 @@ class WebcamPipeline:
         return values.reshape(256, 1, 3), sigma.astype(np.float32).reshape(256, 1, 3)
 
     def _photometric(self, image: np.ndarray) -> np.ndarray:
+        """Vignetting (an 8-bit multiply by the map), the gains' and tone's table, the noise (its table times the
+        bank's deviates), rounded to 8 bits: one compiled pass (sim/webcam_kernels.py) with OpenCV's arithmetic."""
         p = self.params
         height, width = image.shape[:2]
-        buf = self._buffers
-        lit = image
-        if p.vignette_corner != 1.0:
-            lit = cv2.multiply(image, self._vignette_u8, dst=buf["lit"], scale=1.0 / 255.0)
         values, sigma = self._tables()
-        exposed = cv2.LUT(lit, values, dst=buf["exposed"])
-        if p.noise_enabled:
-            noise = self._noise(height, width)
-            cv2.accumulateProduct(cv2.LUT(lit, sigma, dst=buf["sigma"]), noise, exposed)
-        return cv2.add(exposed, buf["zero"], dtype=cv2.CV_8U)  # rounds and saturates
+        vignette = self._vignette_u8 if p.vignette_corner != 1.0 else NO_PLANE_U8
+        noise = self._noise(height, width) if p.noise_enabled else NO_PLANE_F32
+        return photometric(image, vignette, product_table(VIGNETTE_SCALE), values.reshape(256, 3),
+                           sigma.reshape(256, 3), noise, opencv_fuses_multiply_add(), np.empty_like(image))
 
     # ------------------------------------------------------------------ the frame
     def process(self, image: np.ndarray, dt_s: float | None = None, *, stamp_s: float | None = None,
