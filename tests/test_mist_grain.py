@@ -16,7 +16,7 @@ from wiper_sim.geometry import make_pose
 from wiper_sim.sim.mist import MistField, speckle_field
 from wiper_sim.sim.mist_decal import MIST_RGB, MIST_SHADE, MistDecal
 from wiper_sim.sim.mist_grain import MistAppearance, eddy_scale_mm, grain_spectrum, radial_spectrum
-from wiper_sim.sim.mist_light import hg_phase, scatter_factor
+from wiper_sim.sim.mist_light import hg_phase, model_lights, scatter_factor
 
 sys.path.insert(0, str(Path(__file__).parent))
 from mist_experiments import sampled_path, spray  # noqa: E402
@@ -264,6 +264,21 @@ def test_the_shading_kept_from_the_last_frame_is_the_one_drawn_afresh():
         layer.deposit(make_pose(np.diag([1.0, -1.0, -1.0]), (0.06, 0.0, 0.1)), 0.5, 1.0, False)  # a wider film
         assert backend.mist.wet_window != window
         np.testing.assert_array_equal(layer.shading.factor(camera), ViewShading(world, backend.mist).factor(camera))
+        # What is kept gives what the whole formula gives: scatter_factor over the window's points, from the camera
+        # and from the reference camera on the plate's normal.
+        field, shading = backend.mist, layer.shading
+        i0, i1, j0, j1 = field.wet_window
+        world_T_plate = world.world_T_plate()
+        r, origin = world_T_plate[:3, :3], world_T_plate[:3, 3]
+        y_m, x_m = field.y_mm[i0:i1, None, None] * 1e-3, field.x_mm[None, j0:j1, None] * 1e-3
+        points = origin + y_m * r[:, 1] + x_m * r[:, 0]
+        lights, ambient, headlight = model_lights(world.model, world.data)
+        terms = (lights, ambient, headlight, shading.g, shading.reflectance)
+        reference = origin + shading.reference_distance_m * r[:, 2]
+        for offset in ([0.0, 0.0, 0.0], [0.02, -0.1, 0.05]):
+            expected = scatter_factor(points, r[:, 2], camera + offset, *terms) / \
+                scatter_factor(points, r[:, 2], reference, *terms)
+            np.testing.assert_array_equal(shading.factor(camera + offset), expected)
     finally:
         backend.close()
 

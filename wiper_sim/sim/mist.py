@@ -395,7 +395,8 @@ class MistField:
         if m == 0.0:
             return np.ones_like(film)
         if abs(m - 1.0 / 3.0) < 1e-12:
-            return np.cbrt(film)
+            # On the wet cells only (a third of the window, or less): a dry cell's factor is cbrt(0) = 0 anyway.
+            return np.cbrt(film, out=np.zeros_like(film), where=film > 0.0)
         if m == 0.5:
             return np.sqrt(film)
         return np.power(film, np.float32(m))

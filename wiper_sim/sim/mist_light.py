@@ -6,8 +6,9 @@ Water droplets of a few µm scatter visible light mostly forward (Mie theory: as
 1 – 10 µm; cloud droplets 0.85, Hansen & Travis 1974), so the mist's radiance toward the camera follows the phase
 function p(θ) of the scattering angle θ between a light's direction of travel and the direction to the camera.
 `ViewShading.factor` is, per texel of the wet window, the ratio F of that radiance to the Lambertian one the renderer
-computes for the same lights, relative to a head-on view (below); the decal's colour is multiplied by it (mist_decal.py), per rendered frame, for the
-camera being rendered (its true pose: the MJCF camera the renderer draws from).
+computes for the same lights, relative to a head-on view (below); the decal's colour is multiplied by it
+(mist_decal.py), per rendered frame, for the camera being rendered (its true pose: the MJCF camera the renderer draws
+from).
 
 - Each scene light l (MuJoCo's `light_*`, spot cone and attenuation included) reaches a texel with the Lambertian
   weight w_l = diffuse_l cos(i_l) (what the renderer draws) and scatters toward the camera with 4π p(θ_l) (1 for an
@@ -53,11 +54,15 @@ def scatter_factor(points_world: np.ndarray, normal_world: np.ndarray, camera_wo
     ambient weight; `headlight`: the headlight's diffuse weight (both isotropic here)."""
     p = np.asarray(points_world, np.float64)
     n = np.asarray(normal_world, np.float64)
-    view = _unit(np.asarray(camera_world, np.float64) - p)  # toward the camera
-    iso = ambient + headlight * np.maximum(view @ n, 0.0)  # the headlight's Lambertian weight, counted as diffuse
-    num = np.array(iso, np.float64, copy=True)
-    den = np.array(iso, np.float64, copy=True)
-    mirror_view = view - 2.0 * (view @ n)[..., None] * n  # the view direction reflected in the plate
+    return seen_factor(p, n, camera_world, light_paths(p, n, lights), ambient, headlight, g, reflectance)
+
+
+def light_paths(points_world: np.ndarray, normal_world: np.ndarray, lights: list[dict]) -> list[tuple]:
+    """What of scatter_factor does not depend on the camera: per light, its direction of travel at each point
+    (..., 3) and its Lambertian weight there (...)."""
+    p = np.asarray(points_world, np.float64)
+    n = np.asarray(normal_world, np.float64)
+    paths = []
     for light in lights:
         if light["directional"]:
             travel = np.broadcast_to(_unit(np.asarray(light["dir"], np.float64)), p.shape)
@@ -73,6 +78,20 @@ def scatter_factor(points_world: np.ndarray, normal_world: np.ndarray, camera_wo
                 inside = spot >= math.cos(math.radians(light["cutoff_deg"]))
                 strength = strength * np.where(inside, np.maximum(spot, 0.0) ** light["exponent"], 0.0)
         weight = light["diffuse"] * strength * np.maximum(-(travel @ n), 0.0)  # Lambert: lit from the front
+        paths.append((travel, weight))
+    return paths
+
+
+def seen_factor(points_world: np.ndarray, normal_world: np.ndarray, camera_world: np.ndarray, paths: list[tuple],
+                ambient: float, headlight: float, g: float, reflectance: float) -> np.ndarray:
+    """scatter_factor from the lights' `light_paths` at the same points: the part that follows the camera."""
+    p, n = points_world, normal_world
+    view = _unit(np.asarray(camera_world, np.float64) - p)  # toward the camera
+    iso = ambient + headlight * np.maximum(view @ n, 0.0)  # the headlight's Lambertian weight, counted as diffuse
+    num = np.array(iso, np.float64, copy=True)
+    den = np.array(iso, np.float64, copy=True)
+    mirror_view = view - 2.0 * (view @ n)[..., None] * n  # the view direction reflected in the plate
+    for travel, weight in paths:
         cos_direct = np.einsum("...k,...k->...", travel, view)
         cos_mirror = np.einsum("...k,...k->...", travel, mirror_view)
         num += weight * (hg_phase(cos_direct, g) + reflectance * hg_phase(cos_mirror, g))
@@ -96,7 +115,8 @@ def model_lights(model, data) -> tuple[list[dict], float, float]:
         directional = kind == 1
         lights.append({"directional": directional, "pos": np.array(data.light_xpos[i]),
                        "dir": np.array(data.light_xdir[i]), "diffuse": float(np.mean(model.light_diffuse[i])),
-                       "cutoff_deg": float(model.light_cutoff[i]) if kind == 0 else 180.0, "exponent": float(model.light_exponent[i]),
+                       "cutoff_deg": float(model.light_cutoff[i]) if kind == 0 else 180.0,
+                       "exponent": float(model.light_exponent[i]),
                        "attenuation": np.array(model.light_attenuation[i], float)})
     return lights, ambient, headlight
 
@@ -113,34 +133,39 @@ class ViewShading:
         self.g = float(field.appearance.forward_scattering_g)
         self.reflectance = float(field.appearance.plate_reflectance)
         self.reference_distance_m = float(field.appearance.spray_distance_mm) / 1000.0
-        # The head-on factor depends on the window, the plate's pose and the lights, not on the camera: it is kept
-        # while they stay (the same values; a video's frames ask for the shading some 30 times a second).
-        self._head_on: tuple[tuple, np.ndarray] | None = None
+        # What does not depend on the camera (the window's points, the lights' paths to them, the head-on factor)
+        # depends on the window, the plate's pose and the lights: it is kept while they stay (the same values; a
+        # scan or a video asks for the shading of every frame).
+        self._kept: tuple[tuple, tuple] | None = None
 
     def factor(self, camera_world_m: np.ndarray) -> np.ndarray | None:
         """(h, w) float32 over `field.wet_window`, or None for a dry plate."""
         window = self.field.wet_window
         if window is None:
             return None
-        i0, i1, j0, j1 = window
         world_T_plate = self.world.world_T_plate()
-        r, origin = world_T_plate[:3, :3], world_T_plate[:3, 3]
-        x = self.field.x_mm[j0:j1] * 1e-3
-        y = self.field.y_mm[i0:i1] * 1e-3
-        points = origin + y[:, None, None] * r[:, 1] + x[None, :, None] * r[:, 0]
         lights, ambient, headlight = model_lights(self.world.model, self.world.data)
-        seen = scatter_factor(points, r[:, 2], np.asarray(camera_world_m, float), lights, ambient, headlight,
-                              self.g, self.reflectance)
-        return seen / self._head_on_factor(tuple(window), world_T_plate, points, lights, ambient, headlight)
+        points, normal, paths, head_on = self._camera_free(tuple(window), world_T_plate, lights, ambient,
+                                                           headlight)
+        seen = seen_factor(points, normal, np.asarray(camera_world_m, float), paths, ambient, headlight, self.g,
+                           self.reflectance)
+        return seen / head_on
 
-    def _head_on_factor(self, window: tuple, world_T_plate: np.ndarray, points: np.ndarray, lights: list[dict],
-                        ambient: float, headlight: float) -> np.ndarray:
-        """The factor seen from the reference camera (on the plate's normal at the spray distance)."""
+    def _camera_free(self, window: tuple, world_T_plate: np.ndarray, lights: list[dict], ambient: float,
+                     headlight: float) -> tuple:
+        """(points (h, w, 3) m, the plate's normal, the lights' paths, the factor seen from the reference camera on
+        the plate's normal at the spray distance), kept while the window, the plate and the lights stay."""
         key = (window, world_T_plate.tobytes(), ambient, headlight,
                tuple((light["pos"].tobytes(), light["dir"].tobytes()) for light in lights))
-        if self._head_on is None or self._head_on[0] != key:
+        if self._kept is None or self._kept[0] != key:
+            i0, i1, j0, j1 = window
             r, origin = world_T_plate[:3, :3], world_T_plate[:3, 3]
+            x = self.field.x_mm[j0:j1] * 1e-3
+            y = self.field.y_mm[i0:i1] * 1e-3
+            points = origin + y[:, None, None] * r[:, 1] + x[None, :, None] * r[:, 0]
+            normal = np.asarray(r[:, 2], np.float64)
+            paths = light_paths(points, normal, lights)
             reference = origin + self.reference_distance_m * r[:, 2]
-            self._head_on = (key, scatter_factor(points, r[:, 2], reference, lights, ambient, headlight, self.g,
-                                                 self.reflectance))
-        return self._head_on[1]
+            head_on = seen_factor(points, normal, reference, paths, ambient, headlight, self.g, self.reflectance)
+            self._kept = (key, (points, normal, paths, head_on))
+        return self._kept[1]
