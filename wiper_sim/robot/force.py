@@ -57,6 +57,10 @@ class MomentumObserver:
         return self.residual
 
 
+_IDENTITY6 = np.eye(6)  # made once: the estimated wrench is solved every control tick of the wipe
+_IDENTITY6.setflags(write=False)
+
+
 def wrench_from_joint_torques(jacobian: np.ndarray, tau_ext: np.ndarray, damping: float = 0.2) -> np.ndarray:
     """The wrench (fx, fy, fz, tx, ty, tz) at the Jacobian's point that explains τ_ext = Jᵀ w, least squares.
 
@@ -64,7 +68,7 @@ def wrench_from_joint_torques(jacobian: np.ndarray, tau_ext: np.ndarray, damping
     near singularities as lbr_fri_ros2_stack does (0.2)."""
     jt = jacobian.T
     # pinv_damped(Jᵀ) = (J Jᵀ + λ² I)⁻¹ J
-    return solve(jacobian @ jt + damping**2 * np.eye(6), jacobian @ tau_ext)
+    return solve(jacobian @ jt + damping**2 * _IDENTITY6, jacobian @ tau_ext)
 
 
 @dataclass

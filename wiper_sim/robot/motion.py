@@ -15,7 +15,7 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from wiper_sim.geometry import axis_skew, make_pose, rotation_about, rotation_log
+from wiper_sim.geometry import axis_skew, identity4, make_pose, rotation_about, rotation_log
 
 DEFAULT_ACCEL_M_S2 = 0.5  # tool acceleration limit for path timing; the iiwa does far more, the mist prefers less
 # A free joint-space move's speed and acceleration (rad/s, rad/s²): about a fifth of the iiwa 14's slowest axis
@@ -131,7 +131,7 @@ class Line:
             pose = self._unturned.copy()
         else:
             skew, angle = self._turn_about
-            pose = np.eye(4)
+            pose = identity4()
             pose[:3, :3] = rotation_about(skew, s * angle) @ self.start[:3, :3]
         r = 1.0 - s
         (x0, y0, z0), (x1, y1, z1) = self._p0, self._p1
@@ -179,7 +179,7 @@ class Arc:
 
     def pose_at(self, t: float) -> np.ndarray:
         rotation = rotation_about(self._axis_skew, self.angle_at(t))
-        pose = np.eye(4)
+        pose = identity4()
         pose[:3, :3] = rotation @ self.start[:3, :3]
         pose[:3, 3] = self.centre + rotation @ self._offset
         return pose

@@ -26,7 +26,7 @@ from itertools import repeat
 import mujoco
 import numpy as np
 
-from wiper_sim.geometry import cross3
+from wiper_sim.geometry import cross3, identity4
 from wiper_sim.config.force_profiles import resolve_force
 from wiper_sim.robot.interfaces import TCP_NAMES, CartesianSpring, CartesianStiffness, ControlMode
 from wiper_sim.sim.force_estimate import StackWrench
@@ -455,7 +455,7 @@ class SimArm:
     def tool_pose_site(self, site: int) -> np.ndarray:
         """The true pose of a site (ground truth and the controller's own use)."""
         data = self.world.data
-        pose = np.eye(4)
+        pose = identity4()
         pose[:3, :3] = data.site_xmat[site].reshape(3, 3)
         pose[:3, 3] = data.site_xpos[site]
         return pose

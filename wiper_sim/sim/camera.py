@@ -16,7 +16,7 @@ import cv2
 import mujoco
 import numpy as np
 
-from wiper_sim.geometry import MUJOCO_CAM_T_CV_CAM, CameraIntrinsics, axis_angle, invert
+from wiper_sim.geometry import MUJOCO_CAM_T_CV_CAM, CameraIntrinsics, axis_angle, identity4, invert
 from wiper_sim.robot.interfaces import Frame
 from wiper_sim.sim.decal_culling import DecalCuller, DecalQuad, Footprint, texel_footprint
 from wiper_sim.sim.optics import add_sensor_noise, image_motion_px, motion_blur
@@ -276,7 +276,7 @@ class SimCamera:
     # ------------------------------------------------------------------ capture
     def _site_pose(self) -> np.ndarray:
         data = self.world.data
-        pose = np.eye(4)
+        pose = identity4()
         pose[:3, :3] = data.site_xmat[self.site_id].reshape(3, 3)
         pose[:3, 3] = data.site_xpos[self.site_id]
         return pose

@@ -10,7 +10,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from wiper_sim.geometry import pose_error
+from wiper_sim.geometry import identity4, pose_error
 from wiper_sim.sim import native_steps
 from wiper_sim.sim.indexing import as_slice
 from wiper_sim.sim.step_kernels import ik_iteration, limited_step
@@ -60,7 +60,7 @@ class DifferentialIK:
 
     def site_pose(self, qpos_arm: np.ndarray, site_id: int) -> np.ndarray:
         self._move_to(qpos_arm)
-        pose = np.eye(4)
+        pose = identity4()
         pose[:3, :3] = self.data.site_xmat[site_id].reshape(3, 3)
         pose[:3, 3] = self.data.site_xpos[site_id]
         return pose

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from wiper_sim.geometry import identity4
 from wiper_sim.sim import ink_kernels
 from wiper_sim.sim.arm import PadContacts
 from wiper_sim.sim.camera import decal_board
@@ -98,7 +99,7 @@ class InkLayer:
     def _tile_half_from(self, plate_xmat: np.ndarray, pad_xmat: np.ndarray) -> np.ndarray:
         """Half-sizes (mm) along plate x and y of a tuft's tile, its pad-frame tile turned into the plate frame by
         the rotations `_tile_frames` kept."""
-        world_T_plate = np.eye(4)  # laid out as SimWorld.world_T_plate lays it out (the product's BLAS call alike)
+        world_T_plate = identity4()  # laid out as SimWorld.world_T_plate lays it out (the product's BLAS call alike)
         world_T_plate[:3, :3] = plate_xmat.reshape(3, 3)
         plate_R_pad = np.abs((world_T_plate[:3, :3].T @ pad_xmat.reshape(3, 3))[:2, :2])
         return plate_R_pad @ self.tile_half_pad_mm

@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from wiper_sim.config import Scenario
-from wiper_sim.geometry import invert
+from wiper_sim.geometry import identity4, invert
 from wiper_sim.sim.scene import Cell, build_cell, stage_targets_rad
 
 TickHook = Callable[["SimWorld", float], None]
@@ -140,14 +140,14 @@ class SimWorld:
     # ------------------------------------------------------------------ ground truth (scoring and devices)
     def site_pose(self, name: str) -> np.ndarray:
         site = self.model.site(name).id
-        pose = np.eye(4)
+        pose = identity4()
         pose[:3, :3] = self.data.site_xmat[site].reshape(3, 3)
         pose[:3, 3] = self.data.site_xpos[site]
         return pose
 
     def world_T_plate(self) -> np.ndarray:
         body = self._plate_body
-        pose = np.eye(4)
+        pose = identity4()
         pose[:3, :3] = self.data.xmat[body].reshape(3, 3)
         pose[:3, 3] = self.data.xpos[body]
         return pose
