@@ -156,7 +156,8 @@ class ViewShading:
         """(points (h, w, 3) m, the plate's normal, the lights' paths, the factor seen from the reference camera on
         the plate's normal at the spray distance), kept while the window, the plate and the lights stay."""
         key = (window, world_T_plate.tobytes(), ambient, headlight,
-               tuple((light["pos"].tobytes(), light["dir"].tobytes()) for light in lights))
+               tuple((light["directional"], light["pos"].tobytes(), light["dir"].tobytes(), light["diffuse"],
+                      light["cutoff_deg"], light["exponent"], light["attenuation"].tobytes()) for light in lights))
         if self._kept is None or self._kept[0] != key:
             i0, i1, j0, j1 = window
             r, origin = world_T_plate[:3, :3], world_T_plate[:3, 3]

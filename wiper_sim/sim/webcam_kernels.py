@@ -1,9 +1,9 @@
 """The webcam's photometric stages on a 720p frame in one compiled pass (numba, cached beside this file).
 
-As OpenCV calls (`WebcamPipeline._photometric_opencv`, kept as the specification) the stages are six passes over
-the frame and its float32 copies: the vignetting multiply, the two 256-entry tables, the noise's multiply-add and
-the rounding back to 8 bits, ~13 ms of a frame's ~37 ms development. Here they are one pass that reads the render,
-the vignette and the noise once, and gives the same bytes:
+As OpenCV calls (tests/test_webcam_kernels.py keeps them as the specification) the stages are six passes over the
+frame and its float32 copies: the vignetting multiply, the two 256-entry tables, the noise's multiply-add and the
+rounding back to 8 bits, ~10 ms of a 720p frame's 25-37 ms development on one core. Here they are one pass (~6 ms)
+that reads the render, the vignette and the noise once, and gives the same bytes:
 
 - the vignetting's 8-bit multiply is read from a 256 x 256 table that `cv2.multiply` itself fills (`product_table`);
 - the tables are the same float32 values;
@@ -11,8 +11,9 @@ the vignette and the noise once, and gives the same bytes:
   as a product then a sum where it does not (`opencv_fuses_multiply_add` asks OpenCV once);
 - the float32 result is rounded half to even and saturated to 0-255, as `cv2.add(..., dtype=CV_8U)` converts.
 
-It releases the GIL: a stream's frames develop on the camera's own thread while the physics goes on.
-tests/test_webcam_kernels.py compares it with the OpenCV form byte for byte.
+It releases the GIL: a stream's frames develop on the camera's own thread while the physics goes on. It runs on one
+thread, where OpenCV's calls split a frame over the process's cores: less CPU in all, which is what a trial that
+keeps both cores busy needs. tests/test_webcam_kernels.py compares it with the OpenCV form byte for byte.
 """
 
 from __future__ import annotations
