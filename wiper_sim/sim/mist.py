@@ -395,7 +395,7 @@ class MistField:
         if m == 0.0:
             return np.ones_like(film)
         if abs(m - 1.0 / 3.0) < 1e-12:
-            # On the wet cells only (a third of the window, or less): a dry cell's factor is cbrt(0) = 0 anyway.
+            # On the wet cells only (34 % of the window on a sprayed cross): a dry cell's factor is cbrt(0) = 0.
             return np.cbrt(film, out=np.zeros_like(film), where=film > 0.0)
         if m == 0.5:
             return np.sqrt(film)
